@@ -1,0 +1,39 @@
+"""Parameters of the remeshing pipeline."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["RemeshConfig"]
+
+
+@dataclass(frozen=True)
+class RemeshConfig:
+    #: requested number of base-mesh faces F_0 (even: closed triangle meshes have an even face count)
+    base_faces: int = 96
+    #: subdivision depth D; the finest level has F_0 * 4**D faces
+    depth: int = 3
+    #: seed of the decimation order; N seeds give N different remeshings of one shape
+    seed: int = 0
+    #: QEM simplification target before the bijective decimation (a few thousand faces)
+    work_faces: int = 4000
+    #: the base may grow up to this factor of ``base_faces`` when genus or geometry forbid it
+    max_base_growth: float = 2.5
+    #: hard wall-clock budget of one remesh, seconds
+    timeout_s: float = 60.0
+    #: refuse inputs with more faces than this (before any heavy work)
+    max_input_faces: int = 2_000_000
+    #: run the watertight reconstruction when repair leaves an open / non-manifold mesh
+    allow_reconstruction: bool = True
+    #: resolution of the watertight reconstruction (Huang et al. 2018)
+    reconstruction_resolution: int = 20_000
+
+    def __post_init__(self) -> None:
+        if self.base_faces < 4 or self.base_faces % 2:
+            raise ValueError(f"base_faces must be an even integer >= 4, got {self.base_faces}")
+        if not 0 <= self.depth <= 6:
+            raise ValueError(f"depth must be in [0, 6], got {self.depth}")
+        if self.work_faces < self.base_faces:
+            raise ValueError(
+                f"work_faces ({self.work_faces}) must be >= base_faces ({self.base_faces})"
+            )

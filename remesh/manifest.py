@@ -1,0 +1,162 @@
+"""The contract between training and serving: ``manifest.json`` next to ``model.onnx``.
+
+A torch-free dataclass, imported by ``model_export`` (which writes it) and ``service`` (which
+validates it at start-up and refuses to start on a mismatch).
+
+ONNX input names (all int64 indices are per-mesh local face ids, batch-first):
+
+=================  ======================  ==============================================
+name               shape                   meaning
+=================  ======================  ==============================================
+``feats``          ``[B, 13, F_D]`` f32    input features (``remesh.features``)
+``mask``           ``[B, F_0]`` f32        1 for a real base face, 0 for batch padding
+``nbr{d}``         ``[B, F_d, 3]`` i64     edge neighbours at level ``d`` (CCW ring)
+``ring{d}``        ``[B, F_d, 9]`` i64     kernel-5 ring at level ``d``
+``dil{r}_{d}``     ``[B, F_d, 3]`` i64     zig-zag ring of dilation ``r`` at level ``d``
+=================  ======================  ==============================================
+
+Level ``d`` has ``F_d = F_0 * 4**d`` faces; padding is added at the base level, so a padded
+base face ``i`` pads faces ``k * F_{d-1} + i`` at every finer level too (block layout).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "MANIFEST_SCHEMA_VERSION",
+    "TASKS",
+    "TensorSpec",
+    "Manifest",
+    "IndexSpec",
+    "parse_index_name",
+    "index_name",
+    "sha256_file",
+    "ManifestError",
+]
+
+MANIFEST_SCHEMA_VERSION = 1
+TASKS = ("classify", "segment", "embed")
+_INDEX_RE = re.compile(r"^(?:(nbr|ring)(\d+)|dil(\d+)_(\d+))$")
+
+
+class ManifestError(ValueError):
+    """The manifest is malformed or does not match this code (feature version, inputs, depth)."""
+
+
+@dataclass(frozen=True)
+class IndexSpec:
+    """What one index input holds: ``kind`` in {"nbr", "ring", "dil"}, its level and dilation."""
+
+    kind: str
+    level: int
+    dilation: int = 1
+
+    @property
+    def width(self) -> int:
+        return 9 if self.kind == "ring" else 3
+
+
+def parse_index_name(name: str) -> IndexSpec | None:
+    """``"nbr2"`` -> IndexSpec("nbr", 2); ``"dil6_0"`` -> IndexSpec("dil", 0, 6); else None."""
+    m = _INDEX_RE.match(name)
+    if m is None:
+        return None
+    if m.group(1):
+        return IndexSpec(m.group(1), int(m.group(2)))
+    return IndexSpec("dil", int(m.group(4)), int(m.group(3)))
+
+
+def index_name(spec: IndexSpec) -> str:
+    if spec.kind == "dil":
+        return f"dil{spec.dilation}_{spec.level}"
+    return f"{spec.kind}{spec.level}"
+
+
+@dataclass(frozen=True)
+class TensorSpec:
+    name: str
+    dtype: str  # "float32" | "int64"
+    shape: list[str | int]  # symbolic: "B", "F_0", "F_3", or ints
+
+
+@dataclass(frozen=True)
+class Manifest:
+    name: str
+    task: str
+    #: class names (classify / embed: training classes) or part names (segment), in output order
+    labels: list[str]
+    feature_version: int
+    depth: int
+    #: base-size policy: the remesher's requested base size and the range the model accepts
+    base_faces: int
+    base_faces_min: int
+    base_faces_max: int
+    inputs: list[TensorSpec]
+    outputs: list[TensorSpec]
+    opset: int
+    sha256: str
+    #: segment: dataset label id of each output channel (human_seg: 1..8); else empty
+    label_ids: list[int] = field(default_factory=list)
+    #: remeshing settings used in training (RemeshConfig fields)
+    remesh: dict[str, Any] = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)
+    architecture: str = ""
+    embedding_dim: int = 0
+    schema_version: int = MANIFEST_SCHEMA_VERSION
+
+    def __post_init__(self) -> None:
+        if self.task not in TASKS:
+            raise ManifestError(f"task must be one of {TASKS}, got {self.task!r}")
+        names = [t.name for t in self.inputs]
+        if not names or names[0] != "feats":
+            raise ManifestError(f"first input must be 'feats', got {names[:1]}")
+        for n in names[1:]:
+            if n != "mask" and parse_index_name(n) is None:
+                raise ManifestError(f"unknown input name {n!r}")
+            spec = parse_index_name(n)
+            if spec is not None and spec.level > self.depth:
+                raise ManifestError(f"input {n!r} needs level {spec.level} > depth {self.depth}")
+        if self.task == "segment" and self.label_ids and len(self.label_ids) != len(self.labels):
+            raise ManifestError("label_ids and labels differ in length")
+
+    @property
+    def index_inputs(self) -> list[IndexSpec]:
+        return [s for t in self.inputs if (s := parse_index_name(t.name)) is not None]
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=2, sort_keys=False)
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(self.to_json() + "\n")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Manifest:
+        d = dict(d)
+        if d.get("schema_version") != MANIFEST_SCHEMA_VERSION:
+            raise ManifestError(
+                f"manifest schema_version {d.get('schema_version')} != {MANIFEST_SCHEMA_VERSION}"
+            )
+        try:
+            d["inputs"] = [TensorSpec(**t) for t in d["inputs"]]
+            d["outputs"] = [TensorSpec(**t) for t in d["outputs"]]
+            return cls(**d)
+        except (KeyError, TypeError) as e:
+            raise ManifestError(f"malformed manifest: {e}") from e
+
+    @classmethod
+    def load(cls, path: str | Path) -> Manifest:
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+def sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
