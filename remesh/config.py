@@ -9,7 +9,7 @@ __all__ = ["RemeshConfig"]
 
 @dataclass(frozen=True)
 class RemeshConfig:
-    #: requested number of base-mesh faces F_0 (even: closed triangle meshes have an even face count)
+    #: requested number of base-mesh faces F_0 (even: a closed triangle mesh has an even count)
     base_faces: int = 96
     #: subdivision depth D; the finest level has F_0 * 4**D faces
     depth: int = 3

@@ -22,7 +22,7 @@ __all__ = [
 
 
 class MeshError(ValueError):
-    """Base class: the input mesh cannot be processed. ``code`` is a stable machine-readable slug."""
+    """Base class: the input mesh cannot be processed. ``code`` is a stable slug."""
 
     code = "mesh-error"
     http_status = 422

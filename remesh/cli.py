@@ -1,0 +1,195 @@
+"""``subdivnet remesh``: remesh a dataset (files or folders) with several seeds, in parallel.
+
+Writes ``OUT/<stem>_s<seed>.npz`` (a :class:`MeshHierarchy`), with ``--save-mesh`` the finest
+level as ``OUT/<stem>_s<seed>.obj`` (faces in hierarchy order, vertices as built), and
+``OUT/report.json``: one entry per (input, seed) with ``input, seed, status, error, seconds,
+base_faces, faces, steps``.
+Resumable: work whose ``.npz`` exists and whose report entry says "ok" is skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import time
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from .config import RemeshConfig
+
+__all__ = ["register", "remesh_dataset", "expand_inputs", "remesh_one"]
+
+log = logging.getLogger(__name__)
+_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("remesh", help="remesh meshes to Loop subdivision sequence connectivity")
+    p.add_argument("inputs", nargs="+", help="mesh files or folders of meshes")
+    p.add_argument("--base", type=int, default=RemeshConfig.base_faces, help="base faces F_0")
+    p.add_argument("--depth", type=int, default=RemeshConfig.depth, help="subdivision depth D")
+    p.add_argument("--seeds", type=int, default=1, help="remeshings per input (seeds 0..N-1)")
+    p.add_argument("--work-faces", type=int, default=RemeshConfig.work_faces)
+    p.add_argument("--timeout", type=float, default=RemeshConfig.timeout_s,
+                   help="seconds per remesh")
+    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--save-mesh", action="store_true", help="also write the finest level as OBJ")
+    p.set_defaults(handler=_main)
+
+
+def expand_inputs(inputs: list[str]) -> list[Path]:
+    """Files as given, folders expanded to their mesh files (sorted by name)."""
+    out: list[Path] = []
+    for item in inputs:
+        p = Path(item)
+        if p.is_dir():
+            out += sorted(q for q in p.iterdir() if q.suffix.lower() in _SUFFIXES)
+        else:
+            out.append(p)
+    return out
+
+
+def _out_stem(path: Path, seed: int) -> str:
+    return f"{path.stem}_s{seed}"
+
+
+def remesh_one(path: str, seed: int, config: RemeshConfig, out: str, save_mesh: bool) -> dict:
+    """Remesh one file with one seed and write its outputs; never raises (errors are reported)."""
+    from dataclasses import replace
+
+    from .errors import MeshError
+    from .io import load_path, save_obj
+    from .pipeline import remesh_mesh
+
+    entry: dict[str, Any] = {"input": str(path), "seed": seed, "status": "ok", "error": None}
+    t0 = time.monotonic()
+    try:
+        vertices, faces = load_path(path)
+        result = remesh_mesh(vertices, faces, replace(config, seed=seed))
+        stem = Path(out) / _out_stem(Path(path), seed)
+        result.hierarchy.save(f"{stem}.npz")
+        if save_mesh:
+            save_obj(f"{stem}.obj", result.hierarchy.vertices, result.hierarchy.faces[-1])
+        rep = result.report
+        entry.update(
+            base_faces=rep["base_faces"],
+            faces=rep["faces"],
+            steps=rep["steps"],
+            timings=rep["timings"],
+            flipped_faces=rep["flipped_faces"],
+        )
+    except MeshError as e:
+        entry.update(status="error", error={"type": type(e).__name__, "message": str(e)})
+    except Exception as e:  # a bug, not a user error: record it, keep the batch going
+        log.exception("unexpected failure on %s seed %d", path, seed)
+        entry.update(status="error", error={"type": type(e).__name__, "message": str(e)})
+    entry["seconds"] = time.monotonic() - t0
+    entry.setdefault("base_faces", None)
+    entry.setdefault("faces", None)
+    entry.setdefault("steps", [])
+    return entry
+
+
+def _write_report(path: Path, entries: dict[tuple[str, int], dict]) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    rows = sorted(entries.values(), key=lambda e: (e["input"], e["seed"]))
+    tmp.write_text(json.dumps(rows, indent=1))
+    os.replace(tmp, path)
+
+
+def _load_report(path: Path) -> dict[tuple[str, int], dict]:
+    if not path.exists():
+        return {}
+    try:
+        rows = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        log.warning("ignoring unreadable %s", path)
+        return {}
+    return {(r["input"], int(r["seed"])): r for r in rows}
+
+
+def remesh_dataset(
+    inputs: list[Path],
+    out: Path,
+    config: RemeshConfig,
+    seeds: int,
+    workers: int,
+    save_mesh: bool = False,
+    progress: bool = True,
+) -> list[dict]:
+    """Remesh every (input, seed) not already done; returns the full report."""
+    from tqdm import tqdm
+
+    out.mkdir(parents=True, exist_ok=True)
+    report_path = out / "report.json"
+    entries = _load_report(report_path)
+    todo = []
+    for path in inputs:
+        for seed in range(seeds):
+            key = (str(path), seed)
+            done = entries.get(key, {}).get("status") == "ok"
+            if done and (out / f"{_out_stem(path, seed)}.npz").exists():
+                continue
+            todo.append(key)
+    bar = tqdm(total=len(todo), desc="remesh", unit="mesh", disable=not progress)
+    failed = 0
+    last_write = time.monotonic()
+    while todo:
+        try:
+            with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+                futures: dict[Future, tuple[str, int]] = {
+                    pool.submit(remesh_one, p, s, config, str(out), save_mesh): (p, s)
+                    for p, s in todo
+                }
+                for fut in _as_completed(futures):
+                    key = futures[fut]
+                    entry = fut.result()
+                    entries[key] = entry
+                    todo.remove(key)
+                    failed += entry["status"] != "ok"
+                    bar.update(1)
+                    bar.set_postfix(failed=failed)
+                    if time.monotonic() - last_write > 2.0:
+                        _write_report(report_path, entries)
+                        last_write = time.monotonic()
+        except BrokenProcessPool:
+            # A worker died (out of memory, a crash in native code). Blame the oldest unfinished
+            # item, record it, and go on with a fresh pool.
+            key = todo.pop(0)
+            entries[key] = {
+                "input": key[0], "seed": key[1], "status": "error",
+                "error": {"type": "WorkerCrashed", "message": "the worker process died"},
+                "seconds": None, "base_faces": None, "faces": None, "steps": [],
+            }
+            failed += 1
+            bar.update(1)
+    bar.close()
+    _write_report(report_path, entries)
+    return sorted(entries.values(), key=lambda e: (e["input"], e["seed"]))
+
+
+def _as_completed(futures: dict[Future, Any]):
+    from concurrent.futures import as_completed
+
+    return as_completed(list(futures))
+
+
+def _main(args: argparse.Namespace) -> int:
+    config = RemeshConfig(
+        base_faces=args.base, depth=args.depth, work_faces=max(args.work_faces, args.base),
+        timeout_s=args.timeout,
+    )
+    inputs = expand_inputs(args.inputs)
+    if not inputs:
+        log.error("no mesh files found in %s", args.inputs)
+        return 2
+    rows = remesh_dataset(inputs, args.out, config, args.seeds, args.workers, args.save_mesh)
+    ok = sum(r["status"] == "ok" for r in rows)
+    log.info("remeshed %d/%d (%s)", ok, len(rows), json.dumps(asdict(config)))
+    return 0 if ok == len(rows) else 1
