@@ -1,0 +1,56 @@
+"""Make the seeded train/validation splits of ../shared/data kept in this folder.
+
+    python splits/make_splits.py [--data ../shared/data]
+
+psb: stratified, 10 train / 4 validation shapes per class (ids sorted numerically, then shuffled
+per class with ``random.Random(SEED)``). human_seg: 341 train / 40 validation names (sorted, then
+shuffled). Only ids and names are written here, never data.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import random
+from collections import defaultdict
+from pathlib import Path
+
+SEED = 0
+HERE = Path(__file__).resolve().parent
+
+
+def psb_split(data: Path, n_val: int = 4) -> dict:
+    by_class: dict[str, list[str]] = defaultdict(list)
+    with open(data / "psb" / "labels.csv", newline="") as f:
+        for row in csv.DictReader(f):
+            by_class[row["class"]].append(row["id"])
+    rng = random.Random(SEED)
+    train, val = [], []
+    for cls in sorted(by_class):
+        ids = sorted(by_class[cls], key=int)
+        rng.shuffle(ids)
+        val += sorted(ids[:n_val], key=int)
+        train += sorted(ids[n_val:], key=int)
+    return {"seed": SEED, "classes": sorted(by_class), "train": sorted(train, key=int),
+            "val": sorted(val, key=int)}
+
+
+def human_seg_split(data: Path, n_val: int = 40) -> dict:
+    names = sorted(p.stem for p in (data / "human_seg" / "meshes").glob("*.obj"))
+    rng = random.Random(SEED)
+    shuffled = names[:]
+    rng.shuffle(shuffled)
+    return {"seed": SEED, "train": sorted(shuffled[n_val:]), "val": sorted(shuffled[:n_val])}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=HERE.parent.parent / "shared" / "data")
+    args = ap.parse_args()
+    for name, split in (("psb", psb_split(args.data)), ("human_seg", human_seg_split(args.data))):
+        (HERE / f"{name}.json").write_text(json.dumps(split, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
