@@ -1,0 +1,135 @@
+"""Remeshing benchmark: median time per stage and quality, over input sizes and datasets.
+
+    python benchmarks/remesh.py [--data ../shared/data] [--repeats 3] [--psb-count 20] [--cold]
+
+Prints one table of timings (warm process: every kernel compiled / loaded from cache before timing),
+one of quality (Hausdorff and mean distance to the input as % of the bounding-box diagonal, share
+of flipped faces, minimum angle), and with ``--cold`` the first-call time in a fresh process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from remesh.config import RemeshConfig  # noqa: E402
+from remesh.features import hierarchy_features  # noqa: E402
+from remesh.io import load  # noqa: E402
+from remesh.pipeline import STAGES, remesh_mesh  # noqa: E402
+from remesh.quality import remesh_quality  # noqa: E402
+
+COLUMNS = (*STAGES, "features", "total")
+
+
+def _cases(data: Path, psb_count: int) -> list[tuple[str, Path, RemeshConfig]]:
+    """Named inputs: psb meshes closest to 5k/20k/50k faces, a human_seg mesh, a psb sample."""
+    psb = sorted((data / "psb" / "meshes").glob("*.off"), key=lambda p: int(p.stem))
+    sizes = {p: _face_count(p) for p in psb}
+    cases = []
+    hs = sorted((data / "human_seg" / "meshes").glob("*.obj"))
+    if hs:
+        cases.append(("human_seg 1.5k", hs[0], RemeshConfig(base_faces=256, depth=3)))
+    for target in (5_000, 20_000, 50_000):
+        p = min(sizes, key=lambda q: abs(sizes[q] - target))
+        cases.append((f"psb {sizes[p] // 1000}k (#{p.stem})", p, RemeshConfig(base_faces=96)))
+    step = max(1, len(psb) // max(psb_count, 1))
+    for p in psb[::step][:psb_count]:
+        cases.append((f"psb sample #{p.stem} {sizes[p] // 1000}k", p, RemeshConfig(base_faces=96)))
+    return cases
+
+
+def _face_count(path: Path) -> int:
+    with open(path) as f:
+        header = f.readline().strip()
+        counts = header[3:].split() if len(header) > 3 else f.readline().split()
+    return int(counts[1])
+
+
+def run_case(path: Path, config: RemeshConfig, repeats: int) -> tuple[dict, object, int]:
+    data = path.read_bytes()
+    runs = []
+    result = vertices = faces = None
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        vertices, faces = load(data, path.suffix[1:])
+        t_load = time.perf_counter() - t0
+        result = remesh_mesh(vertices, faces, config.__class__(**{**config.__dict__, "seed": r}))
+        t1 = time.perf_counter()
+        hierarchy_features(result.hierarchy)
+        t_feat = time.perf_counter() - t1
+        timings = dict(result.report["timings"], load=t_load, features=t_feat)
+        timings["total"] = sum(timings[c] for c in COLUMNS[:-1])
+        runs.append(timings)
+    med = {c: statistics.median(r[c] for r in runs) for c in COLUMNS}
+    h = result.hierarchy
+    q = remesh_quality(vertices, faces, h.vertices, h.faces[-1])
+    return med, (q, result.report), len(faces)
+
+
+def cold_start(path: Path, config: RemeshConfig) -> float:
+    code = (
+        "import time,sys; t=time.perf_counter();"
+        "from remesh.io import load_path; from remesh.pipeline import remesh_mesh;"
+        "from remesh.features import hierarchy_features; from remesh.config import RemeshConfig;"
+        f"v,f=load_path({str(path)!r}); r=remesh_mesh(v,f,RemeshConfig(base_faces={config.base_faces},"
+        f"depth={config.depth})); hierarchy_features(r.hierarchy); print(time.perf_counter()-t)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    return float(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else float("nan")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--psb-count", type=int, default=10)
+    ap.add_argument("--cold", action="store_true", help="also time a first call in a new process")
+    args = ap.parse_args()
+    print(f"machine: {platform.processor() or platform.machine()}, "
+          f"{__import__('os').cpu_count()} cores, python {platform.python_version()}")
+    cases = _cases(args.data, args.psb_count)
+    # warm every kernel (numba cache load / compile) before timing
+    run_case(cases[0][1], cases[0][2], 1)
+    header = f"{'input':34s} {'F_in':>6s} " + " ".join(f"{c[:9]:>9s}" for c in COLUMNS)
+    print("\nmedian seconds per stage (warm)\n" + header)
+    quality_rows, totals = [], {"psb": [], "human_seg": []}
+    for name, path, cfg in cases:
+        try:
+            med, (q, rep), n_in = run_case(path, cfg, args.repeats)
+        except Exception as e:  # report and go on: a benchmark shows failures too
+            print(f"{name:34s} FAILED {type(e).__name__}: {e}")
+            continue
+        print(f"{name:34s} {n_in:6d} " + " ".join(f"{med[c]:9.3f}" for c in COLUMNS))
+        totals["human_seg" if name.startswith("human") else "psb"].append(med["total"])
+        quality_rows.append((name, q, rep))
+    print("\nquality (last repeat)")
+    print(f"{'input':34s} {'base':>5s} {'hausd%':>7s} {'mean%':>7s} {'flip%':>7s} {'minang':>7s}")
+    for name, q, rep in quality_rows:
+        print(f"{name:34s} {rep['base_faces']:5d} {q.hausdorff_pct:7.3f} {q.mean_pct:7.3f} "
+              f"{100 * q.flipped_share:7.3f} {q.min_angle_deg:7.2f}")
+    qs = [q for _, q, _ in quality_rows]
+    if qs:
+        print(f"\nmedian Hausdorff {np.median([q.hausdorff_pct for q in qs]):.3f}%  "
+              f"median mean {np.median([q.mean_pct for q in qs]):.3f}%  "
+              f"max flipped {100 * max(q.flipped_share for q in qs):.3f}%")
+    for k, v in totals.items():
+        if v:
+            print(f"median total {k}: {statistics.median(v):.3f} s over {len(v)} inputs")
+    if args.cold:
+        print("\ncold process, first call (import + compile-cache load + remesh + features)")
+        for name, path, cfg in cases[:4]:
+            print(f"{name:34s} {cold_start(path, cfg):7.2f} s")
+
+
+if __name__ == "__main__":
+    main()
