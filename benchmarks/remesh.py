@@ -81,8 +81,9 @@ def cold_start(path: Path, config: RemeshConfig) -> float:
         "import time,sys; t=time.perf_counter();"
         "from remesh.io import load_path; from remesh.pipeline import remesh_mesh;"
         "from remesh.features import hierarchy_features; from remesh.config import RemeshConfig;"
-        f"v,f=load_path({str(path)!r}); r=remesh_mesh(v,f,RemeshConfig(base_faces={config.base_faces},"
-        f"depth={config.depth})); hierarchy_features(r.hierarchy); print(time.perf_counter()-t)"
+        f"v,f=load_path({str(path)!r});"
+        f"r=remesh_mesh(v,f,RemeshConfig(base_faces={config.base_faces},depth={config.depth}));"
+        "hierarchy_features(r.hierarchy); print(time.perf_counter()-t)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     return float(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else float("nan")
