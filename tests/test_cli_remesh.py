@@ -1,0 +1,56 @@
+"""``subdivnet remesh`` batch job: outputs, report fields, resume, failures reported."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import trimesh
+
+from remesh.cli import remesh_dataset
+from remesh.config import RemeshConfig
+from remesh.hierarchy import MeshHierarchy
+from subdivnet.cli import main
+
+
+def _write_inputs(tmp_path):
+    src = tmp_path / "in"
+    src.mkdir()
+    trimesh.creation.icosphere(3).export(src / "ball.obj")
+    trimesh.creation.box().export(src / "box.off")
+    (src / "junk.stl").write_bytes(b"solid nothing\nthis is not an stl\n")
+    return src
+
+
+def test_remesh_cli_writes_npz_obj_and_report(tmp_path):
+    src = _write_inputs(tmp_path)
+    out = tmp_path / "out"
+    rc = main(["remesh", str(src), "--base", "32", "--depth", "2", "--seeds", "2",
+               "--out", str(out), "--workers", "1", "--save-mesh"])
+    assert rc == 1  # junk.stl failed, and the exit code says so
+    rows = json.loads((out / "report.json").read_text())
+    assert len(rows) == 6
+    for r in rows:
+        assert {"input", "seed", "status", "error", "seconds", "base_faces", "faces", "steps"} <= set(r)
+    bad = [r for r in rows if r["status"] != "ok"]
+    assert {r["input"].rsplit("/", 1)[-1] for r in bad} == {"junk.stl"}
+    assert all(r["error"]["type"].endswith("Error") and r["error"]["message"] for r in bad)
+    for stem in ("ball", "box"):
+        for seed in (0, 1):
+            h = MeshHierarchy.load(out / f"{stem}_s{seed}.npz")
+            assert len(h.faces[-1]) == h.base_faces * 16
+            mesh = trimesh.load(out / f"{stem}_s{seed}.obj", process=False)
+            assert np.array_equal(np.asarray(mesh.faces), h.faces[-1])
+
+
+def test_remesh_dataset_resumes(tmp_path):
+    src = _write_inputs(tmp_path)
+    out = tmp_path / "out"
+    cfg = RemeshConfig(base_faces=32, depth=1)
+    inputs = [src / "ball.obj"]
+    remesh_dataset(inputs, out, cfg, seeds=1, workers=1, progress=False)
+    npz = out / "ball_s0.npz"
+    mtime = npz.stat().st_mtime_ns
+    rows = remesh_dataset(inputs, out, cfg, seeds=2, workers=1, progress=False)
+    assert npz.stat().st_mtime_ns == mtime  # done work is skipped
+    assert [r["seed"] for r in rows] == [0, 1] and all(r["status"] == "ok" for r in rows)

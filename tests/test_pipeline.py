@@ -1,0 +1,87 @@
+"""End-to-end remeshing invariants on generated meshes (no data needed)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from remesh.config import RemeshConfig
+from remesh.errors import MeshError, RemeshTimeoutError, TooManyFacesError
+from remesh.pipeline import STAGES, remesh_bytes, remesh_mesh
+from remesh.quality import remesh_quality
+from remesh.topology import euler_characteristic, is_closed_manifold
+
+
+def _bumpy_sphere(subdivisions: int = 4, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    m = trimesh.creation.icosphere(subdivisions)
+    rng = np.random.default_rng(seed)
+    v = m.vertices * (1 + 0.05 * rng.standard_normal((len(m.vertices), 1)))
+    return v, np.asarray(m.faces, dtype=np.int64)
+
+
+def _torus() -> tuple[np.ndarray, np.ndarray]:
+    m = trimesh.creation.torus(1.0, 0.35, major_sections=48, minor_sections=24)
+    return np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+
+
+def _check(v, f, result, cfg: RemeshConfig, max_hausdorff_pct: float = 2.0) -> None:
+    h = result.hierarchy
+    rep = result.report
+    f0 = h.base_faces
+    assert cfg.base_faces <= f0 <= cfg.base_faces * cfg.max_base_growth
+    assert rep["base_faces"] == f0
+    assert h.depth == cfg.depth
+    for d, fd in enumerate(h.faces):
+        assert fd.shape == (f0 * 4**d, 3)
+        assert is_closed_manifold(fd)
+        assert euler_characteristic(fd) == euler_characteristic(f)
+    h.validate()
+    assert h.input_to_remeshed.shape == (len(f),)
+    assert h.input_to_remeshed.min() >= 0 and h.input_to_remeshed.max() < len(h.faces[-1])
+    q = remesh_quality(v, f, h.vertices, h.faces[-1])
+    assert q.hausdorff_pct < max_hausdorff_pct, q
+    assert q.flipped_share < 0.01, q
+    assert set(STAGES) - {"load"} <= set(rep["timings"])
+
+
+def test_sphere_base_96_depth_3():
+    v, f = _bumpy_sphere()
+    cfg = RemeshConfig(base_faces=96, depth=3)
+    _check(v, f, remesh_mesh(v, f, cfg), cfg)
+
+
+def test_torus_keeps_genus():
+    v, f = _torus()
+    cfg = RemeshConfig(base_faces=96, depth=2)
+    _check(v, f, remesh_mesh(v, f, cfg), cfg, max_hausdorff_pct=3.0)
+
+
+def test_seeds_give_different_remeshings():
+    v, f = _bumpy_sphere()
+    a = remesh_mesh(v, f, RemeshConfig(base_faces=48, depth=1, seed=0)).hierarchy
+    b = remesh_mesh(v, f, RemeshConfig(base_faces=48, depth=1, seed=1)).hierarchy
+    a2 = remesh_mesh(v, f, RemeshConfig(base_faces=48, depth=1, seed=0)).hierarchy
+    assert np.array_equal(a.vertices, a2.vertices)  # deterministic per seed
+    assert a.vertices.shape != b.vertices.shape or not np.allclose(a.vertices, b.vertices)
+
+
+def test_remesh_bytes_times_load_and_maps_uploaded_faces():
+    v, f = _bumpy_sphere(3)
+    data = trimesh.Trimesh(v, f, process=False).export(file_type="obj").encode()
+    r = remesh_bytes(data, "obj", RemeshConfig(base_faces=64, depth=2))
+    assert r.report["timings"]["load"] >= 0
+    assert r.hierarchy.input_to_remeshed.shape == (len(f),)
+
+
+def test_too_many_faces_rejected_before_work():
+    v, f = _bumpy_sphere(3)
+    with pytest.raises(TooManyFacesError):
+        remesh_mesh(v, f, RemeshConfig(max_input_faces=100))
+
+
+def test_timeout_is_typed():
+    v, f = _bumpy_sphere(5)
+    with pytest.raises(RemeshTimeoutError):
+        remesh_mesh(v, f, RemeshConfig(base_faces=96, depth=3, timeout_s=1e-4))
+    assert issubclass(RemeshTimeoutError, MeshError)
