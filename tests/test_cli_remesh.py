@@ -30,8 +30,9 @@ def test_remesh_cli_writes_npz_obj_and_report(tmp_path):
     assert rc == 1  # junk.stl failed, and the exit code says so
     rows = json.loads((out / "report.json").read_text())
     assert len(rows) == 6
+    keys = {"input", "seed", "status", "error", "seconds", "base_faces", "faces", "steps"}
     for r in rows:
-        assert {"input", "seed", "status", "error", "seconds", "base_faces", "faces", "steps"} <= set(r)
+        assert keys <= set(r)
     bad = [r for r in rows if r["status"] != "ok"]
     assert {r["input"].rsplit("/", 1)[-1] for r in bad} == {"junk.stl"}
     assert all(r["error"]["type"].endswith("Error") and r["error"]["message"] for r in bad)
