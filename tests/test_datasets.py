@@ -1,0 +1,101 @@
+"""Real meshes from ../shared/data: a representative subset by default, everything with -m slow.
+
+    python -m pytest tests/test_datasets.py            # subset (skips where the data is absent)
+    python -m pytest -m slow tests/test_datasets.py    # every psb and human_seg mesh
+"""
+
+from __future__ import annotations
+
+import statistics
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from remesh.cli import remesh_dataset
+from remesh.config import RemeshConfig
+from remesh.errors import MeshError
+from remesh.io import load_path
+from remesh.pipeline import remesh_mesh
+from remesh.quality import remesh_quality
+from remesh.topology import is_closed_manifold
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"dataset folder {DATA} is absent")
+pytestmark = [pytest.mark.data, needs_data]
+
+PSB = RemeshConfig(base_faces=96, depth=3)
+HUMAN = RemeshConfig(base_faces=256, depth=3)
+
+
+def _files(sub: str, pattern: str) -> list[Path]:
+    return sorted((DATA / sub).glob(pattern))
+
+
+def _check_ok(path: Path, cfg: RemeshConfig) -> None:
+    v, f = load_path(path)
+    r = remesh_mesh(v, f, cfg)
+    h = r.hierarchy
+    h.validate()
+    assert len(h.faces[-1]) == h.base_faces * 4**cfg.depth
+    assert is_closed_manifold(h.faces[-1])
+    q = remesh_quality(v, f, h.vertices, h.faces[-1], samples=5000)
+    assert q.hausdorff_pct < 10.0 and q.mean_pct < 1.0 and q.flipped_share < 0.02, (path.name, q)
+
+
+@pytest.mark.parametrize("name", ["21", "101", "390"])
+def test_psb_subset(name):
+    _check_ok(DATA / "psb" / "meshes" / f"{name}.off", PSB)
+
+
+def test_human_seg_subset_including_pinched_scape():
+    files = _files("human_seg/meshes", "*.obj")
+    scape = [p for p in files if "scape" in p.name.lower()][:2]
+    for path in files[:2] + scape:
+        _check_ok(path, HUMAN)
+
+
+@pytest.mark.parametrize("path", _files("test_meshes", "*.obj"), ids=lambda p: p.stem)
+def test_test_meshes_remesh_or_fail_typed(path):
+    cfg = RemeshConfig(base_faces=96, depth=3, timeout_s=60.0)
+    v, f = load_path(path)
+    try:
+        r = remesh_mesh(v, f, cfg)
+    except MeshError as e:
+        assert str(e), "a typed error must carry a reason"
+        return
+    r.hierarchy.validate()
+
+
+def _run_all(files: list[Path], cfg: RemeshConfig, tmp_path: Path) -> list[dict]:
+    return remesh_dataset(files, tmp_path, cfg, seeds=1, workers=2, progress=False)
+
+
+@pytest.mark.slow
+def test_all_psb(tmp_path):
+    rows = _run_all(_files("psb/meshes", "*.off"), PSB, tmp_path)
+    ok = [r for r in rows if r["status"] == "ok"]
+    failed = [(r["input"], r["error"]) for r in rows if r["status"] != "ok"]
+    assert len(ok) >= 0.99 * len(rows), failed
+    assert all(r["error"]["type"] != "WorkerCrashed" for r in rows if r["status"] != "ok")
+    print("psb median seconds", statistics.median(r["seconds"] for r in ok))
+
+
+@pytest.mark.slow
+def test_all_human_seg(tmp_path):
+    rows = _run_all(_files("human_seg/meshes", "*.obj"), HUMAN, tmp_path)
+    failed = [(r["input"], r["error"]) for r in rows if r["status"] != "ok"]
+    assert not failed, failed
+
+
+@pytest.mark.slow
+def test_psb_quality_medians():
+    files = _files("psb/meshes", "*.off")[::6]
+    qs = []
+    for path in files:
+        v, f = load_path(path)
+        h = remesh_mesh(v, f, PSB).hierarchy
+        qs.append(remesh_quality(v, f, h.vertices, h.faces[-1], samples=10000))
+    assert np.median([q.hausdorff_pct for q in qs]) <= 2.0
+    assert np.median([q.mean_pct for q in qs]) <= 0.5
+    assert max(q.flipped_share for q in qs) <= 0.01
