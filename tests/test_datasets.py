@@ -43,7 +43,7 @@ def _check_ok(path: Path, cfg: RemeshConfig) -> None:
     assert q.hausdorff_pct < 10.0 and q.mean_pct < 1.0 and q.flipped_share < 0.02, (path.name, q)
 
 
-@pytest.mark.parametrize("name", ["21", "101", "390"])
+@pytest.mark.parametrize("name", ["21", "102", "390"])
 def test_psb_subset(name):
     _check_ok(DATA / "psb" / "meshes" / f"{name}.off", PSB)
 
