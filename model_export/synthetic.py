@@ -13,14 +13,13 @@ import numpy as np
 from scipy.spatial import ConvexHull
 
 from remesh.manifest import parse_index_name
+from remesh.rings import kernel5_rings, zigzag_dilated
 from remesh.topology import face_neighbours
 
 __all__ = [
     "sphere_base",
     "subdivide_block",
     "sphere_levels",
-    "ring9",
-    "zigzag",
     "level_indices",
     "synthetic_inputs",
 ]
@@ -69,36 +68,6 @@ def sphere_levels(base_faces: int, depth: int) -> tuple[np.ndarray, list[np.ndar
     return v, levels
 
 
-def _entry(nbr: np.ndarray, g: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Edge slot ``j`` of face ``g`` with ``nbr[g, j] == f`` (vectorised)."""
-    return np.argmax(nbr[g] == f[..., None], axis=-1)
-
-
-def ring9(nbr: np.ndarray) -> np.ndarray:
-    """Kernel-5 ring ``[F, 9]``: for each neighbour ``n_k`` (CCW), the face of ``n_k`` on the
-    ``v_k`` side, ``n_k``, and the face on the ``v_{k+1}`` side (duplicates kept)."""
-    n_f = len(nbr)
-    f = np.repeat(np.arange(n_f)[:, None], 3, axis=1)
-    j = _entry(nbr, nbr, f)  # [F, 3]
-    before = np.take_along_axis(nbr[nbr], ((j + 1) % 3)[..., None], axis=2)[..., 0]
-    after = np.take_along_axis(nbr[nbr], ((j + 2) % 3)[..., None], axis=2)[..., 0]
-    return np.stack([before, nbr, after], axis=2).reshape(n_f, 9)
-
-
-def zigzag(nbr: np.ndarray, dilation: int) -> np.ndarray:
-    """Zig-zag dilated ring ``[F, 3]``: from each neighbour walk ``dilation - 1`` more steps,
-    alternately turning counter-clockwise and clockwise."""
-    n_f = len(nbr)
-    prev = np.repeat(np.arange(n_f)[:, None], 3, axis=1)
-    cur = nbr.copy()
-    for step in range(dilation - 1):
-        j = _entry(nbr, cur, prev)
-        turn = 1 if step % 2 == 0 else 2
-        nxt = np.take_along_axis(nbr[cur], ((j + turn) % 3)[..., None], axis=2)[..., 0]
-        prev, cur = cur, nxt
-    return cur
-
-
 def level_indices(level_faces: list[np.ndarray], names: list[str]) -> dict[str, np.ndarray]:
     """Named index arrays (``nbr{d}``, ``ring{d}``, ``dil{r}_{d}``) of one mesh, ``[F_d, n]``."""
     nbrs: dict[int, np.ndarray] = {}
@@ -113,9 +82,9 @@ def level_indices(level_faces: list[np.ndarray], names: list[str]) -> dict[str, 
         if spec.kind == "nbr":
             out[name] = nbr
         elif spec.kind == "ring":
-            out[name] = ring9(nbr)
+            out[name] = kernel5_rings(level_faces[spec.level], nbr)
         else:
-            out[name] = zigzag(nbr, spec.dilation)
+            out[name] = zigzag_dilated(level_faces[spec.level], nbr, spec.dilation)
     return out
 
 

@@ -18,7 +18,8 @@ from model_export.layers import (
     level_mask,
     masked_global_pool,
 )
-from model_export.synthetic import ring9, sphere_levels, synthetic_inputs, zigzag
+from model_export.synthetic import sphere_levels, synthetic_inputs
+from remesh.rings import kernel5_rings, zigzag_dilated
 from remesh.topology import face_neighbours
 
 torch.set_default_dtype(torch.float64)
@@ -29,10 +30,11 @@ def mesh():
     """Two copies (batch 2) of a 20-face base sphere subdivided twice: indices per level."""
     _, levels = sphere_levels(20, 2)
     nbr = [face_neighbours(f) for f in levels]
+    pairs = list(zip(levels, nbr, strict=True))
     out = {
         "nbr": [torch.from_numpy(np.stack([n, n])) for n in nbr],
-        "ring": [torch.from_numpy(np.stack([ring9(n)] * 2)) for n in nbr],
-        "dil": [torch.from_numpy(np.stack([zigzag(n, 3)] * 2)) for n in nbr],
+        "ring": [torch.from_numpy(np.stack([kernel5_rings(f, n)] * 2)) for f, n in pairs],
+        "dil": [torch.from_numpy(np.stack([zigzag_dilated(f, n, 3)] * 2)) for f, n in pairs],
     }
     return out
 
