@@ -1,0 +1,191 @@
+"""Errors of the service and their one mapping to HTTP ``application/problem+json`` (RFC 9457).
+
+Three families reach a client, each class carrying a stable ``code`` slug and an ``http_status``:
+
+* :class:`remesh.errors.MeshError` — the upload (400 unparsable, 413 too large, 415 format,
+  422 empty / non-manifold / base size unreachable, 504 remesh timeout);
+* :class:`ServiceError` — the service (401 API key, 404 model / gallery / shape, 409 exists,
+  422 bad parameter, 503 overloaded, 504 request timeout);
+* request validation by FastAPI (422) and routing (404 / 405).
+
+This module imports no web framework at import time: the pipeline and the gallery stores raise
+these classes in worker processes and the CLI; :func:`install_handlers` wires them into an app.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import TYPE_CHECKING, Any
+
+from remesh.errors import MeshError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from fastapi import FastAPI
+    from starlette.responses import Response
+
+__all__ = [
+    "ServiceError",
+    "UnauthorizedError",
+    "NotFoundError",
+    "ModelNotFoundError",
+    "GalleryNotFoundError",
+    "ShapeNotFoundError",
+    "ConflictError",
+    "BadParameterError",
+    "OverloadedError",
+    "RequestTimeoutError",
+    "WorkerCrashedError",
+    "PROBLEM_JSON",
+    "problem",
+    "problem_response",
+    "install_handlers",
+]
+
+log = logging.getLogger(__name__)
+PROBLEM_JSON = "application/problem+json"
+
+
+class ServiceError(Exception):
+    """Base class of service-side errors; ``code`` is a stable slug, ``http_status`` its status."""
+
+    code = "service-error"
+    http_status = 500
+    #: extra headers (e.g. ``Retry-After``)
+    headers: dict[str, str] = {}
+
+
+class UnauthorizedError(ServiceError):
+    """A write without the configured API key (``X-API-Key`` header)."""
+
+    code = "unauthorized"
+    http_status = 401
+
+
+class NotFoundError(ServiceError):
+    code = "not-found"
+    http_status = 404
+
+
+class ModelNotFoundError(NotFoundError):
+    code = "model-not-found"
+
+
+class GalleryNotFoundError(NotFoundError):
+    code = "gallery-not-found"
+
+
+class ShapeNotFoundError(NotFoundError):
+    code = "shape-not-found"
+
+
+class ConflictError(ServiceError):
+    code = "conflict"
+    http_status = 409
+
+
+class BadParameterError(ServiceError):
+    """A query / form parameter is well-typed but unusable (wrong task, bad JSON, dimension)."""
+
+    code = "bad-parameter"
+    http_status = 422
+
+
+class OverloadedError(ServiceError):
+    """Every worker is busy and the queue is full."""
+
+    code = "overloaded"
+    http_status = 503
+
+    def __init__(self, message: str, retry_after_s: int = 2) -> None:
+        super().__init__(message)
+        self.headers = {"Retry-After": str(int(retry_after_s))}
+
+
+class RequestTimeoutError(ServiceError):
+    """The worker job ran past the hard per-request limit and was killed."""
+
+    code = "request-timeout"
+    http_status = 504
+
+
+class WorkerCrashedError(ServiceError):
+    """A worker process died while handling this input (twice): the input is refused."""
+
+    code = "worker-crashed"
+    http_status = 422
+
+
+def problem(status: int, code: str, detail: str, instance: str = "") -> dict[str, Any]:
+    """The problem+json body: type, title, status, detail, code, instance."""
+    from http import HTTPStatus
+
+    try:
+        title = HTTPStatus(status).phrase
+    except ValueError:
+        title = "Error"
+    body: dict[str, Any] = {
+        "type": f"/problems/{code}",
+        "title": title,
+        "status": status,
+        "detail": detail,
+        "code": code,
+    }
+    if instance:
+        body["instance"] = instance
+    return body
+
+
+def problem_response(
+    status: int, code: str, detail: str, instance: str = "", headers: dict[str, str] | None = None
+) -> Response:
+    from starlette.responses import JSONResponse
+
+    return JSONResponse(
+        problem(status, code, detail, instance),
+        status_code=status,
+        media_type=PROBLEM_JSON,
+        headers=headers,
+    )
+
+
+def _status_of(exc: Exception) -> tuple[int, str, dict[str, str]]:
+    if isinstance(exc, MeshError):
+        return int(exc.http_status), str(exc.code), {}
+    if isinstance(exc, ServiceError):
+        return int(exc.http_status), str(exc.code), dict(exc.headers)
+    return 500, "internal-error", {}
+
+
+def install_handlers(app: FastAPI) -> None:
+    """Map every error family to problem+json, in this one place."""
+    from fastapi.exceptions import RequestValidationError
+    from starlette.exceptions import HTTPException
+    from starlette.requests import Request
+
+    async def _typed(request: Request, exc: Exception) -> Response:
+        status, code, headers = _status_of(exc)
+        if status >= 500 and status not in (503, 504):
+            log.exception("unexpected error on %s", request.url.path, exc_info=exc)
+            detail = "internal error"
+        else:
+            detail = str(exc) or exc.__class__.__doc__ or code
+        return problem_response(status, code, detail, request.url.path, headers)
+
+    async def _validation(request: Request, exc: RequestValidationError) -> Response:
+        parts = []
+        for err in exc.errors():
+            loc = ".".join(str(x) for x in err.get("loc", ()))
+            parts.append(f"{loc}: {err.get('msg', 'invalid')}")
+        return problem_response(422, "invalid-request", "; ".join(parts), request.url.path)
+
+    async def _http(request: Request, exc: HTTPException) -> Response:
+        code = {404: "not-found", 405: "method-not-allowed"}.get(exc.status_code, "http-error")
+        return problem_response(
+            exc.status_code, code, str(exc.detail), request.url.path, dict(exc.headers or {})
+        )
+
+    app.add_exception_handler(MeshError, _typed)
+    app.add_exception_handler(ServiceError, _typed)
+    app.add_exception_handler(RequestValidationError, _validation)
+    app.add_exception_handler(HTTPException, _http)
+    app.add_exception_handler(Exception, _typed)

@@ -1,0 +1,152 @@
+"""The gallery store interface (:class:`GalleryStore`) and what its backends share.
+
+A gallery holds shapes: a string id, an L2-normalised embedding ``[E] float32`` and a JSON
+metadata object. Search is by cosine similarity (higher is closer), optionally restricted by a
+metadata filter: ``{"key": value}`` keeps shapes whose ``metadata[key] == value``;
+``{"key": [v1, v2]}`` keeps those whose value is any of them; several keys must all match.
+Filter values are strings, integers or booleans (what every backend can index).
+
+Adding a shape under an id that exists replaces it (upsert). Every backend passes the same
+contract tests (``tests/test_gallery_store.py``).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from ..errors import BadParameterError
+
+__all__ = [
+    "GalleryInfo",
+    "Shape",
+    "Hit",
+    "GalleryStore",
+    "check_name",
+    "check_shape_id",
+    "check_filter",
+    "unit_vector",
+    "matches",
+]
+
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+_MAX_ID = 256
+
+
+@dataclass(frozen=True)
+class GalleryInfo:
+    name: str
+    dim: int
+    model: str = ""
+    count: int = 0
+    created_at: float = 0.0
+
+
+@dataclass(frozen=True)
+class Shape:
+    id: str
+    embedding: list[float]
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Hit:
+    id: str
+    score: float
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+
+@runtime_checkable
+class GalleryStore(Protocol):
+    """What the service needs from a gallery backend. Errors: ``GalleryNotFoundError``,
+    ``ShapeNotFoundError``, ``ConflictError`` (gallery exists), ``BadParameterError``."""
+
+    def create_gallery(self, name: str, dim: int, model: str = "") -> GalleryInfo: ...
+
+    def list_galleries(self) -> list[GalleryInfo]: ...
+
+    def get_gallery(self, name: str) -> GalleryInfo: ...
+
+    def delete_gallery(self, name: str) -> None: ...
+
+    def add(self, gallery: str, shape_id: str, embedding: Sequence[float],
+            metadata: dict[str, Any] | None = None) -> None: ...
+
+    def add_many(self, gallery: str,
+                 items: Iterable[tuple[str, Sequence[float], dict[str, Any]]]) -> int: ...
+
+    def get(self, gallery: str, shape_id: str) -> Shape: ...
+
+    def delete(self, gallery: str, shape_id: str) -> None: ...
+
+    def search(self, gallery: str, embedding: Sequence[float], k: int = 10,
+               filter: dict[str, Any] | None = None) -> list[Hit]: ...
+
+    def close(self) -> None: ...
+
+
+def check_name(name: str) -> str:
+    """Gallery names: 1-64 of ``[A-Za-z0-9_.-]``, starting with a letter or digit."""
+    if not isinstance(name, str) or not _NAME_RE.match(name):
+        raise BadParameterError(
+            f"gallery name must match {_NAME_RE.pattern}, got {name!r}"
+        )
+    return name
+
+
+def check_shape_id(shape_id: str) -> str:
+    """Shape ids: 1-256 printable characters."""
+    if not isinstance(shape_id, str) or not 0 < len(shape_id) <= _MAX_ID or not (
+        shape_id.isprintable()
+    ):
+        raise BadParameterError(f"shape id must be 1-{_MAX_ID} printable characters")
+    return shape_id
+
+
+def check_filter(flt: dict[str, Any] | None) -> dict[str, list[Any]] | None:
+    """Normalise a metadata filter to ``{key: [allowed values]}``; reject unsupported values."""
+    if flt is None or flt == {}:
+        return None
+    if not isinstance(flt, dict):
+        raise BadParameterError("filter must be a JSON object {key: value | [values]}")
+    out: dict[str, list[Any]] = {}
+    for key, val in flt.items():
+        vals = val if isinstance(val, list) else [val]
+        if not vals:
+            raise BadParameterError(f"filter {key!r}: empty list")
+        for v in vals:
+            if not isinstance(v, str | int | bool) or isinstance(v, float):
+                raise BadParameterError(
+                    f"filter {key!r}: values must be strings, integers or booleans, got {v!r}"
+                )
+        out[str(key)] = list(vals)
+    return out
+
+
+def matches(metadata: dict[str, Any], flt: dict[str, list[Any]]) -> bool:
+    """Does ``metadata`` pass the normalised filter (bools and ints kept apart)?"""
+    for key, allowed in flt.items():
+        if key not in metadata:
+            return False
+        v = metadata[key]
+        if not any(type(v) is type(a) and v == a for a in allowed):
+            return False
+    return True
+
+
+def unit_vector(embedding: Sequence[float], dim: int) -> np.ndarray:
+    """``[dim] float32``, L2-normalised; rejects wrong length, NaN/inf and the zero vector."""
+    v = np.asarray(embedding, dtype=np.float64).reshape(-1)
+    if v.shape[0] != dim:
+        raise BadParameterError(f"embedding has {v.shape[0]} values, the gallery holds {dim}")
+    if not np.all(np.isfinite(v)):
+        raise BadParameterError("embedding holds NaN or infinite values")
+    n = float(np.linalg.norm(v))
+    if n == 0.0 or not math.isfinite(n):
+        raise BadParameterError("embedding is the zero vector")
+    return (v / n).astype(np.float32)

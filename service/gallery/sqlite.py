@@ -1,0 +1,238 @@
+"""The embedded gallery store: SQLite in WAL mode for durability, exact search in memory.
+
+Every acknowledged write is durable: ``journal_mode=WAL`` with ``synchronous=FULL`` fsyncs the
+WAL at each commit, and a method returns only after its commit. At start-up the in-memory index
+(one ``[N, E] float32`` matrix per gallery, ids and metadata alongside) is rebuilt from SQLite.
+Search is one matrix-vector product (cosine similarity of unit vectors) and a partial sort:
+exact, ~1-5 ms for 100k x 128 on one core.
+
+Thread-safe (one connection, one lock): the service calls it from a thread pool.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sqlite3
+import threading
+import time
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConflictError, GalleryNotFoundError, ShapeNotFoundError
+from .base import (
+    GalleryInfo,
+    Hit,
+    Shape,
+    check_filter,
+    check_name,
+    check_shape_id,
+    matches,
+    unit_vector,
+)
+
+__all__ = ["SQLiteGalleryStore"]
+
+log = logging.getLogger(__name__)
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS galleries (
+    name TEXT PRIMARY KEY, dim INTEGER NOT NULL, model TEXT NOT NULL, created_at REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS shapes (
+    gallery TEXT NOT NULL REFERENCES galleries(name) ON DELETE CASCADE,
+    id TEXT NOT NULL, vector BLOB NOT NULL, metadata TEXT NOT NULL,
+    PRIMARY KEY (gallery, id)
+);
+"""
+
+
+class _Index:
+    """One gallery in memory: rows ``[0, n)`` of ``matrix [cap, dim]`` are live."""
+
+    def __init__(self, dim: int) -> None:
+        self.dim = dim
+        self.matrix = np.zeros((16, dim), dtype=np.float32)
+        self.ids: list[str] = []
+        self.meta: list[dict[str, Any]] = []
+        self.pos: dict[str, int] = {}
+
+    @property
+    def n(self) -> int:
+        return len(self.ids)
+
+    def put(self, shape_id: str, vec: np.ndarray, metadata: dict[str, Any]) -> None:
+        row = self.pos.get(shape_id)
+        if row is None:
+            row = self.n
+            if row == len(self.matrix):
+                grown = np.zeros((2 * len(self.matrix), self.dim), dtype=np.float32)
+                grown[:row] = self.matrix[:row]
+                self.matrix = grown
+            self.ids.append(shape_id)
+            self.meta.append(metadata)
+            self.pos[shape_id] = row
+        else:
+            self.meta[row] = metadata
+        self.matrix[row] = vec
+
+    def remove(self, shape_id: str) -> None:
+        row = self.pos.pop(shape_id)
+        last = self.n - 1
+        if row != last:  # move the last row into the hole
+            self.matrix[row] = self.matrix[last]
+            self.ids[row] = self.ids[last]
+            self.meta[row] = self.meta[last]
+            self.pos[self.ids[row]] = row
+        self.ids.pop()
+        self.meta.pop()
+
+    def search(self, q: np.ndarray, k: int, flt: dict[str, list[Any]] | None) -> list[Hit]:
+        n = self.n
+        if n == 0 or k <= 0:
+            return []
+        scores = self.matrix[:n] @ q  # [N]
+        if flt is not None:
+            rows = np.fromiter((i for i in range(n) if matches(self.meta[i], flt)), dtype=np.int64)
+            if rows.size == 0:
+                return []
+            sub = scores[rows]
+        else:
+            rows, sub = None, scores
+        k = min(k, sub.shape[0])
+        top = np.argpartition(-sub, k - 1)[:k] if k < sub.shape[0] else np.arange(sub.shape[0])
+        top = top[np.argsort(-sub[top], kind="stable")]
+        idx = rows[top] if rows is not None else top
+        return [Hit(self.ids[i], float(scores[i]), dict(self.meta[i])) for i in idx.tolist()]
+
+
+class SQLiteGalleryStore:
+    """:class:`GalleryStore` on one SQLite file (WAL, synchronous=FULL) + in-memory exact search."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.RLock()
+        self._db = sqlite3.connect(str(self.path), check_same_thread=False, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=FULL")
+        self._db.execute("PRAGMA foreign_keys=ON")
+        self._db.executescript(_SCHEMA)
+        self._info: dict[str, GalleryInfo] = {}
+        self._index: dict[str, _Index] = {}
+        self._rebuild()
+
+    def _rebuild(self) -> None:
+        t0 = time.monotonic()
+        for name, dim, model, created in self._db.execute("SELECT * FROM galleries"):
+            self._info[name] = GalleryInfo(name, int(dim), model, 0, float(created))
+            self._index[name] = _Index(int(dim))
+        for gallery, sid, blob, meta in self._db.execute("SELECT * FROM shapes"):
+            idx = self._index[gallery]
+            idx.put(sid, np.frombuffer(blob, dtype=np.float32), json.loads(meta))
+        total = sum(i.n for i in self._index.values())
+        log.info("gallery store %s: %d galleries, %d shapes loaded in %.2f s", self.path,
+                 len(self._info), total, time.monotonic() - t0)
+
+    def _gallery(self, name: str) -> _Index:
+        idx = self._index.get(name)
+        if idx is None:
+            raise GalleryNotFoundError(f"no gallery {name!r}")
+        return idx
+
+    def _write(self, sql_batches: list[tuple[str, Iterable[tuple]]]) -> None:
+        """Run statements in one transaction; returns after the durable commit."""
+        cur = self._db.cursor()
+        cur.execute("BEGIN IMMEDIATE")
+        try:
+            for sql, rows in sql_batches:
+                cur.executemany(sql, rows)
+        except BaseException:
+            cur.execute("ROLLBACK")
+            raise
+        cur.execute("COMMIT")
+
+    # --- galleries ----------------------------------------------------------------------------
+    def create_gallery(self, name: str, dim: int, model: str = "") -> GalleryInfo:
+        check_name(name)
+        with self._lock:
+            if name in self._info:
+                raise ConflictError(f"gallery {name!r} exists")
+            info = GalleryInfo(name, int(dim), model, 0, time.time())
+            self._write([("INSERT INTO galleries VALUES (?, ?, ?, ?)",
+                          [(name, int(dim), model, info.created_at)])])
+            self._info[name] = info
+            self._index[name] = _Index(int(dim))
+            return info
+
+    def list_galleries(self) -> list[GalleryInfo]:
+        with self._lock:
+            return [self.get_gallery(n) for n in sorted(self._info)]
+
+    def get_gallery(self, name: str) -> GalleryInfo:
+        with self._lock:
+            idx = self._gallery(name)
+            i = self._info[name]
+            return GalleryInfo(i.name, i.dim, i.model, idx.n, i.created_at)
+
+    def delete_gallery(self, name: str) -> None:
+        with self._lock:
+            self._gallery(name)
+            self._write([("DELETE FROM shapes WHERE gallery = ?", [(name,)]),
+                         ("DELETE FROM galleries WHERE name = ?", [(name,)])])
+            del self._info[name], self._index[name]
+
+    # --- shapes -------------------------------------------------------------------------------
+    def add(self, gallery: str, shape_id: str, embedding: Sequence[float],
+            metadata: dict[str, Any] | None = None) -> None:
+        self.add_many(gallery, [(shape_id, embedding, metadata or {})])
+
+    def add_many(self, gallery: str,
+                 items: Iterable[tuple[str, Sequence[float], dict[str, Any]]]) -> int:
+        with self._lock:
+            idx = self._gallery(gallery)
+            rows = []
+            for sid, emb, meta in items:
+                check_shape_id(sid)
+                vec = unit_vector(emb, idx.dim)
+                meta = dict(meta or {})
+                rows.append((gallery, sid, vec.tobytes(), json.dumps(meta), vec, meta))
+            if not rows:
+                return 0
+            self._write([("INSERT OR REPLACE INTO shapes VALUES (?, ?, ?, ?)",
+                          [r[:4] for r in rows])])
+            for _, sid, _, _, vec, meta in rows:
+                idx.put(sid, vec, meta)
+            return len(rows)
+
+    def get(self, gallery: str, shape_id: str) -> Shape:
+        with self._lock:
+            idx = self._gallery(gallery)
+            row = idx.pos.get(shape_id)
+            if row is None:
+                raise ShapeNotFoundError(f"no shape {shape_id!r} in gallery {gallery!r}")
+            return Shape(shape_id, idx.matrix[row].tolist(), dict(idx.meta[row]))
+
+    def delete(self, gallery: str, shape_id: str) -> None:
+        with self._lock:
+            idx = self._gallery(gallery)
+            if shape_id not in idx.pos:
+                raise ShapeNotFoundError(f"no shape {shape_id!r} in gallery {gallery!r}")
+            self._write([("DELETE FROM shapes WHERE gallery = ? AND id = ?",
+                          [(gallery, shape_id)])])
+            idx.remove(shape_id)
+
+    def search(self, gallery: str, embedding: Sequence[float], k: int = 10,
+               filter: dict[str, Any] | None = None) -> list[Hit]:
+        flt = check_filter(filter)
+        with self._lock:
+            idx = self._gallery(gallery)
+            q = unit_vector(embedding, idx.dim)
+            return idx.search(q, int(k), flt)
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()

@@ -1,0 +1,197 @@
+"""Model registry: every ``models/<name>/{model.onnx, manifest.json}``, validated at start-up.
+
+Validation (a mismatch refuses start-up with :class:`remesh.manifest.ManifestError`):
+the file's sha256 equals ``manifest.sha256``; the onnxruntime session's input and output names
+equal the manifest's (same order); ``manifest.feature_version`` equals
+``remesh.features.FEATURE_VERSION``; index inputs only name levels ``<= depth``.
+
+The parent process keeps only manifests; each worker process opens one
+``onnxruntime.InferenceSession`` per model (:func:`open_session`) and keeps it.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from remesh.config import RemeshConfig
+from remesh.manifest import Manifest, ManifestError, sha256_file
+
+from .errors import BadParameterError, ModelNotFoundError
+
+__all__ = ["ModelEntry", "ModelRegistry", "open_session", "remesh_config", "feature_version"]
+
+log = logging.getLogger(__name__)
+_REMESH_FIELDS = {f.name for f in fields(RemeshConfig)}
+
+
+def feature_version() -> int:
+    """The feature version of this code (``remesh.features.FEATURE_VERSION``)."""
+    from remesh.features import FEATURE_VERSION
+
+    return int(FEATURE_VERSION)
+
+
+@dataclass(frozen=True)
+class ModelEntry:
+    """One validated model: its folder name, manifest and ONNX path."""
+
+    name: str
+    manifest: Manifest
+    path: Path
+
+    @property
+    def task(self) -> str:
+        return self.manifest.task
+
+    @property
+    def embedding_output(self) -> str | None:
+        """Name of the output holding an embedding (an ``embed`` model's first output)."""
+        names = [o.name for o in self.manifest.outputs]
+        if "embedding" in names:
+            return "embedding"
+        return names[0] if self.task == "embed" else None
+
+    def describe(self) -> dict[str, Any]:
+        m = self.manifest
+        return {
+            "name": self.name,
+            "task": m.task,
+            "labels": list(m.labels),
+            "label_ids": list(m.label_ids),
+            "depth": m.depth,
+            "base_faces": m.base_faces,
+            "base_faces_range": [m.base_faces_min, m.base_faces_max],
+            "inputs": [t.name for t in m.inputs],
+            "outputs": [t.name for t in m.outputs],
+            "feature_version": m.feature_version,
+            "embedding_dim": m.embedding_dim,
+            "architecture": m.architecture,
+            "metrics": dict(m.metrics),
+            "sha256": m.sha256,
+        }
+
+
+def open_session(path: str | Path, threads: int = 1) -> Any:
+    """One onnxruntime session: ``threads`` intra-op threads, no spinning, sequential, CPU."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
+    opts.log_severity_level = 3
+    return ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+
+
+def remesh_config(manifest: Manifest, seed: int = 0, timeout_s: float | None = None,
+                  max_input_faces: int | None = None) -> RemeshConfig:
+    """The :class:`RemeshConfig` a model was trained with (manifest remesh, depth, base)."""
+    kw: dict[str, Any] = {k: v for k, v in manifest.remesh.items() if k in _REMESH_FIELDS}
+    kw["base_faces"] = manifest.base_faces
+    kw["depth"] = manifest.depth
+    if manifest.base_faces_max and "max_base_growth" not in manifest.remesh:
+        kw["max_base_growth"] = max(1.0, manifest.base_faces_max / manifest.base_faces)
+    kw["seed"] = seed
+    if timeout_s is not None:
+        kw["timeout_s"] = timeout_s
+    if max_input_faces is not None:
+        kw["max_input_faces"] = max_input_faces
+    kw["work_faces"] = max(int(kw.get("work_faces", RemeshConfig.work_faces)), kw["base_faces"])
+    return RemeshConfig(**kw)
+
+
+def _validate(name: str, manifest: Manifest, onnx_path: Path, expected_fv: int) -> None:
+    if not onnx_path.is_file():
+        raise ManifestError(f"model {name!r}: {onnx_path} is missing")
+    digest = sha256_file(onnx_path)
+    if digest != manifest.sha256:
+        raise ManifestError(
+            f"model {name!r}: sha256 of model.onnx is {digest}, manifest says {manifest.sha256}"
+        )
+    if manifest.feature_version != expected_fv:
+        raise ManifestError(
+            f"model {name!r}: feature_version {manifest.feature_version} != this code's "
+            f"{expected_fv} (re-export the model)"
+        )
+    session = open_session(onnx_path, 1)
+    got_in = [i.name for i in session.get_inputs()]
+    got_out = [o.name for o in session.get_outputs()]
+    want_in = [t.name for t in manifest.inputs]
+    want_out = [t.name for t in manifest.outputs]
+    if got_in != want_in:
+        raise ManifestError(f"model {name!r}: ONNX inputs {got_in} != manifest inputs {want_in}")
+    if got_out != want_out:
+        raise ManifestError(
+            f"model {name!r}: ONNX outputs {got_out} != manifest outputs {want_out}"
+        )
+    if manifest.task == "segment" and manifest.label_ids and (
+        len(manifest.label_ids) != len(manifest.labels)
+    ):
+        raise ManifestError(f"model {name!r}: label_ids and labels differ in length")
+
+
+class ModelRegistry:
+    """The validated models of a folder, by name; picks the default model of a task."""
+
+    def __init__(self, entries: list[ModelEntry], defaults: dict[str, str] | None = None) -> None:
+        self.entries: dict[str, ModelEntry] = {e.name: e for e in entries}
+        self._defaults = {k: v for k, v in (defaults or {}).items() if v}
+        for task, name in self._defaults.items():
+            if name not in self.entries:
+                raise ManifestError(f"default {task} model {name!r} is not in the registry")
+
+    @classmethod
+    def load(cls, models_dir: str | Path, defaults: dict[str, str] | None = None) -> ModelRegistry:
+        """Validate every ``models_dir/*/manifest.json``; raise ``ManifestError`` on a mismatch."""
+        root = Path(models_dir)
+        entries: list[ModelEntry] = []
+        if not root.is_dir():
+            log.warning("models folder %s does not exist: no models loaded", root)
+            return cls(entries, {})
+        expected_fv = feature_version()
+        for mpath in sorted(root.glob("*/manifest.json")):
+            name = mpath.parent.name
+            manifest = Manifest.load(mpath)
+            onnx_path = mpath.parent / "model.onnx"
+            _validate(name, manifest, onnx_path, expected_fv)
+            entries.append(ModelEntry(name, manifest, onnx_path))
+            log.info("model %s: task=%s depth=%d", name, manifest.task, manifest.depth)
+        return cls(entries, defaults)
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def names(self) -> list[str]:
+        return sorted(self.entries)
+
+    def resolve(self, task: str, name: str | None = None) -> ModelEntry:
+        """The model called ``name`` (checked to serve ``task``), or the task's default model.
+
+        ``embed`` is also served by a classify model that has an ``embedding`` output.
+        """
+        if name:
+            entry = self.entries.get(name)
+            if entry is None:
+                raise ModelNotFoundError(f"no model {name!r}; available: {self.names()}")
+            if not self._serves(entry, task):
+                raise BadParameterError(f"model {name!r} is a {entry.task} model, not {task}")
+            return entry
+        if task in self._defaults:
+            return self.entries[self._defaults[task]]
+        candidates = [e for e in self.entries.values() if e.task == task]
+        if not candidates:
+            candidates = [e for e in self.entries.values() if self._serves(e, task)]
+        if not candidates:
+            raise ModelNotFoundError(f"no {task} model is loaded")
+        return sorted(candidates, key=lambda e: e.name)[0]
+
+    @staticmethod
+    def _serves(entry: ModelEntry, task: str) -> bool:
+        if task == "embed":
+            return entry.embedding_output is not None
+        return entry.task == task

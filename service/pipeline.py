@@ -1,0 +1,257 @@
+"""The request pipeline, as plain functions (no web framework): bytes -> mesh -> remesh (N seeds)
+-> features -> one onnxruntime call -> the task's answer.
+
+These run in worker processes (:mod:`service.pool`); each worker warms the numba kernels once and
+keeps one onnxruntime session per model (module-level cache, per process). They also run inline
+for the CLI and benchmarks.
+
+    load (limits checked) -> remesh_mesh per seed -> hierarchy_features -> model_inputs
+        -> validate_inputs -> session.run -> classify | segment | embed post-processing
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from remesh.errors import EmptyMeshError, TooManyFacesError
+from remesh.manifest import Manifest
+
+from .models import open_session, remesh_config
+
+__all__ = [
+    "Job",
+    "run_job",
+    "init_worker",
+    "warm_worker",
+    "load_mesh",
+    "softmax",
+    "part_colors",
+    "REMESH_STAGES",
+]
+
+log = logging.getLogger(__name__)
+
+#: stages summed into the "remesh" timing
+REMESH_STAGES = ("simplify", "decimate", "subdivide", "hierarchy")
+
+# per-process state of a worker
+_SESSIONS: dict[str, Any] = {}
+_THREADS = 1
+
+
+@dataclass(frozen=True)
+class Job:
+    """One unit of worker work. ``task`` in {"classify", "segment", "embed"}."""
+
+    task: str
+    model: str
+    onnx_path: str
+    manifest: Manifest
+    data: bytes
+    file_type: str
+    seeds: tuple[int, ...] = (0,)
+    top_k: int = 5
+    #: segment: "json" | "ply" | "glb"
+    fmt: str = "json"
+    probabilities: bool = False
+    max_faces: int = 1_000_000
+    max_vertices: int = 1_000_000
+    remesh_timeout_s: float = 30.0
+    #: embed: which output holds the embedding
+    embedding_output: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def init_worker(threads: int = 1, models: dict[str, str] | None = None, warm: bool = True) -> None:
+    """Worker initializer: thread count, optional numba warm-up and sessions for ``models``."""
+    global _THREADS
+    _THREADS = threads
+    os.environ.setdefault("OMP_NUM_THREADS", str(threads))
+    if warm:
+        warm_worker(models or {})
+
+
+def warm_worker(models: dict[str, str]) -> int:
+    """Compile / load the numba kernels and open a session per model; returns the worker's pid."""
+    try:
+        from remesh.maps import warmup
+    except ImportError:  # remesher not built yet
+        log.warning("remesh.maps.warmup is unavailable: numba not warmed")
+    else:
+        warmup()
+    for path in models.values():
+        _session(path)
+    return os.getpid()
+
+
+def _session(path: str) -> Any:
+    sess = _SESSIONS.get(path)
+    if sess is None:
+        sess = _SESSIONS[path] = open_session(path, _THREADS)
+    return sess
+
+
+def load_mesh(data: bytes, file_type: str, max_faces: int, max_vertices: int
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Parse an upload: ``(V [V,3] f64, F [F_in,3] i64)``, limits checked before any remeshing."""
+    from remesh.io import load
+
+    vertices, faces = load(data, file_type)
+    if len(faces) == 0 or len(vertices) == 0:
+        raise EmptyMeshError(f"the {file_type} file holds no triangles")
+    if len(faces) > max_faces:
+        raise TooManyFacesError(f"mesh has {len(faces)} faces, the limit is {max_faces}")
+    if len(vertices) > max_vertices:
+        raise TooManyFacesError(
+            f"mesh has {len(vertices)} vertices, the limit is {max_vertices}"
+        )
+    return vertices, faces
+
+
+def softmax(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Numerically stable softmax along ``axis``."""
+    x = np.asarray(x, dtype=np.float64)
+    x = x - x.max(axis=axis, keepdims=True)
+    e = np.exp(x)
+    return e / e.sum(axis=axis, keepdims=True)
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Run one job end to end; returns the task's answer plus ``timings`` (s) and ``report``."""
+    from remesh.batching import model_inputs, validate_inputs
+    from remesh.features import hierarchy_features
+    from remesh.pipeline import remesh_mesh
+
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    vertices, faces = load_mesh(job.data, job.file_type, job.max_faces, job.max_vertices)
+    timings["load"] = time.perf_counter() - t0
+
+    m = job.manifest
+    hierarchies, feats, reports = [], [], []
+    for seed in job.seeds:
+        cfg = remesh_config(m, seed=seed, timeout_s=job.remesh_timeout_s,
+                            max_input_faces=job.max_faces)
+        res = remesh_mesh(vertices, faces, cfg)
+        for k, v in res.report.get("timings", {}).items():
+            timings[k] = timings.get(k, 0.0) + float(v)
+        t1 = time.perf_counter()
+        feats.append(hierarchy_features(res.hierarchy))
+        timings["features"] = timings.get("features", 0.0) + time.perf_counter() - t1
+        hierarchies.append(res.hierarchy)
+        reports.append(res.report)
+    timings["remesh"] = sum(timings.get(s, 0.0) for s in REMESH_STAGES)
+
+    t2 = time.perf_counter()
+    names = [t.name for t in m.inputs]
+    inputs = model_inputs(hierarchies, feats, names)
+    validate_inputs(inputs)
+    session = _session(job.onnx_path)
+    out_names = [o.name for o in m.outputs]
+    outputs = dict(zip(out_names, session.run(out_names, inputs), strict=True))
+    timings["inference"] = time.perf_counter() - t2
+
+    report = {
+        "input_faces": int(len(faces)),
+        "input_vertices": int(len(vertices)),
+        "base_faces": [int(r.get("base_faces", 0)) for r in reports],
+        "steps": reports[0].get("steps", []) if reports else [],
+        "seeds": list(job.seeds),
+    }
+    if job.task == "classify":
+        answer = _classify(m, outputs[out_names[0]], job.top_k)
+    elif job.task == "segment":
+        t3 = time.perf_counter()
+        answer = _segment(job, outputs[out_names[0]], hierarchies[0], vertices, faces)
+        timings["export"] = time.perf_counter() - t3
+    else:
+        answer = _embed(outputs[job.embedding_output or out_names[0]])
+    answer["timings"] = timings
+    answer["report"] = report
+    return answer
+
+
+def _classify(m: Manifest, logits: np.ndarray, top_k: int) -> dict[str, Any]:
+    """``logits [B, K]`` (B = votes) -> label by majority vote (ties: mean probability)."""
+    probs = softmax(np.asarray(logits).reshape(len(logits), -1), axis=1)  # [B, K]
+    mean = probs.mean(axis=0)  # [K]
+    counts = np.bincount(probs.argmax(axis=1), minlength=probs.shape[1])
+    best = int(np.lexsort((mean, counts))[-1])  # most votes, then highest mean probability
+    order = np.argsort(-mean, kind="stable")[: max(1, top_k)]
+    labels = list(m.labels) or [str(i) for i in range(len(mean))]
+    return {
+        "label": labels[best],
+        "label_index": best,
+        "scores": [{"label": labels[int(i)], "score": float(mean[i])} for i in order],
+        "votes": {labels[int(i)]: int(c) for i, c in enumerate(counts) if c},
+    }
+
+
+def _per_face_probs(logits: np.ndarray, n_classes: int) -> np.ndarray:
+    """The first mesh's per-face probabilities ``[F_D, K]`` from ``[B,K,F]`` or ``[B,F,K]``."""
+    x = np.asarray(logits)[0]
+    if x.ndim != 2:
+        raise ValueError(f"segment output must be [B, K, F] or [B, F, K], got {logits.shape}")
+    if x.shape[0] == n_classes and x.shape[1] != n_classes:
+        x = x.T
+    return softmax(x, axis=1)
+
+
+def part_colors(n: int) -> np.ndarray:
+    """``[n, 4] uint8`` RGBA colours, one crisp colour per part (tab10, then golden-angle hues)."""
+    base = [
+        (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+        (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
+    ]
+    out = np.zeros((n, 4), dtype=np.uint8)
+    out[:, 3] = 255
+    for i in range(n):
+        if i < len(base):
+            out[i, :3] = base[i]
+        else:
+            import colorsys
+
+            r, g, b = colorsys.hsv_to_rgb((i * 0.618034) % 1.0, 0.65, 0.9)
+            out[i, :3] = (int(r * 255), int(g * 255), int(b * 255))
+    return out
+
+
+def _segment(job: Job, logits: np.ndarray, hierarchy: Any, vertices: np.ndarray,
+             faces: np.ndarray) -> dict[str, Any]:
+    """Per-face labels on the UPLOADED faces, through ``hierarchy.input_to_remeshed [F_in]``."""
+    m = job.manifest
+    k = len(m.labels)
+    probs = _per_face_probs(logits, k)  # [F_D, K]
+    n_fine = int(len(hierarchy.faces[-1]))
+    probs = probs[:n_fine]
+    to_remeshed = np.asarray(hierarchy.input_to_remeshed, dtype=np.int64)  # [F_in]
+    face_probs = probs[to_remeshed]  # [F_in, K]
+    channel = face_probs.argmax(axis=1)  # [F_in]
+    ids = np.asarray(m.label_ids if m.label_ids else range(k), dtype=np.int64)
+    answer: dict[str, Any] = {
+        "labels": ids[channel].tolist(),
+        "label_names": {str(int(ids[i])): name for i, name in enumerate(m.labels)},
+    }
+    if job.probabilities:
+        answer["probabilities"] = np.round(face_probs, 5).tolist()
+    if job.fmt in ("ply", "glb"):
+        from remesh.io import export_bytes
+
+        colors = part_colors(k)[channel]  # [F_in, 4]
+        answer["mesh"] = export_bytes(vertices, faces, job.fmt, colors)
+    return answer
+
+
+def _embed(emb: np.ndarray) -> dict[str, Any]:
+    """``[B, E]`` -> the mean over B, L2-normalised, as a list."""
+    v = np.asarray(emb, dtype=np.float64).reshape(len(emb), -1).mean(axis=0)
+    n = float(np.linalg.norm(v))
+    if n > 0:
+        v = v / n
+    return {"embedding": v.astype(np.float32).tolist()}

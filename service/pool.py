@@ -1,0 +1,184 @@
+"""The worker pool: CPU-bound jobs off the event loop, with admission control and a hard timeout.
+
+* Admission: at most ``capacity = workers + max_queue`` jobs are admitted at once; one more is
+  refused at once with :class:`OverloadedError` (503 + Retry-After), so nothing piles up.
+* Hard timeout: a job not done after ``timeout_s`` is answered with :class:`RequestTimeoutError`
+  (504); its pool is killed (SIGKILL to every worker) and replaced by a fresh one. Other jobs
+  that were running on the killed pool are resubmitted once to the new one.
+* A worker that dies (segfault, OOM kill) breaks its pool: the pool is replaced and the jobs on it
+  are retried once; a job that breaks the pool twice is refused (:class:`WorkerCrashedError`).
+
+Workers are started with the ``spawn`` (or ``forkserver``) context; each runs
+:func:`service.pipeline.init_worker` (numba warm-up, one onnxruntime session per model).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import multiprocessing as mp
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any
+
+from .errors import OverloadedError, RequestTimeoutError, WorkerCrashedError
+from .pipeline import init_worker, warm_worker
+
+__all__ = ["WorkerPool"]
+
+log = logging.getLogger(__name__)
+
+
+class WorkerPool:
+    """A replaceable ``ProcessPoolExecutor`` with admission control and per-job hard timeouts."""
+
+    def __init__(
+        self,
+        workers: int,
+        max_queue: int,
+        timeout_s: float,
+        *,
+        models: dict[str, str] | None = None,
+        threads: int = 1,
+        start_method: str = "spawn",
+        retry_after_s: int = 2,
+        warm: bool = True,
+    ) -> None:
+        self.workers = workers
+        self.capacity = workers + max_queue
+        self.timeout_s = timeout_s
+        self.retry_after_s = retry_after_s
+        self._models = dict(models or {})
+        self._threads = threads
+        self._warm = warm
+        self._ctx = mp.get_context(start_method)
+        self._executor: ProcessPoolExecutor | None = None
+        self._generation = 0
+        self.in_flight = 0
+        self.restarts = 0
+        self.ready = False
+        self.on_restart: Callable[[str], None] | None = None
+
+    # --- lifecycle ----------------------------------------------------------------------------
+    def start(self) -> None:
+        """Create the executor (workers start on the first jobs, or by :meth:`warm`)."""
+        self._executor = ProcessPoolExecutor(
+            max_workers=self.workers,
+            mp_context=self._ctx,
+            initializer=init_worker,
+            initargs=(self._threads, self._models, self._warm),
+        )
+        self._generation += 1
+
+    async def warm(self) -> None:
+        """Start every worker now (one warm-up job each) and mark the pool ready."""
+        self.ready = False
+        loop = asyncio.get_running_loop()
+        ex = self._require()
+        futs = [
+            asyncio.wrap_future(ex.submit(warm_worker, self._models)) for _ in range(self.workers)
+        ]
+        t0 = time.monotonic()
+        try:
+            pids = await asyncio.wait_for(asyncio.gather(*futs), timeout=max(120, self.timeout_s))
+        except Exception:
+            log.exception("worker warm-up failed")
+            raise
+        log.info("%d workers warm in %.1f s (pids %s)", len(set(pids)), time.monotonic() - t0,
+                 sorted(set(pids)))
+        self.ready = True
+        del loop
+
+    def close(self) -> None:
+        ex, self._executor = self._executor, None
+        if ex is not None:
+            self._kill(ex)
+            ex.shutdown(wait=False, cancel_futures=True)
+        self.ready = False
+
+    # --- jobs ---------------------------------------------------------------------------------
+    @property
+    def queue_depth(self) -> int:
+        """Admitted jobs waiting for a worker."""
+        return max(0, self.in_flight - self.workers)
+
+    def admit(self) -> None:
+        """Raise :class:`OverloadedError` when ``capacity`` jobs are already admitted."""
+        if self.in_flight >= self.capacity:
+            raise OverloadedError(
+                f"all {self.workers} workers are busy and {self.capacity - self.workers} "
+                "requests are queued; retry later",
+                self.retry_after_s,
+            )
+
+    async def run(self, fn: Callable[..., Any], *args: Any, timeout_s: float | None = None) -> Any:
+        """Run ``fn(*args)`` in a worker; admission, hard timeout and crash handling as above."""
+        self.admit()
+        self.in_flight += 1
+        try:
+            return await self._run(fn, args, timeout_s or self.timeout_s)
+        finally:
+            self.in_flight -= 1
+
+    async def _run(self, fn: Callable[..., Any], args: tuple, timeout_s: float) -> Any:
+        for attempt in (0, 1):
+            ex = self._require()
+            gen = self._generation
+            try:
+                fut = ex.submit(fn, *args)
+            except (BrokenProcessPool, RuntimeError):
+                self._replace(gen, "broken pool on submit")
+                continue
+            try:
+                return await asyncio.wait_for(asyncio.wrap_future(fut), timeout=timeout_s)
+            except TimeoutError:
+                self._replace(gen, f"job exceeded {timeout_s:.1f} s")
+                raise RequestTimeoutError(
+                    f"the request took longer than {timeout_s:.1f} s; its worker was stopped"
+                ) from None
+            except BrokenProcessPool:
+                own = gen == self._generation
+                self._replace(gen, "a worker died")
+                if attempt == 1 and own:
+                    break
+        raise WorkerCrashedError("a worker process died while handling this input")
+
+    def _require(self) -> ProcessPoolExecutor:
+        if self._executor is None:
+            self.start()
+        assert self._executor is not None
+        return self._executor
+
+    @staticmethod
+    def _kill(ex: ProcessPoolExecutor) -> None:
+        for p in list(getattr(ex, "_processes", {}).values()):
+            try:
+                p.kill()
+            except Exception:  # already gone
+                pass
+
+    def _replace(self, generation: int, why: str) -> None:
+        """Kill the pool of ``generation`` (if still current) and start a fresh one."""
+        if generation != self._generation or self._executor is None:
+            return
+        log.warning("replacing the worker pool: %s", why)
+        old = self._executor
+        self._kill(old)
+        old.shutdown(wait=False, cancel_futures=True)
+        self.restarts += 1
+        self.start()
+        if self.on_restart is not None:
+            self.on_restart(why)
+        if self._warm:
+            try:
+                asyncio.get_running_loop().create_task(self._rewarm())
+            except RuntimeError:
+                pass
+
+    async def _rewarm(self) -> None:
+        try:
+            await self.warm()
+        except Exception:  # the next job retries
+            log.warning("re-warming the replaced pool failed", exc_info=True)
