@@ -1,0 +1,208 @@
+"""Numba collapse loop of the self-parameterization (private to ``remesh.maps``).
+
+State layout: see ``remesh._maps_kernels``. Chart records: collapse ``c`` owns before-records
+``b_ptr[c]:b_ptr[c+1]`` and after-records ``a_ptr[c]:a_ptr[c+1]``; record ``r`` names a face
+slot (``*_face[r]``) and the UVs of its 3 corners in the slot's corner order (``*_uv[r]`` =
+``u0 v0 u1 v1 u2 v2``). A before-record describes the face as it was just before collapse ``c``,
+an after-record as it is just after.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ._maps_geom import best_point, lscm_coeffs, signed_area2, tri_normal, tri_quality
+from ._maps_kernels import (
+    BUDGET,
+    DONE,
+    HEAP_FULL,
+    RECORDS_FULL,
+    STALLED,
+    _angle_sum,
+    _gather,
+    _heap_pop,
+    _lscm_patch,
+    _push_edge,
+    _refill,
+)
+
+
+@njit(cache=True)
+def _unit(n):
+    ln = np.sqrt(n[0] ** 2 + n[1] ** 2 + n[2] ** 2)
+    return n / ln if ln > 0.0 else n
+
+
+@njit(cache=True)
+def _new_uv(Pn, lf, is_del, m, uv) -> tuple:
+    """One-vertex LSCM: UV of the merged vertex (local 0) with the ring fixed."""
+    nre = 0.0
+    nim = 0.0
+    den = 0.0
+    for t in range(m):
+        if is_del[t]:
+            continue
+        co = lscm_coeffs(Pn[t, 0], Pn[t, 1], Pn[t, 2])
+        kre = 0.0
+        kim = 0.0
+        ks = -1
+        for k in range(3):
+            loc = lf[t, k]
+            if loc < 2:
+                ks = k
+            else:
+                a, b = co[0, k], co[1, k]
+                kre += a * uv[loc, 0] - b * uv[loc, 1]
+                kim += b * uv[loc, 0] + a * uv[loc, 1]
+        a, b = co[0, ks], co[1, ks]
+        nre += a * kre + b * kim
+        nim += a * kim - b * kre
+        den += a * a + b * b
+    if den <= 0.0:
+        return False, 0.0, 0.0
+    return True, -nre / den, -nim / den
+
+
+@njit(cache=True)
+def try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, rng,
+                 b_ptr, b_face, b_uv, a_ptr, a_face, a_uv, vi, vj) -> bool:  # fmt: skip
+    """Check and (when every test passes) perform the collapse of edge ``vi -> vj`` into vi."""
+    if vfn[vi] + vfn[vj] - 4 > ip[1]:
+        return False
+    ok, lv, n, lf, slots, is_del, m = _gather(Fc, vf, vfn, vi, vj)
+    if not ok:
+        return False
+    pi, pj = P[vi], P[vj]
+    L = np.sqrt((pi[0] - pj[0]) ** 2 + (pi[1] - pj[1]) ** 2 + (pi[2] - pj[2]) ** 2)
+    if L <= 0.0:
+        return False
+    ok, uv = _lscm_patch(P, lv, lf, n, m, L)
+    if not ok:
+        return False
+    eps = fp[5] * L * L
+    q3 = 1.0
+    quv = 1.0
+    for t in range(m):
+        a, b, c = uv[lf[t, 0]], uv[lf[t, 1]], uv[lf[t, 2]]
+        if signed_area2(a, b, c) <= eps:
+            return False  # flipped or degenerate UV triangle
+        quv = min(quv, tri_quality(a, b, c))
+        q3 = min(q3, tri_quality(P[lv[lf[t, 0]]], P[lv[lf[t, 1]]], P[lv[lf[t, 2]]]))
+    if _angle_sum(uv, lf, m, 0) > 2.0 * np.pi + 1e-6 or _angle_sum(uv, lf, m, 1) > 2.0 * np.pi + 1e-6:
+        return False  # UV fold-over
+    _, x, y, z = best_point(Q[vi] + Q[vj], pi, pj, fp[0])
+    pn = np.array([x, y, z])
+    thr3 = min(fp[2], fp[3] * q3)
+    thruv = min(fp[2], fp[3] * quv)
+    Pn = np.empty((m, 3, 3))
+    for t in range(m):
+        if is_del[t]:
+            continue
+        for k in range(3):
+            if lf[t, k] < 2:
+                Pn[t, k] = pn
+            else:
+                Pn[t, k] = P[lv[lf[t, k]]]
+        n_old = _unit(tri_normal(P[lv[lf[t, 0]]], P[lv[lf[t, 1]]], P[lv[lf[t, 2]]]))
+        n_new = _unit(tri_normal(Pn[t, 0], Pn[t, 1], Pn[t, 2]))
+        if n_old[0] * n_new[0] + n_old[1] * n_new[1] + n_old[2] * n_new[2] < fp[4]:
+            return False  # large normal change
+        if tri_quality(Pn[t, 0], Pn[t, 1], Pn[t, 2]) < thr3:
+            return False
+    ok, un, vn = _new_uv(Pn, lf, is_del, m, uv)
+    if not ok:
+        return False
+    uvn = np.array([un, vn])
+    for t in range(m):
+        if is_del[t]:
+            continue
+        c3 = np.empty((3, 2))
+        for k in range(3):
+            if lf[t, k] < 2:
+                c3[k] = uvn
+            else:
+                c3[k] = uv[lf[t, k]]
+        if signed_area2(c3[0], c3[1], c3[2]) <= eps or tri_quality(c3[0], c3[1], c3[2]) < thruv:
+            return False
+    # --- commit -------------------------------------------------------------------------------
+    c = st[2]
+    if ip[2]:
+        rb, ra = st[5], st[6]
+        for t in range(m):
+            b_face[rb] = slots[t]
+            for k in range(3):
+                b_uv[rb, 2 * k], b_uv[rb, 2 * k + 1] = uv[lf[t, k], 0], uv[lf[t, k], 1]
+            rb += 1
+            if is_del[t]:
+                continue
+            a_face[ra] = slots[t]
+            for k in range(3):
+                if lf[t, k] < 2:
+                    a_uv[ra, 2 * k], a_uv[ra, 2 * k + 1] = uvn[0], uvn[1]
+                else:
+                    a_uv[ra, 2 * k], a_uv[ra, 2 * k + 1] = uv[lf[t, k], 0], uv[lf[t, k], 1]
+            ra += 1
+        st[5], st[6] = rb, ra
+        b_ptr[c + 1], a_ptr[c + 1] = rb, ra
+    nd = 0
+    for t in range(m):
+        s = slots[t]
+        if is_del[t]:
+            falive[s] = False
+            for k in range(3):  # drop s from the fan of its third vertex
+                o = Fc[s, k]
+                if o != vi and o != vj:
+                    w = 0
+                    for j in range(vfn[o]):
+                        if vf[o, j] != s:
+                            vf[o, w] = vf[o, j]
+                            w += 1
+                    vfn[o] = w
+            continue
+        for k in range(3):
+            if Fc[s, k] == vj:
+                Fc[s, k] = vi
+        vf[vi, nd] = s
+        nd += 1
+    vfn[vi] = nd
+    vfn[vj] = 0
+    valive[vj] = False
+    P[vi] = pn
+    Q[vi] += Q[vj]
+    vstamp[vi] += 1
+    st[1] -= 2
+    st[2] += 1
+    st[3] += 1
+    for q in range(2, n):
+        _push_edge(P, Q, vstamp, hc, hv, st, fp, rng, vi, lv[q])
+    return True
+
+
+@njit(cache=True)
+def run(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, rng,
+        b_ptr, b_face, b_uv, a_ptr, a_face, a_uv, max_pops) -> int:  # fmt: skip
+    """Pop and try collapses until the target, a full buffer, a stall or ``max_pops`` pops."""
+    valcap = ip[1]
+    for _ in range(max_pops):
+        if st[1] <= ip[0]:
+            return DONE
+        if st[0] + valcap + 2 > hc.shape[0]:
+            return HEAP_FULL
+        if ip[2] and (st[5] + valcap + 2 > b_face.shape[0] or st[6] + valcap > a_face.shape[0]):
+            return RECORDS_FULL
+        if st[0] == 0:
+            if st[3] == 0 or st[4] >= ip[3]:
+                return STALLED
+            if st[0] + 2 * st[1] > hc.shape[0]:
+                return HEAP_FULL
+            _refill(P, Fc, falive, Q, vstamp, hc, hv, st, fp, rng)
+            continue
+        a, b, sa, sb = hv[0, 0], hv[0, 1], hv[0, 2], hv[0, 3]
+        st[0] = _heap_pop(hc, hv, st[0])
+        if not (valive[a] and valive[b] and vstamp[a] == sa and vstamp[b] == sb):
+            continue
+        # the checks are symmetric in (a, b): LSCM pinning differs only by a rigid motion
+        try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, rng,
+                     b_ptr, b_face, b_uv, a_ptr, a_face, a_uv, a, b)  # fmt: skip
+    return BUDGET
