@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numba import njit
+from scipy.spatial import cKDTree
 
 from .errors import NonManifoldError, RemeshFailedError
 from .rings import entry_index, kernel5_rings, zigzag_dilated
@@ -240,42 +242,74 @@ def _check_children(coarse: np.ndarray, fine: np.ndarray, nbr: np.ndarray, d: in
 # --- input faces -> remeshed faces (closest point on the remeshed surface) -------------------
 
 
-def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Closest point ``[M, 3]`` of triangle ``(a, b, c)`` to ``p`` (all ``[M, 3]``), row-wise.
+@njit(cache=True, nogil=True)
+def _tri_d2(p: np.ndarray, t: np.ndarray) -> float:  # pragma: no cover - numba
+    """Squared distance from point ``p [3]`` to triangle ``t [3, 3]`` (Voronoi regions, Ericson
+    2005 Sec. 5.1.5). Degenerate triangles end in a vertex or edge region, or in the nearest
+    corner, so the result is always finite."""
+    ab0, ab1, ab2 = t[1, 0] - t[0, 0], t[1, 1] - t[0, 1], t[1, 2] - t[0, 2]
+    ac0, ac1, ac2 = t[2, 0] - t[0, 0], t[2, 1] - t[0, 1], t[2, 2] - t[0, 2]
+    ap0, ap1, ap2 = p[0] - t[0, 0], p[1] - t[0, 1], p[2] - t[0, 2]
+    bp0, bp1, bp2 = p[0] - t[1, 0], p[1] - t[1, 1], p[2] - t[1, 2]
+    cp0, cp1, cp2 = p[0] - t[2, 0], p[1] - t[2, 1], p[2] - t[2, 2]
+    d1 = ab0 * ap0 + ab1 * ap1 + ab2 * ap2
+    d2 = ac0 * ap0 + ac1 * ap1 + ac2 * ap2
+    d3 = ab0 * bp0 + ab1 * bp1 + ab2 * bp2
+    d4 = ac0 * bp0 + ac1 * bp1 + ac2 * bp2
+    d5 = ab0 * cp0 + ab1 * cp1 + ab2 * cp2
+    d6 = ac0 * cp0 + ac1 * cp1 + ac2 * cp2
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    if d1 <= 0.0 and d2 <= 0.0:  # vertex a
+        return ap0 * ap0 + ap1 * ap1 + ap2 * ap2
+    if d3 >= 0.0 and d4 <= d3:  # vertex b
+        return bp0 * bp0 + bp1 * bp1 + bp2 * bp2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0 and d1 - d3 > 0.0:  # edge ab
+        s = d1 / (d1 - d3)
+        x0, x1, x2 = ap0 - s * ab0, ap1 - s * ab1, ap2 - s * ab2
+        return x0 * x0 + x1 * x1 + x2 * x2
+    if d6 >= 0.0 and d5 <= d6:  # vertex c
+        return cp0 * cp0 + cp1 * cp1 + cp2 * cp2
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0 and d2 - d6 > 0.0:  # edge ac
+        s = d2 / (d2 - d6)
+        x0, x1, x2 = ap0 - s * ac0, ap1 - s * ac1, ap2 - s * ac2
+        return x0 * x0 + x1 * x1 + x2 * x2
+    e43, e56 = d4 - d3, d5 - d6
+    if va <= 0.0 and e43 >= 0.0 and e56 >= 0.0 and e43 + e56 > 0.0:  # edge bc
+        s = e43 / (e43 + e56)
+        x0 = bp0 - s * (t[2, 0] - t[1, 0])
+        x1 = bp1 - s * (t[2, 1] - t[1, 1])
+        x2 = bp2 - s * (t[2, 2] - t[1, 2])
+        return x0 * x0 + x1 * x1 + x2 * x2
+    den = va + vb + vc
+    if den > 0.0:  # interior
+        v = vb / den
+        w = vc / den
+        x0, x1, x2 = ap0 - ab0 * v - ac0 * w, ap1 - ab1 * v - ac1 * w, ap2 - ab2 * v - ac2 * w
+        return x0 * x0 + x1 * x1 + x2 * x2
+    da = ap0 * ap0 + ap1 * ap1 + ap2 * ap2
+    db = bp0 * bp0 + bp1 * bp1 + bp2 * bp2
+    dc = cp0 * cp0 + cp1 * cp1 + cp2 * cp2
+    return min(da, db, dc)
 
-    Voronoi-region classification (vertex, edge or interior), vectorised; degenerate triangles
-    fall into a vertex or edge region or, failing that, their best vertex, so no NaN is produced.
-    """
-    ab, ac, ap = b - a, c - a, p - a
-    bp, cp = p - b, p - c
-    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
-    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
-    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
-    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        den = va + vb + vc
-        inside = a + ab * (vb / den)[:, None] + ac * (vc / den)[:, None]
-        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        on_bc = b + (c - b) * t_bc[:, None]
-        on_ac = a + ac * (d2 / (d2 - d6))[:, None]
-        on_ab = a + ab * (d1 / (d1 - d3))[:, None]
-    # fallback for fully degenerate rows: the nearest of the three corners
-    corners = np.stack([a, b, c], axis=1)  # [M, 3, 3]
-    best = np.argmin(((corners - p[:, None, :]) ** 2).sum(axis=2), axis=1)
-    out = corners[np.arange(len(p)), best]
-    out = np.where((np.isfinite(inside).all(axis=1) & (den != 0))[:, None], inside, out)
-    cases = [  # applied last-to-first so the earliest matching region wins
-        ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), on_bc),
-        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), on_ac),
-        ((d6 >= 0) & (d5 <= d6), c),
-        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), on_ab),
-        ((d3 >= 0) & (d4 <= d3), b),
-        ((d1 <= 0) & (d2 <= 0), a),
-    ]
-    for cond, q in cases:
-        ok = cond & np.isfinite(q).all(axis=1)
-        out = np.where(ok[:, None], q, out)
-    return out
+
+@njit(cache=True, nogil=True)
+def _best_of(
+    p: np.ndarray, tri: np.ndarray, indptr: np.ndarray, cols: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - numba
+    """For point ``i`` the best face among ``cols[indptr[i]:indptr[i+1]]`` (first one on ties):
+    ``(face [N] int64, squared distance [N] float64)``."""
+    n = len(indptr) - 1
+    face = np.full(n, -1, dtype=np.int64)
+    best = np.full(n, np.inf)
+    for i in range(n):
+        for m in range(indptr[i], indptr[i + 1]):
+            d2 = _tri_d2(p[i], tri[cols[m]])
+            if d2 < best[i]:
+                best[i] = d2
+                face[i] = cols[m]
+    return face, best
 
 
 def closest_faces(
@@ -283,52 +317,38 @@ def closest_faces(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact closest triangle of ``faces`` for each of ``points: [N, 3]``.
 
-    Returns ``(face [N] int64, dist [N] float64)``. Candidates are the ``k`` faces with the nearest
-    centres (cKDTree), scored by the exact point-triangle distance. The result is exact: a face
-    outside the candidates is at least ``|p - centre| - R_max`` away (``R_max`` the largest
-    centre-to-corner distance), so points where that bound does not rule out every other face are
-    rescored over all faces with a centre within ``dist + R_max``.
+    Returns ``(face [N] int64, dist [N] float64)``; ties go to the face with the nearer centre.
+    Candidates are the ``k`` faces with the nearest centres (cKDTree), scored by the exact
+    point-triangle distance (numba). The result is exact: a face outside the candidates is at least
+    ``|p - centre| - R_max`` away (``R_max`` the largest centre-to-corner distance), so points where
+    that bound does not rule out every other face are rescored with ``4k`` candidates, and so on.
     """
-    from scipy.spatial import cKDTree
-
-    p = np.asarray(points, dtype=np.float64)
+    p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    tri = v[f]  # [F, 3, 3]
+    tri = np.ascontiguousarray(v[f])  # [F, 3, 3]
     centre = tri.mean(axis=1)
     r_max = float(np.sqrt(((tri - centre[:, None, :]) ** 2).sum(axis=2).max()))
     tree = cKDTree(centre)
-    k = int(min(k, len(f)))
-    cd, cand = tree.query(p, k=k)
-    cd, cand = cd.reshape(len(p), k), cand.reshape(len(p), k)
-    face, dist = _score(p, tri, np.repeat(np.arange(len(p)), k), cand.reshape(-1), len(p))
-    unsure = np.flatnonzero(cd[:, -1] - r_max < dist) if k < len(f) else np.zeros(0, np.int64)
-    if len(unsure):
-        balls = tree.query_ball_point(p[unsure], dist[unsure] + r_max * (1 + 1e-9) + 1e-300)
-        lens = np.fromiter((len(b) for b in balls), dtype=np.int64, count=len(balls))
-        rows = np.repeat(np.arange(len(unsure)), lens)
-        cols = np.fromiter((i for b in balls for i in b), dtype=np.int64, count=int(lens.sum()))
-        f2, d2 = _score(p[unsure], tri, rows, cols, len(unsure))
-        better = d2 < dist[unsure]
-        face[unsure[better]], dist[unsure[better]] = f2[better], d2[better]
-    log.debug("closest_faces: %d points, %d rescored over a ball", len(p), len(unsure))
-    return face, dist
-
-
-def _score(
-    p: np.ndarray, tri: np.ndarray, rows: np.ndarray, cols: np.ndarray, n: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Best of the (point ``rows[m]``, face ``cols[m]``) pairs per point: ``(face [n], dist [n])``.
-    Ties go to the pair listed first."""
-    q = _closest_on_triangles(p[rows], tri[cols, 0], tri[cols, 1], tri[cols, 2])
-    d2 = ((q - p[rows]) ** 2).sum(axis=1)
-    order = np.lexsort((np.arange(len(rows)), d2, rows))  # by point, then distance, then listing
-    first = order[np.r_[True, rows[order][1:] != rows[order][:-1]]]
-    face = np.full(n, -1, dtype=np.int64)
-    dist = np.full(n, np.inf)
-    face[rows[first]] = cols[first]
-    dist[rows[first]] = np.sqrt(d2[first])
-    return face, dist
+    face = np.zeros(len(p), dtype=np.int64)
+    d2 = np.full(len(p), np.inf)
+    todo = np.arange(len(p))
+    k = max(1, int(k))
+    while len(todo):
+        k = min(k, len(f))
+        cd, cand = tree.query(p[todo], k=k)
+        cd, cand = cd.reshape(len(todo), k), cand.reshape(len(todo), k).astype(np.int64)
+        indptr = np.arange(0, len(todo) * k + 1, k, dtype=np.int64)
+        face[todo], d2[todo] = _best_of(p[todo], tri, indptr, cand.reshape(-1))
+        if k == len(f):
+            break
+        # every face outside the k candidates is >= cd[:, -1] - r_max away
+        todo = todo[cd[:, -1] - r_max < np.sqrt(d2[todo])]
+        log.debug(
+            "closest_faces: %d of %d points need more than %d candidates", len(todo), len(p), k
+        )
+        k *= 4
+    return face, np.sqrt(d2)
 
 
 def map_faces_to_surface(

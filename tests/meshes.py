@@ -33,6 +33,7 @@ __all__ = [
     "subdivide_levels",
     "subdivided_icosahedron",
     "subdivided_octahedron",
+    "torus",
 ]
 
 
@@ -141,3 +142,27 @@ def subdivided_octahedron(depth: int) -> tuple[np.ndarray, list[np.ndarray]]:
     """Octahedron subdivided ``depth`` times (block order), vertices on the unit sphere."""
     v, f = octahedron()
     return subdivide_levels(v, f, depth, sphere=True)
+
+
+def torus(
+    n_major: int = 12, n_minor: int = 8, radii: tuple[float, float] = (1.0, 0.35)
+) -> tuple[np.ndarray, np.ndarray]:
+    """Genus-1 torus grid (valence 6 everywhere): ``2 * n_major * n_minor`` faces, CCW outward.
+
+    Returns ``(vertices [n_major * n_minor, 3] float64, faces [F, 3] int64)``.
+    """
+    big, small = radii
+    u = np.arange(n_major) * (2 * np.pi / n_major)
+    w = np.arange(n_minor) * (2 * np.pi / n_minor)
+    uu, ww = np.meshgrid(u, w, indexing="ij")
+    ring = big + small * np.cos(ww)
+    v = np.stack([ring * np.cos(uu), ring * np.sin(uu), small * np.sin(ww)], axis=-1)
+    i, j = np.meshgrid(np.arange(n_major), np.arange(n_minor), indexing="ij")
+    a = i * n_minor + j
+    b = ((i + 1) % n_major) * n_minor + j
+    c = ((i + 1) % n_major) * n_minor + (j + 1) % n_minor
+    d = i * n_minor + (j + 1) % n_minor
+    f = np.concatenate(
+        [np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)]
+    )
+    return v.reshape(-1, 3), f.astype(np.int64)
