@@ -89,7 +89,8 @@ def try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, 
             return False  # flipped or degenerate UV triangle
         quv = min(quv, tri_quality(a, b, c))
         q3 = min(q3, tri_quality(P[lv[lf[t, 0]]], P[lv[lf[t, 1]]], P[lv[lf[t, 2]]]))
-    if _angle_sum(uv, lf, m, 0) > 2.0 * np.pi + 1e-6 or _angle_sum(uv, lf, m, 1) > 2.0 * np.pi + 1e-6:
+    two_pi = 2.0 * np.pi + 1e-6
+    if _angle_sum(uv, lf, m, 0) > two_pi or _angle_sum(uv, lf, m, 1) > two_pi:
         return False  # UV fold-over
     _, x, y, z = best_point(Q[vi] + Q[vj], pi, pj, fp[0])
     pn = np.array([x, y, z])

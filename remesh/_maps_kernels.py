@@ -16,8 +16,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._maps_geom import best_point, cholesky_solve, lscm_coeffs, signed_area2, tri_normal
-from ._maps_geom import tri_quality
+from ._maps_geom import (
+    best_point,
+    cholesky_solve,
+    lscm_coeffs,
+    tri_normal,
+)
 
 DONE, BUDGET, HEAP_FULL, RECORDS_FULL, STALLED = 0, 1, 2, 3, 4
 

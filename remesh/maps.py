@@ -33,8 +33,12 @@ import numpy as np
 from . import _maps_collapse as _mc
 from . import _maps_kernels as _mk
 from . import _maps_query as _mq
-from .errors import BaseSizeUnreachableError, NonManifoldError, RemeshFailedError
-from .errors import RemeshTimeoutError
+from .errors import (
+    BaseSizeUnreachableError,
+    NonManifoldError,
+    RemeshFailedError,
+    RemeshTimeoutError,
+)
 from .tolerances import tol
 from .topology import is_closed_manifold
 
@@ -114,7 +118,7 @@ class SelfParameterization:
         )  # fmt: skip
 
     def points(self, base_face: np.ndarray, bary: np.ndarray) -> np.ndarray:
-        """``[N, 3]`` positions on the fine surface of base points ``(base_face [N], bary [N,3])``."""
+        """``[N, 3]`` fine-surface positions of base points ``(base_face [N], bary [N, 3])``."""
         f, b = self.locate(base_face, bary)
         return np.einsum("nk,nkc->nc", b, self.vertices[self.faces[f]])
 
