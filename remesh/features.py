@@ -1,0 +1,96 @@
+"""Input features of SubdivNet (paper Sec. 3.8): the same code for training and serving.
+
+``face_features(vertices, faces) -> [13, F] float32``, channels in this order::
+
+    0      face area
+    1-3    interior angles at corners 0, 1, 2 (radians)
+    4-6    face normal . vertex normal at corners 0, 1, 2 (curvature; vertex normal = area-weighted
+           mean of the incident face normals, normalised)
+    7-9    face centre (mean of the corners)
+    10-12  face normal (unit)
+
+Channels 0-6 describe shape, 7-12 pose. Degenerate faces (zero area, repeated corners) give 0 for
+area, normal and normal products and finite angles (``atan2``); no NaN ever comes out.
+Bump ``FEATURE_VERSION`` whenever a channel changes: it is written into every model manifest and
+the service refuses a model whose feature version differs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .hierarchy import MeshHierarchy
+from .tolerances import tol
+
+__all__ = [
+    "FEATURE_VERSION",
+    "N_FEATURES",
+    "normalize_unit_cube",
+    "face_features",
+    "hierarchy_features",
+]
+
+FEATURE_VERSION = 1
+N_FEATURES = 13
+
+
+def normalize_unit_cube(vertices: np.ndarray) -> np.ndarray:
+    """``[V, 3] -> [V, 3] float64``: bounding box centred at 0, longest side scaled to 1.
+
+    A mesh whose bounding box has no extent is only centred.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    side = float((hi - lo).max())
+    scale = 1.0 / side if side > tol.zero else 1.0
+    return (v - 0.5 * (lo + hi)) * scale
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    """Rows of ``x [N, 3]`` scaled to unit length; rows of (near) zero length become 0."""
+    n = np.linalg.norm(x, axis=1, keepdims=True)
+    return np.where(n > tol.zero, x / np.maximum(n, tol.zero), 0.0)
+
+
+def face_features(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``[13, F] float32`` features of ``faces: [F, 3] int64, CCW`` over ``vertices: [V, 3]``
+    (channel order in the module docstring). Vertices are used as given (no normalisation)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    tri = v[f]  # [F, 3, 3] corners
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # [F, 3], |cross| = 2 area
+    area = 0.5 * np.linalg.norm(cross, axis=1)  # [F]
+    normal = _unit(cross)  # [F, 3]
+
+    angles = np.empty((len(f), 3))
+    for k in range(3):
+        e1 = tri[:, (k + 1) % 3] - tri[:, k]
+        e2 = tri[:, (k + 2) % 3] - tri[:, k]
+        angles[:, k] = np.arctan2(np.linalg.norm(np.cross(e1, e2), axis=1), (e1 * e2).sum(axis=1))
+
+    # area-weighted vertex normals: sum of (2 * area * unit normal) = sum of cross products
+    n_v = len(v)
+    corner = f.reshape(-1)
+    vn = np.stack(
+        [np.bincount(corner, weights=np.repeat(cross[:, c], 3), minlength=n_v) for c in range(3)],
+        axis=1,
+    )
+    vn = _unit(vn)  # [V, 3]
+    curv = np.einsum("fc,fkc->fk", normal, vn[f])  # [F, 3]
+
+    centre = tri.mean(axis=1)  # [F, 3]
+    out = np.concatenate([area[:, None], angles, curv, centre, normal], axis=1)  # [F, 13]
+    return np.ascontiguousarray(out.T, dtype=np.float32)
+
+
+def hierarchy_features(h: MeshHierarchy, scale: np.ndarray | None = None) -> np.ndarray:
+    """``[13, F_D] float32`` features of the finest level of ``h``.
+
+    Vertices are first normalised to the unit cube (:func:`normalize_unit_cube`), then multiplied
+    by ``scale: [3]`` when given (random anisotropic scaling for training augmentation).
+    """
+    v = normalize_unit_cube(h.vertices)
+    if scale is not None:
+        s = np.asarray(scale, dtype=np.float64).reshape(3)
+        v = v * s[None, :]
+    return face_features(v, h.faces[-1])

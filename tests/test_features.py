@@ -1,0 +1,105 @@
+"""Face features: hand-computed tetrahedron, invariances, degenerate faces, unit cube."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from meshes import subdivided_icosahedron, tetrahedron
+
+from remesh.features import (
+    FEATURE_VERSION,
+    N_FEATURES,
+    face_features,
+    hierarchy_features,
+    normalize_unit_cube,
+)
+from remesh.hierarchy import build_hierarchy
+
+S3 = 1 / np.sqrt(3)
+Q, H = np.pi / 4, np.pi / 2
+T = 1 / 3
+
+# Corner tetrahedron, vertices 0 = (0,0,0), 1 = (1,0,0), 2 = (0,1,0), 3 = (0,0,1):
+#
+#            3 (0,0,1)
+#            |\
+#            | \          face 0 = (0,2,1)  z = 0 plane, normal -z
+#            |  \         face 1 = (0,1,3)  y = 0 plane, normal -y
+#            0---\--- 2   face 2 = (0,3,2)  x = 0 plane, normal -x
+#           /     \ /     face 3 = (1,2,3)  x+y+z = 1, normal (1,1,1)/sqrt3, area sqrt3/2
+#          1 ------
+#
+# Vertex normals (area-weighted): at 0: 0.5*(-z) + 0.5*(-y) + 0.5*(-x) -> -(1,1,1)/sqrt3;
+# at 1: 0.5*(-z) + 0.5*(-y) + (sqrt3/2)(1,1,1)/sqrt3 = (0.5, 0, 0) -> +x; likewise 2 -> +y, 3 -> +z.
+# So a plane face has normal . vn = 1/sqrt3 at the origin corner and 0 at the two others;
+# the slanted face has 1/sqrt3 at all three corners.
+GOLDEN = np.array(
+    [
+        # area   ang0 ang1 ang2   dot0 dot1 dot2   centre      normal
+        [0.5, H, Q, Q, S3, 0, 0, T, T, 0, 0, 0, -1],
+        [0.5, H, Q, Q, S3, 0, 0, T, 0, T, 0, -1, 0],
+        [0.5, H, Q, Q, S3, 0, 0, 0, T, T, -1, 0, 0],
+        [np.sqrt(3) / 2, np.pi / 3, np.pi / 3, np.pi / 3, S3, S3, S3, T, T, T, S3, S3, S3],
+    ]
+).T
+
+
+def test_tetrahedron_golden() -> None:
+    v, f = tetrahedron()
+    x = face_features(v, f)
+    assert x.shape == (N_FEATURES, 4) and x.dtype == np.float32
+    np.testing.assert_allclose(x, GOLDEN, atol=1e-6)
+    assert FEATURE_VERSION == 1
+
+
+def test_angles_sum_to_pi_and_normals_unit() -> None:
+    v, lv = subdivided_icosahedron(2)
+    x = face_features(v, lv[2])
+    np.testing.assert_allclose(x[1:4].sum(axis=0), np.pi, atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(x[10:13], axis=0), 1, atol=1e-6)
+    assert np.all(x[4:7] > 0.95)  # a fine sphere is nearly flat: normal . vertex normal ~ 1
+    # outward normals: normal . centre > 0 on the sphere
+    assert np.all((x[7:10] * x[10:13]).sum(axis=0) > 0)
+
+
+def test_rigid_motion_changes_only_pose() -> None:
+    v, lv = subdivided_icosahedron(1)
+    f = lv[1]
+    rng = np.random.default_rng(0)
+    rot, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    rot *= np.sign(np.linalg.det(rot))
+    a = face_features(v, f)
+    b = face_features(v @ rot.T + np.array([1.0, -2.0, 0.5]), f)
+    np.testing.assert_allclose(a[:7], b[:7], atol=1e-5)
+    np.testing.assert_allclose(a[10:13].T @ rot.T, b[10:13].T, atol=1e-5)
+
+
+def test_degenerate_faces_give_no_nan() -> None:
+    v = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [5, 5, 5]], dtype=np.float64)
+    f = np.array([[0, 1, 2], [0, 0, 3], [4, 4, 4], [0, 1, 3]], dtype=np.int64)
+    x = face_features(v, f)
+    assert np.all(np.isfinite(x))
+    assert np.all(x[0, :3] == 0) and np.all(x[10:13, :3] == 0) and np.all(x[4:7, :3] == 0)
+    np.testing.assert_allclose(x[1:4, 0], [0, np.pi, 0], atol=1e-6)  # collinear: 0, 180, 0
+    np.testing.assert_allclose(x[0, 3], 0.5, atol=1e-7)
+
+
+def test_normalize_unit_cube() -> None:
+    v = np.array([[1.0, 2.0, 3.0], [5.0, 3.0, 4.0], [2.0, 2.5, 3.5]])
+    n = normalize_unit_cube(v)
+    np.testing.assert_allclose(n.min(axis=0) + n.max(axis=0), 0, atol=1e-15)
+    np.testing.assert_allclose((n.max(axis=0) - n.min(axis=0)).max(), 1.0)
+    np.testing.assert_allclose(n, (v - [3.0, 2.5, 3.5]) / 4.0)
+    assert np.all(np.isfinite(normalize_unit_cube(np.ones((4, 3)))))
+
+
+@pytest.mark.parametrize("scale", [None, [1.1, 0.9, 1.0]])
+def test_hierarchy_features(scale: list[float] | None) -> None:
+    v, lv = subdivided_icosahedron(2)
+    h = build_hierarchy(v * 7.0 + 3.0, lv)
+    x = hierarchy_features(h, scale=None if scale is None else np.array(scale))
+    assert x.shape == (13, 320) and x.dtype == np.float32
+    want_v = normalize_unit_cube(v) * (1.0 if scale is None else np.array(scale))
+    np.testing.assert_allclose(x, face_features(want_v, lv[2]), atol=1e-6)
+    centre_extent = x[7:10].max(axis=1) - x[7:10].min(axis=1)
+    assert centre_extent.max() <= (1.0 if scale is None else 1.1) + 1e-6
