@@ -99,12 +99,13 @@ def synthetic_inputs(
     names: list[str],
     channels: int = 13,
     seed: int = 0,
+    pad_to: int | None = None,
 ) -> dict[str, np.ndarray]:
     """A padded batch (one mesh per entry of ``base_faces``) of named model inputs:
     ``feats [B, C, F_D]`` f32 (random), ``mask [B, P_0]`` f32, index arrays ``[B, P_d, n]`` i64,
-    with ``P_0 = max(base_faces)``. Padded faces index themselves and have zero features."""
+    with ``P_0 = max(base_faces + [pad_to])``. Padded faces index themselves, have zero features."""
     rng = np.random.default_rng(seed)
-    p0 = max(base_faces)
+    p0 = max([*base_faces, pad_to or 0])
     b = len(base_faces)
     out: dict[str, np.ndarray] = {
         "feats": np.zeros((b, channels, p0 * 4**depth), np.float32),

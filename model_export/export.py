@@ -1,0 +1,275 @@
+"""ONNX export of a trained network: ``model.onnx`` (one file, weights inside) + ``manifest.json``.
+
+Facts this relies on (DESIGN.md "Export facts", torch 2.13 / onnxruntime 1.32): the dynamo
+exporter (opset 20) with ``dynamic_shapes`` naming each face axis as a multiple of ``F_0``
+(``F_d = 4**d * F_0``) gives one file for every base size; ``external_data=False`` keeps the
+weights inside; BatchNorm is folded here (:func:`fold_batchnorm`) because neither the exporter
+nor onnxruntime folds it after a ``Linear`` on reshaped tensors; negative indices wrap silently in
+ONNX ``Gather``, so :func:`run_onnx` validates index ranges before onnxruntime sees them.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from remesh.errors import IndexRangeError
+from remesh.manifest import Manifest, TensorSpec, parse_index_name, sha256_file
+
+from .layers import MaskedBatchNorm, MeshConv
+from .networks import ConvBNReLU, MeshNetwork, build_network
+from .synthetic import synthetic_inputs
+
+__all__ = [
+    "OPSET",
+    "fold_batchnorm",
+    "dynamic_shapes",
+    "tensor_specs",
+    "export_onnx",
+    "make_session",
+    "check_index_inputs",
+    "run_onnx",
+    "parity_check",
+    "load_checkpoint_model",
+    "export_checkpoint",
+]
+
+log = logging.getLogger(__name__)
+
+OPSET = 20
+
+
+class _NoBN(nn.Module):
+    """Placeholder for a BatchNorm folded into the preceding linear map."""
+
+    def forward(self, x: Tensor, mask: Tensor | None = None) -> Tensor:
+        return x
+
+
+def _fold_into(linear: nn.Linear, bn: MaskedBatchNorm) -> nn.Linear:
+    scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)  # [C_out]
+    bias = linear.bias if linear.bias is not None else torch.zeros_like(bn.running_mean)
+    out = nn.Linear(linear.in_features, linear.out_features, bias=True)
+    with torch.no_grad():
+        out.weight.copy_(linear.weight * scale[:, None])
+        out.bias.copy_((bias - bn.running_mean) * scale + bn.bias)
+    return out
+
+
+def fold_batchnorm(model: nn.Module) -> nn.Module:
+    """Eval-mode copy of ``model`` with every ``ConvBNReLU``'s BatchNorm folded into its conv's
+    ``Linear`` (``W' = W * s``, ``b' = (b - mean) * s + beta``, ``s = gamma / sqrt(var + eps)``)."""
+    model = copy.deepcopy(model).eval()
+    for m in model.modules():
+        if isinstance(m, ConvBNReLU) and isinstance(m.bn, MaskedBatchNorm):
+            if isinstance(m.conv, MeshConv):
+                m.conv.linear = _fold_into(m.conv.linear, m.bn)
+            else:
+                assert isinstance(m.conv, nn.Linear)
+                m.conv = _fold_into(m.conv, m.bn)
+            m.bn = _NoBN()
+    return model
+
+
+def _level(name: str, depth: int) -> int:
+    if name == "feats":
+        return depth
+    if name == "mask":
+        return 0
+    spec = parse_index_name(name)
+    assert spec is not None, name
+    return spec.level
+
+
+def dynamic_shapes(net: MeshNetwork) -> tuple[Any, ...]:
+    """``torch.export`` dynamic shapes for ``net(feats, mask, *indices)``: batch ``B`` and one base
+    dimension ``F_0``; the face axis of level ``d`` is ``4**d * F_0``."""
+    b = torch.export.Dim("B", min=1, max=1024)
+    f0 = torch.export.Dim("F_0", min=4, max=1 << 20)
+
+    def face(d: int) -> Any:
+        return f0 * 4**d if d else f0
+
+    shapes = []
+    for n in net.input_names:
+        axis = 2 if n == "feats" else 1
+        shapes.append({0: b, axis: face(_level(n, net.depth))})
+    return (shapes[0], shapes[1], tuple(shapes[2:]))
+
+
+def tensor_specs(net: MeshNetwork, n_out: int) -> tuple[list[TensorSpec], list[TensorSpec]]:
+    """Manifest input and output specs (symbolic ``B``, ``F_d``)."""
+    ins = []
+    for n in net.input_names:
+        d = _level(n, net.depth)
+        if n == "feats":
+            ins.append(TensorSpec(n, "float32", ["B", net.in_channels, f"F_{d}"]))
+        elif n == "mask":
+            ins.append(TensorSpec(n, "float32", ["B", "F_0"]))
+        else:
+            spec = parse_index_name(n)
+            assert spec is not None
+            ins.append(TensorSpec(n, "int64", ["B", f"F_{d}", spec.width]))
+    shape: list[str | int] = ["B", n_out]
+    if net.task == "segment":
+        shape.append(f"F_{net.depth}")
+    return ins, [TensorSpec(net.output_name, "float32", shape)]
+
+
+def _example(net: MeshNetwork, base_faces: list[int], seed: int = 0) -> dict[str, np.ndarray]:
+    return synthetic_inputs(base_faces, net.depth, net.input_names, net.in_channels, seed)
+
+
+def export_onnx(net: MeshNetwork, path: str | Path) -> Path:
+    """Fold BN, export with dynamic ``B`` / ``F_0`` (opset ``OPSET``, weights inside) and run
+    ``onnx.checker``. Returns the path of the written file."""
+    import onnx
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    folded = fold_batchnorm(net)
+    ex = _example(net, [20, 12])  # B = 2 and F_0 > 1: nothing specialises to 1
+    args = tuple(torch.from_numpy(ex[n]) for n in net.input_names)
+    t0 = time.perf_counter()
+    torch.onnx.export(
+        folded,
+        args,
+        str(path),
+        dynamo=True,
+        opset_version=OPSET,
+        input_names=list(net.input_names),
+        output_names=[net.output_name],
+        dynamic_shapes=dynamic_shapes(net),
+        external_data=False,
+        optimize=True,
+        verbose=False,
+    )
+    onnx.checker.check_model(onnx.load(str(path)), full_check=True)
+    log.info("exported %s to %s in %.1f s", net.architecture, path, time.perf_counter() - t0)
+    return path
+
+
+def make_session(path: str | Path, threads: int = 1) -> Any:
+    """onnxruntime CPU session: ``threads`` intra-op threads, no spinning (DESIGN.md)."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+
+
+def check_index_inputs(inputs: dict[str, np.ndarray]) -> None:
+    """Raise :class:`IndexRangeError` when an index tensor is not int64 or holds an id outside
+    ``[0, F_d)`` of its level (``remesh.batching.validate_inputs`` when available)."""
+    try:
+        from remesh.batching import validate_inputs
+    except ImportError:
+        validate_inputs = None
+    if validate_inputs is not None:
+        validate_inputs(inputs)
+        return
+    f0 = inputs["mask"].shape[1] if "mask" in inputs else None
+    for name, a in inputs.items():
+        spec = parse_index_name(name)
+        if spec is None:
+            continue
+        if a.dtype != np.int64 or a.ndim != 3 or a.shape[2] != spec.width:
+            raise IndexRangeError(
+                f"{name}: expected int64 [B, F, {spec.width}], got {a.dtype} {a.shape}"
+            )
+        n = a.shape[1]
+        if f0 is not None and n != f0 * 4**spec.level:
+            raise IndexRangeError(f"{name}: expected {f0 * 4**spec.level} faces, got {n}")
+        if a.size and (a.min() < 0 or a.max() >= n):
+            raise IndexRangeError(f"{name}: ids must lie in [0, {n}), found [{a.min()}, {a.max()}]")
+
+
+def run_onnx(session: Any, inputs: dict[str, np.ndarray]) -> np.ndarray:
+    """Validate the index inputs, then run the session on the inputs it declares."""
+    names = [i.name for i in session.get_inputs()]
+    feed = {n: inputs[n] for n in names}
+    check_index_inputs(feed)
+    return session.run(None, feed)[0]
+
+
+def parity_check(
+    net: MeshNetwork,
+    session: Any,
+    base_sets: tuple[list[int], ...] = ([20], [12, 20], [48]),
+    atol: float = 1e-4,
+) -> dict[str, float]:
+    """torch (eval, unfolded) vs onnxruntime on several base-size batches: max abs diff and
+    argmax agreement. Raises ``AssertionError`` past ``atol`` or on a different argmax."""
+    net = net.eval()
+    worst, agree = 0.0, 1.0
+    for i, bases in enumerate(base_sets):
+        ex = _example(net, list(bases), seed=100 + i)
+        with torch.no_grad():
+            ref = net(*[torch.from_numpy(ex[n]) for n in net.input_names]).numpy()
+        out = run_onnx(session, ex)
+        diff = float(np.abs(out - ref).max())
+        worst = max(worst, diff)
+        same = float((out.argmax(1) == ref.argmax(1)).mean())
+        agree = min(agree, same)
+        if diff > atol or same < 1.0:
+            raise AssertionError(f"parity failed on bases {bases}: max diff {diff}, argmax {same}")
+    return {"max_abs_diff": worst, "argmax_agreement": agree}
+
+
+def load_checkpoint_model(path: str | Path) -> tuple[MeshNetwork, dict[str, Any]]:
+    """Rebuild the network from a checkpoint alone (architecture + kwargs + weights)."""
+    ckpt = torch.load(str(path), map_location="cpu", weights_only=False)
+    net = build_network(ckpt["architecture"], **ckpt["model_kwargs"])
+    net.load_state_dict(ckpt["state_dict"])
+    return net.eval(), ckpt
+
+
+def export_checkpoint(
+    checkpoint: str | Path, out_dir: str | Path, name: str | None = None
+) -> Manifest:
+    """``subdivnet export``: ``OUT/model.onnx`` + ``OUT/manifest.json`` from a checkpoint."""
+    from remesh.config import RemeshConfig
+    from remesh.features import FEATURE_VERSION
+
+    net, ckpt = load_checkpoint_model(checkpoint)
+    out = Path(out_dir)
+    onnx_path = export_onnx(net, out / "model.onnx")
+    parity = parity_check(net, make_session(onnx_path))
+    log.info("parity torch vs onnxruntime: %s", parity)
+    labels = list(ckpt["labels"])
+    n_out = getattr(net, "embedding_dim", 0) if net.task == "embed" else len(labels)
+    ins, outs = tensor_specs(net, n_out)
+    remesh_cfg = dict(ckpt.get("remesh") or {})
+    base = int(remesh_cfg.get("base_faces", RemeshConfig().base_faces))
+    growth = float(remesh_cfg.get("max_base_growth", RemeshConfig().max_base_growth))
+    manifest = Manifest(
+        name=name or ckpt.get("name") or f"{net.task}-{net.architecture}",
+        task=net.task,
+        labels=labels,
+        feature_version=int(ckpt.get("feature_version", FEATURE_VERSION)),
+        depth=net.depth,
+        base_faces=base,
+        base_faces_min=4,
+        base_faces_max=int(base * growth),
+        inputs=ins,
+        outputs=outs,
+        opset=OPSET,
+        sha256=sha256_file(onnx_path),
+        label_ids=[int(i) for i in ckpt.get("label_ids", [])],
+        remesh=remesh_cfg,
+        metrics={**dict(ckpt.get("metrics") or {}), "parity": parity},
+        architecture=net.architecture,
+        embedding_dim=int(getattr(net, "embedding_dim", 0) or 0),
+    )
+    manifest.save(out / "manifest.json")
+    return manifest
