@@ -1,0 +1,121 @@
+"""``subdivnet serve`` and ``subdivnet gallery add DIR`` (bulk indexing with a progress bar)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+__all__ = ["register", "index_folder"]
+
+log = logging.getLogger(__name__)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("serve", help="serve the HTTP API on the bundled models")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--log-level", default=None, help="uvicorn log level (default: settings)")
+    p.set_defaults(handler=_serve)
+
+    g = sub.add_parser("gallery", help="manage shape galleries offline")
+    gsub = g.add_subparsers(dest="gallery_command", required=True)
+    a = gsub.add_parser("add", help="embed every mesh of a folder into a gallery")
+    a.add_argument("dir", type=Path, help="folder of meshes (searched recursively)")
+    a.add_argument("--gallery", default="default", help="gallery name (created if missing)")
+    a.add_argument("--model", default=None, help="embedding model (default: the default)")
+    a.add_argument("--metadata", type=Path, default=None,
+                   help="CSV with an `id` column; other columns become metadata")
+    a.add_argument("--workers", type=int, default=None, help="processes (default: settings)")
+    a.set_defaults(handler=_gallery_add)
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from .app import create_app
+    from .config import Settings
+
+    settings = Settings()
+    logging.getLogger().setLevel(settings.log_level)
+    app = create_app(settings)
+    uvicorn.run(app, host=args.host, port=args.port, log_level=(args.log_level or "info").lower(),
+                access_log=False, timeout_graceful_shutdown=10)
+    return 0
+
+
+def _read_metadata(path: Path | None) -> dict[str, dict[str, Any]]:
+    if path is None:
+        return {}
+    import csv
+
+    with open(path, newline="") as fh:
+        return {row.pop("id"): dict(row) for row in csv.DictReader(fh)}
+
+
+def index_folder(folder: Path, gallery: str, model: str | None = None,
+                 metadata: dict[str, dict[str, Any]] | None = None,
+                 workers: int | None = None) -> dict[str, int]:
+    """Embed every mesh under ``folder`` and upsert it into ``gallery`` (id: the file stem).
+    Uses the settings' store and models; returns counts ``{"added", "failed"}``."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing import get_context
+
+    from tqdm import tqdm
+
+    from .config import FORMATS, Settings
+    from .errors import NotFoundError
+    from .gallery import open_store
+    from .models import ModelRegistry
+    from .pipeline import Job, init_worker, run_job
+
+    settings = Settings()
+    registry = ModelRegistry.load(settings.models_dir)
+    entry = registry.resolve("embed", model)
+    store = open_store(settings)
+    metadata = metadata or {}
+    try:
+        try:
+            store.get_gallery(gallery)
+        except NotFoundError:
+            from .runtime import Runtime
+
+            dim = Runtime._embedding_dim(None, entry)  # type: ignore[arg-type]
+            store.create_gallery(gallery, dim, entry.name)
+        files = sorted(p for p in folder.rglob("*")
+                       if p.is_file() and p.suffix.lower().lstrip(".") in FORMATS)
+        counts = {"added": 0, "failed": 0}
+        n = workers or settings.workers
+        with ProcessPoolExecutor(n, mp_context=get_context(settings.start_method),
+                                 initializer=init_worker,
+                                 initargs=(settings.ort_threads, {entry.name: str(entry.path)})
+                                 ) as ex:
+            futs = {ex.submit(run_job, Job(
+                task="embed", model=entry.name, onnx_path=str(entry.path),
+                manifest=entry.manifest, data=p.read_bytes(),
+                file_type=p.suffix.lower().lstrip("."), max_faces=settings.max_faces,
+                max_vertices=settings.max_vertices,
+                remesh_timeout_s=float(settings.remesh_timeout_s or 60),
+                embedding_output=entry.embedding_output)): p for p in files}
+            for fut in tqdm(as_completed(futs), total=len(futs), desc=f"gallery {gallery}"):
+                p = futs[fut]
+                try:
+                    emb = fut.result()["embedding"]
+                except Exception as e:  # one bad file does not stop the run
+                    log.warning("%s: %s", p.name, e)
+                    counts["failed"] += 1
+                    continue
+                store.add(gallery, p.stem, emb, {"file": p.name, **metadata.get(p.stem, {})})
+                counts["added"] += 1
+        return counts
+    finally:
+        store.close()
+
+
+def _gallery_add(args: argparse.Namespace) -> int:
+    counts = index_folder(args.dir, args.gallery, args.model, _read_metadata(args.metadata),
+                          args.workers)
+    log.info("gallery %s: %s", args.gallery, json.dumps(counts))
+    return 0 if counts["added"] or not counts["failed"] else 1

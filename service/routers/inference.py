@@ -1,0 +1,73 @@
+"""``POST /v1/classify``, ``/v1/segment``, ``/v1/embed``: multipart ``file``, optional ``model``."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from fastapi import APIRouter, File, Form, Query, Request, UploadFile
+from fastapi.responses import Response
+
+from ..schemas import ClassifyResponse, EmbedResponse, SegmentResponse
+from .deps import read_upload, runtime
+
+__all__ = ["router"]
+
+router = APIRouter(prefix="/v1", tags=["inference"])
+
+_UPLOAD = File(..., description="the mesh (OBJ, OFF, PLY, STL, GLB, GLTF); format from its name")
+_TYPE = Form(None, description="format, when the file name does not tell it")
+_MODEL = Query(None, description="model id (default: the bundled model for the task)")
+_MESH_TYPES = {"ply": "application/x-ply", "glb": "model/gltf-binary"}
+
+
+@router.post("/classify", response_model=ClassifyResponse, response_model_exclude_none=True)
+async def classify(
+    request: Request,
+    file: UploadFile = _UPLOAD,
+    file_type: str | None = _TYPE,
+    model: str | None = _MODEL,
+    votes: int = Query(1, ge=1, description="remeshings with different seeds, voted"),
+    top_k: int = Query(5, ge=1, description="how many scores to return"),
+) -> dict:
+    """Class of the uploaded mesh, top-k scores with names; ``votes=N`` votes over N remeshings."""
+    data, ft = await read_upload(request, file, file_type)
+    return await runtime(request).classify(data, ft, model, votes, top_k)
+
+
+@router.post(
+    "/segment",
+    response_model=SegmentResponse,
+    response_model_exclude_none=True,
+    responses={200: {"content": {t: {} for t in _MESH_TYPES.values()},
+                     "description": "JSON, or the mesh coloured by part (format=ply|glb)"}},
+)
+async def segment(
+    request: Request,
+    file: UploadFile = _UPLOAD,
+    file_type: str | None = _TYPE,
+    model: str | None = _MODEL,
+    format: Literal["json", "ply", "glb"] = Query("json", description="answer format"),
+    probabilities: bool = Query(False, description="include [F_in, K] per-face probabilities"),
+) -> dict | Response:
+    """A part label for every face of the uploaded mesh, in its face order (polygons
+    fan-triangulated in place); or that mesh coloured by part (PLY per-face, GLB crisp)."""
+    data, ft = await read_upload(request, file, file_type)
+    out = await runtime(request).segment(data, ft, model, format, probabilities)
+    if format != "json":
+        return Response(out["mesh"], media_type=_MESH_TYPES[format], headers={
+            "Content-Disposition": f'attachment; filename="segmentation.{format}"',
+            "X-Model": out["model"],
+        })
+    return out
+
+
+@router.post("/embed", response_model=EmbedResponse)
+async def embed(
+    request: Request,
+    file: UploadFile = _UPLOAD,
+    file_type: str | None = _TYPE,
+    model: str | None = _MODEL,
+) -> dict:
+    """The retrieval embedding of the uploaded mesh (L2-normalised)."""
+    data, ft = await read_upload(request, file, file_type)
+    return await runtime(request).embed(data, ft, model)

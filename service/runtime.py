@@ -1,0 +1,193 @@
+"""What the routes call: one :class:`Runtime` per app, holding the registry, worker pool, gallery
+store and metrics. No web framework here: routes read the upload, call one method, return."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import time
+from dataclasses import asdict
+from typing import Any
+
+from remesh.errors import TooLargeError, UnsupportedFormatError
+
+from .config import FORMATS, Settings
+from .errors import BadParameterError
+from .gallery import GalleryStore
+from .metrics import ServiceMetrics
+from .models import ModelEntry, ModelRegistry
+from .pipeline import Job, run_job
+from .pool import WorkerPool
+
+__all__ = ["Runtime", "file_type_of", "parse_json_object"]
+
+log = logging.getLogger(__name__)
+
+
+def file_type_of(filename: str | None, explicit: str | None = None) -> str:
+    """The upload's format: the explicit field if given, else the file name's extension."""
+    ft = (explicit or "").strip().lower().lstrip(".")
+    if not ft and filename and "." in filename:
+        ft = filename.rsplit(".", 1)[-1].lower()
+    if ft not in FORMATS:
+        raise UnsupportedFormatError(
+            f"unknown mesh format {ft or '(none)'!r} (from file name {filename!r}); "
+            f"supported: {', '.join(FORMATS)}"
+        )
+    return ft
+
+
+def parse_json_object(text: str | None, what: str) -> dict[str, Any] | None:
+    """``None`` for empty text, else a JSON object (422 for anything else)."""
+    if text is None or not text.strip():
+        return None
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise BadParameterError(f"{what} is not valid JSON: {e}") from None
+    if not isinstance(obj, dict):
+        raise BadParameterError(f"{what} must be a JSON object, got {type(obj).__name__}")
+    return obj
+
+
+class Runtime:
+    """The service's state and operations (one per app)."""
+
+    def __init__(self, settings: Settings, registry: ModelRegistry, store: GalleryStore,
+                 metrics: ServiceMetrics) -> None:
+        self.settings = settings
+        self.registry = registry
+        self.store = store
+        self.metrics = metrics
+        models = {e.name: str(e.path) for e in registry.entries.values()}
+        self.pool = WorkerPool(
+            settings.workers, settings.max_queue, settings.request_timeout_s,
+            models=models, threads=settings.ort_threads, start_method=settings.start_method,
+            retry_after_s=settings.retry_after_s, warm=settings.warm_workers,
+        )
+        self.pool.on_restart = lambda why: metrics.restarts.labels(
+            reason="timeout" if "exceeded" in why else "crash").inc()
+        metrics.bind_pool(lambda: self.pool.in_flight, lambda: self.pool.queue_depth)
+        self._warm_task: asyncio.Task | None = None
+
+    # --- lifecycle ----------------------------------------------------------------------------
+    async def start(self) -> None:
+        self.pool.start()
+        if self.settings.warm_workers:
+            self._warm_task = asyncio.create_task(self.pool.warm())
+        else:
+            self.pool.ready = True
+
+    async def stop(self) -> None:
+        if self._warm_task is not None and not self._warm_task.done():
+            self._warm_task.cancel()
+        self.pool.close()
+        self.store.close()
+
+    @property
+    def ready(self) -> bool:
+        return self.pool.ready
+
+    def check_size(self, n_bytes: int) -> None:
+        if n_bytes > self.settings.max_upload_bytes:
+            raise TooLargeError(
+                f"upload has {n_bytes} bytes, the limit is {self.settings.max_upload_bytes}"
+            )
+
+    # --- inference ----------------------------------------------------------------------------
+    async def _run(self, task: str, entry: ModelEntry, data: bytes, file_type: str,
+                   **kw: Any) -> dict[str, Any]:
+        self.check_size(len(data))
+        s = self.settings
+        job = Job(
+            task=task, model=entry.name, onnx_path=str(entry.path), manifest=entry.manifest,
+            data=data, file_type=file_type, max_faces=s.max_faces, max_vertices=s.max_vertices,
+            remesh_timeout_s=float(s.remesh_timeout_s or s.request_timeout_s),
+            embedding_output=entry.embedding_output, **kw,
+        )
+        out = await self.pool.run(run_job, job)
+        self.metrics.observe_stages(out.get("timings", {}))
+        out["model"] = entry.name
+        return out
+
+    async def classify(self, data: bytes, file_type: str, model: str | None, votes: int = 1,
+                       top_k: int = 5) -> dict[str, Any]:
+        if not 1 <= votes <= self.settings.max_votes:
+            raise BadParameterError(f"votes must be in [1, {self.settings.max_votes}], got {votes}")
+        top_k = max(1, min(top_k, self.settings.max_top_k))
+        entry = self.registry.resolve("classify", model)
+        return await self._run("classify", entry, data, file_type,
+                               seeds=tuple(range(votes)), top_k=top_k)
+
+    async def segment(self, data: bytes, file_type: str, model: str | None, fmt: str = "json",
+                      probabilities: bool = False) -> dict[str, Any]:
+        entry = self.registry.resolve("segment", model)
+        return await self._run("segment", entry, data, file_type, fmt=fmt,
+                               probabilities=probabilities)
+
+    async def embed(self, data: bytes, file_type: str, model: str | None) -> dict[str, Any]:
+        entry = self.registry.resolve("embed", model)
+        return await self._run("embed", entry, data, file_type)
+
+    # --- galleries ----------------------------------------------------------------------------
+    async def _store(self, method: str, *args: Any, **kw: Any) -> Any:
+        return await asyncio.to_thread(getattr(self.store, method), *args, **kw)
+
+    async def create_gallery(self, name: str, model: str | None) -> dict[str, Any]:
+        entry = self.registry.resolve("embed", model)
+        dim = self._embedding_dim(entry)
+        return asdict(await self._store("create_gallery", name, dim, entry.name))
+
+    def _embedding_dim(self, entry: ModelEntry) -> int:
+        if entry.manifest.embedding_dim:
+            return int(entry.manifest.embedding_dim)
+        out = next(o for o in entry.manifest.outputs if o.name == entry.embedding_output)
+        if isinstance(out.shape[-1], int):
+            return int(out.shape[-1])
+        raise BadParameterError(f"model {entry.name!r} does not state its embedding size")
+
+    async def list_galleries(self) -> list[dict[str, Any]]:
+        return [asdict(g) for g in await self._store("list_galleries")]
+
+    async def get_gallery(self, name: str) -> dict[str, Any]:
+        return asdict(await self._store("get_gallery", name))
+
+    async def delete_gallery(self, name: str) -> None:
+        await self._store("delete_gallery", name)
+
+    async def add_shape(self, gallery: str, shape_id: str, data: bytes, file_type: str,
+                        metadata: dict[str, Any] | None) -> dict[str, Any]:
+        info = await self._store("get_gallery", gallery)
+        from .gallery.base import check_shape_id
+
+        check_shape_id(shape_id)
+        emb = await self.embed(data, file_type, info.model or None)
+        await self._store("add", gallery, shape_id, emb["embedding"], metadata or {})
+        return {"id": shape_id, "gallery": gallery, "model": emb["model"],
+                "metadata": metadata or {}}
+
+    async def get_shape(self, gallery: str, shape_id: str, embedding: bool) -> dict[str, Any]:
+        s = await self._store("get", gallery, shape_id)
+        return {"id": s.id, "metadata": s.metadata,
+                "embedding": s.embedding if embedding else None}
+
+    async def delete_shape(self, gallery: str, shape_id: str) -> None:
+        await self._store("delete", gallery, shape_id)
+
+    async def search(self, gallery: str, k: int, shape_id: str | None, data: bytes | None,
+                     file_type: str | None, flt: dict[str, Any] | None) -> dict[str, Any]:
+        info = await self._store("get_gallery", gallery)
+        k = max(0, min(k, self.settings.max_top_k))
+        if data is not None and file_type is not None:
+            query = (await self.embed(data, file_type, info.model or None))["embedding"]
+        elif shape_id:
+            query = (await self._store("get", gallery, shape_id)).embedding
+        else:
+            raise BadParameterError("search needs an uploaded `file` or a stored shape `id`")
+        t0 = time.perf_counter()
+        hits = await self._store("search", gallery, query, k, flt)
+        dt = time.perf_counter() - t0
+        self.metrics.search.observe(dt)
+        return {"hits": [asdict(h) for h in hits], "model": info.model,
+                "search_ms": 1000.0 * dt}

@@ -1,0 +1,151 @@
+"""Fixtures of the service tests: tiny ONNX models on the real input contract, mesh bytes.
+
+The models are built with ``onnx.helper`` from the ONNX input contract of ``remesh.manifest``:
+``feats [B, 13, F_D]`` and ``nbr{D} [B, F_D, 3]``; each face's features are averaged with its
+three edge neighbours (GatherND with ``batch_dims=1``), then
+
+* classify: global mean over faces, ``MatMul [13, K]`` -> ``logits [B, K]``;
+* segment: per-face ``MatMul [13, K]`` -> ``logits [B, K, F_D]`` (channels first);
+* embed: global mean, ``MatMul [13, E]``, ``LpNormalization`` -> ``embedding [B, E]``.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+__all__ = ["build_model", "build_models_dir", "mesh_bytes", "quad_sphere", "quad_obj", "FORMATS"]
+
+FORMATS = ("obj", "off", "ply", "stl", "glb")
+BASE_FACES = 64
+DEPTH = 2
+CLASSES = ["Sphere", "Torus", "Cube", "Blob"]
+PARTS = ["head", "torso", "arm"]
+PART_IDS = [1, 2, 5]
+EMBED_DIM = 16
+
+
+def build_model(task: str, path: Path, n_out: int, depth: int = DEPTH, seed: int = 0) -> None:
+    """Write ``path`` (model.onnx) for ``task`` with ``n_out`` classes / embedding size."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    rng = np.random.default_rng(seed)
+    w = numpy_helper.from_array(rng.normal(size=(13, n_out)).astype(np.float32), "W")
+    two = numpy_helper.from_array(np.array([-1], dtype=np.int64), "last")
+    nbr = f"nbr{depth}"
+    nodes = [
+        helper.make_node("Transpose", ["feats"], ["x"], perm=[0, 2, 1]),  # [B, F, 13]
+        helper.make_node("Unsqueeze", [nbr, "last"], ["idx"]),  # [B, F, 3, 1]
+        helper.make_node("GatherND", ["x", "idx"], ["g"], batch_dims=1),  # [B, F, 3, 13]
+        helper.make_node("ReduceMean", ["g"], ["gm"], axes=[2], keepdims=0),  # [B, F, 13]
+        helper.make_node("Add", ["gm", "x"], ["h"]),
+    ]
+    if task == "segment":
+        nodes += [helper.make_node("MatMul", ["h", "W"], ["y"]),  # [B, F, K]
+                  helper.make_node("Transpose", ["y"], ["logits"], perm=[0, 2, 1])]
+        out = helper.make_tensor_value_info("logits", TensorProto.FLOAT, ["B", n_out, "F"])
+    else:
+        nodes += [helper.make_node("ReduceMean", ["h"], ["p"], axes=[1], keepdims=0)]  # [B, 13]
+        if task == "classify":
+            nodes += [helper.make_node("MatMul", ["p", "W"], ["logits"])]
+            out = helper.make_tensor_value_info("logits", TensorProto.FLOAT, ["B", n_out])
+        else:
+            nodes += [helper.make_node("MatMul", ["p", "W"], ["e"]),
+                      helper.make_node("LpNormalization", ["e"], ["embedding"], axis=1, p=2)]
+            out = helper.make_tensor_value_info("embedding", TensorProto.FLOAT, ["B", n_out])
+    graph = helper.make_graph(
+        nodes, f"tiny_{task}",
+        [helper.make_tensor_value_info("feats", TensorProto.FLOAT, ["B", 13, "F"]),
+         helper.make_tensor_value_info(nbr, TensorProto.INT64, ["B", "F", 3])],
+        [out], initializer=[w, two],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    onnx.save(model, str(path))
+
+
+def build_models_dir(root: Path, feature_version: int | None = None) -> Path:
+    """``root/{tiny_classify, tiny_segment, tiny_embed}/{model.onnx, manifest.json}``."""
+    from remesh.manifest import Manifest, TensorSpec, sha256_file
+
+    if feature_version is None:
+        from remesh.features import FEATURE_VERSION as feature_version
+    specs = {
+        "classify": (CLASSES, [], len(CLASSES), ["B", len(CLASSES)]),
+        "segment": (PARTS, PART_IDS, len(PARTS), ["B", len(PARTS), f"F_{DEPTH}"]),
+        "embed": (CLASSES, [], EMBED_DIM, ["B", EMBED_DIM]),
+    }
+    for task, (labels, ids, n_out, oshape) in specs.items():
+        d = root / f"tiny_{task}"
+        build_model(task, d / "model.onnx", n_out)
+        Manifest(
+            name=f"tiny_{task}", task=task, labels=labels, label_ids=ids,
+            feature_version=int(feature_version), depth=DEPTH, base_faces=BASE_FACES,
+            base_faces_min=BASE_FACES, base_faces_max=2 * BASE_FACES,
+            inputs=[TensorSpec("feats", "float32", ["B", 13, f"F_{DEPTH}"]),
+                    TensorSpec(f"nbr{DEPTH}", "int64", ["B", f"F_{DEPTH}", 3])],
+            outputs=[TensorSpec("logits" if task != "embed" else "embedding", "float32", oshape)],
+            opset=17, sha256=sha256_file(d / "model.onnx"),
+            remesh={"work_faces": 2000}, metrics={"note": "test model"},
+            architecture="tiny", embedding_dim=EMBED_DIM if task == "embed" else 0,
+        ).save(d / "manifest.json")
+    return root
+
+
+def quad_sphere(n: int = 6) -> tuple[np.ndarray, list[list[int]]]:
+    """A closed sphere of ``6 n^2`` quads (cube grid projected), welded: ``(V, quads)``."""
+    verts: list[np.ndarray] = []
+    quads: list[list[int]] = []
+    t = np.linspace(-1, 1, n + 1)
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            u, v = np.meshgrid(t, t, indexing="ij")
+            p = np.zeros((n + 1, n + 1, 3))
+            p[..., axis] = sign
+            p[..., (axis + 1) % 3] = u
+            p[..., (axis + 2) % 3] = v
+            base = sum(len(x) for x in verts)
+            verts.append(p.reshape(-1, 3))
+            for i in range(n):
+                for j in range(n):
+                    a, b = base + i * (n + 1) + j, base + (i + 1) * (n + 1) + j
+                    q = [a, b, b + 1, a + 1]
+                    quads.append(q if sign > 0 else q[::-1])
+    allv = np.concatenate(verts)
+    uniq, inv = np.unique(np.round(allv, 9), axis=0, return_inverse=True)
+    uniq = uniq / np.linalg.norm(uniq, axis=1, keepdims=True)
+    return uniq, [[int(inv[i]) for i in q] for q in quads]
+
+
+def quad_obj(n: int = 6) -> bytes:
+    v, quads = quad_sphere(n)
+    out = io.StringIO()
+    for p in v:
+        out.write(f"v {p[0]:.9f} {p[1]:.9f} {p[2]:.9f}\n")
+    for q in quads:
+        out.write("f " + " ".join(str(i + 1) for i in q) + "\n")
+    return out.getvalue().encode()
+
+
+def mesh_bytes(fmt: str, mesh: str = "sphere", subdivisions: int = 3) -> bytes:
+    """An icosphere (``20 * 4**subdivisions`` faces) or torus exported as ``fmt`` bytes."""
+    if mesh == "torus":
+        m = trimesh.creation.torus(major_radius=1.0, minor_radius=0.35, major_sections=40,
+                                   minor_sections=20)
+    else:
+        m = trimesh.creation.icosphere(subdivisions=subdivisions)
+        if mesh == "ellipsoid":
+            m.apply_scale([1.0, 0.6, 0.4])
+    if fmt == "off":
+        lines = ["OFF", f"{len(m.vertices)} {len(m.faces)} 0"]
+        lines += [f"{x:.9f} {y:.9f} {z:.9f}" for x, y, z in m.vertices]
+        lines += [f"3 {a} {b} {c}" for a, b, c in m.faces]
+        return ("\n".join(lines) + "\n").encode()
+    out = m.export(file_type=fmt)
+    return out.encode() if isinstance(out, str) else bytes(out)

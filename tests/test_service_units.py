@@ -1,0 +1,212 @@
+"""Service pieces without HTTP: settings, registry validation, error mapping, worker pool."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import shutil
+import time
+
+import pytest
+from fastapi import FastAPI
+from fastapi.testclient import TestClient
+
+from remesh import errors as me
+from remesh.manifest import ManifestError
+from service.config import Settings
+from service.errors import (
+    BadParameterError,
+    ModelNotFoundError,
+    OverloadedError,
+    RequestTimeoutError,
+    WorkerCrashedError,
+    install_handlers,
+)
+from service.models import ModelRegistry, remesh_config
+from service.pool import WorkerPool
+
+
+# --- settings -------------------------------------------------------------------------------
+def test_settings_env_prefix(monkeypatch, tmp_path):
+    monkeypatch.setenv("SUBDIVNET_WORKERS", "3")
+    monkeypatch.setenv("SUBDIVNET_MAX_FACES", "1234")
+    monkeypatch.setenv("SUBDIVNET_GALLERY_DIR", str(tmp_path))
+    s = Settings()
+    assert (s.workers, s.max_faces, s.gallery_dir) == (3, 1234, tmp_path)
+    assert s.remesh_timeout_s == pytest.approx(0.8 * s.request_timeout_s)
+    assert s.capacity == 3 + s.max_queue
+    assert s.models_dir.name == "models"
+
+
+def test_settings_reject_bad_values():
+    with pytest.raises(ValueError):
+        Settings(workers=0)
+    with pytest.raises(ValueError):
+        Settings(request_timeout_s=5, remesh_timeout_s=10)
+
+
+# --- registry -------------------------------------------------------------------------------
+def _copy(src, dst):
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_registry_loads_and_resolves(service_models_dir):
+    reg = ModelRegistry.load(service_models_dir)
+    assert reg.names() == ["tiny_classify", "tiny_embed", "tiny_segment"]
+    assert reg.resolve("classify").name == "tiny_classify"
+    assert reg.resolve("segment", "tiny_segment").task == "segment"
+    assert reg.resolve("embed").embedding_output == "embedding"
+    with pytest.raises(ModelNotFoundError):
+        reg.resolve("classify", "nope")
+    with pytest.raises(BadParameterError):
+        reg.resolve("classify", "tiny_segment")
+    cfg = remesh_config(reg.entries["tiny_classify"].manifest, seed=3)
+    assert (cfg.base_faces, cfg.depth, cfg.seed, cfg.work_faces) == (64, 2, 3, 2000)
+    assert cfg.max_base_growth == pytest.approx(2.0)
+
+
+def test_registry_defaults(service_models_dir):
+    with pytest.raises(ManifestError):
+        ModelRegistry.load(service_models_dir, {"classify": "missing"})
+    reg = ModelRegistry.load(service_models_dir, {"embed": "tiny_embed"})
+    assert reg.resolve("embed").name == "tiny_embed"
+
+
+def _edit_manifest(d, **changes):
+    p = d / "manifest.json"
+    m = json.loads(p.read_text())
+    m.update(changes)
+    p.write_text(json.dumps(m))
+
+
+@pytest.mark.parametrize("change", ["sha", "inputs", "outputs", "feature_version"])
+def test_registry_refuses_mismatch(service_models_dir, tmp_path, change):
+    root = tmp_path / "models"
+    root.mkdir()
+    d = _copy(service_models_dir / "tiny_classify", root / "tiny_classify")
+    m = json.loads((d / "manifest.json").read_text())
+    if change == "sha":
+        _edit_manifest(d, sha256="0" * 64)
+    elif change == "inputs":
+        m["inputs"][1]["name"] = "nbr1"
+        _edit_manifest(d, inputs=m["inputs"])
+    elif change == "outputs":
+        m["outputs"][0]["name"] = "probs"
+        _edit_manifest(d, outputs=m["outputs"])
+    else:
+        _edit_manifest(d, feature_version=m["feature_version"] + 1)
+    with pytest.raises(ManifestError):
+        ModelRegistry.load(root)
+
+
+def test_registry_missing_onnx(service_models_dir, tmp_path):
+    d = _copy(service_models_dir / "tiny_embed", tmp_path / "m" / "tiny_embed")
+    os.remove(d / "model.onnx")
+    with pytest.raises(ManifestError):
+        ModelRegistry.load(tmp_path / "m")
+
+
+def test_registry_empty_folder(tmp_path):
+    assert len(ModelRegistry.load(tmp_path / "absent")) == 0
+
+
+# --- error mapping --------------------------------------------------------------------------
+_CASES = [
+    (me.MeshParseError("bad"), 400, "unparsable-mesh"),
+    (me.TooLargeError("big"), 413, "too-large"),
+    (me.TooManyFacesError("many"), 413, "too-many-faces"),
+    (me.UnsupportedFormatError("fmt"), 415, "unsupported-format"),
+    (me.EmptyMeshError("empty"), 422, "empty-mesh"),
+    (me.NonManifoldError("nm"), 422, "non-manifold"),
+    (me.BaseSizeUnreachableError("base"), 422, "base-size-unreachable"),
+    (me.RemeshTimeoutError("slow"), 504, "remesh-timeout"),
+    (OverloadedError("busy", 7), 503, "overloaded"),
+    (RequestTimeoutError("hung"), 504, "request-timeout"),
+    (WorkerCrashedError("died"), 422, "worker-crashed"),
+    (RuntimeError("boom"), 500, "internal-error"),
+]
+
+
+def test_error_mapping_is_problem_json():
+    app = FastAPI()
+    install_handlers(app)
+
+    @app.get("/raise/{i}")
+    async def _raise(i: int):
+        raise _CASES[i][0]
+
+    with TestClient(app, raise_server_exceptions=False) as c:
+        for i, (_, status, code) in enumerate(_CASES):
+            r = c.get(f"/raise/{i}")
+            assert r.status_code == status, code
+            assert r.headers["content-type"] == "application/problem+json"
+            body = r.json()
+            assert body["status"] == status and body["code"] == code
+            assert body["type"] == f"/problems/{code}" and body["instance"] == f"/raise/{i}"
+            if status == 500:
+                assert body["detail"] == "internal error"  # no internals leak
+        assert c.get("/raise/8").headers["retry-after"] == "7"
+        r = c.get("/raise/x")
+        assert r.status_code == 422 and r.json()["code"] == "invalid-request"
+        r = c.get("/nope")
+        assert r.status_code == 404 and r.json()["code"] == "not-found"
+
+
+# --- worker pool ----------------------------------------------------------------------------
+def _pool(**kw) -> WorkerPool:
+    args = dict(workers=1, max_queue=0, timeout_s=20.0, warm=False)
+    args.update(kw)
+    return WorkerPool(**args)
+
+
+def test_pool_runs_admits_and_refuses():
+    async def main():
+        pool = _pool()
+        pool.start()
+        try:
+            assert await pool.run(abs, -3) == 3
+            slow = asyncio.create_task(pool.run(time.sleep, 1.5))
+            await asyncio.sleep(0.05)
+            assert pool.in_flight == 1
+            with pytest.raises(OverloadedError) as e:
+                await pool.run(abs, 1)
+            assert e.value.headers["Retry-After"] == "2"
+            await slow
+            assert pool.in_flight == 0 and await pool.run(abs, -1) == 1
+        finally:
+            pool.close()
+
+    asyncio.run(main())
+
+
+def test_pool_kills_hung_worker_and_recovers():
+    async def main():
+        pool = _pool(max_queue=1)
+        pool.start()
+        try:
+            await pool.run(abs, 0)  # worker up
+            with pytest.raises(RequestTimeoutError):
+                await pool.run(time.sleep, 30, timeout_s=0.5)
+            assert pool.restarts == 1
+            assert await pool.run(abs, -5) == 5  # fresh pool answers
+        finally:
+            pool.close()
+
+    asyncio.run(main())
+
+
+def test_pool_survives_worker_crash():
+    async def main():
+        pool = _pool()
+        pool.start()
+        try:
+            with pytest.raises(WorkerCrashedError):
+                await pool.run(os._exit, 3)
+            assert pool.restarts >= 1
+            assert await pool.run(abs, -2) == 2
+        finally:
+            pool.close()
+
+    asyncio.run(main())
