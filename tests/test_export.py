@@ -1,0 +1,147 @@
+"""ONNX export: BN folding, one file for every base size, parity torch <-> onnxruntime,
+malformed index inputs rejected before onnxruntime, checkpoint -> model.onnx + manifest.json."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+import torch
+
+from model_export.export import (
+    OPSET,
+    export_onnx,
+    fold_batchnorm,
+    make_session,
+    parity_check,
+    run_onnx,
+    tensor_specs,
+)
+from model_export.networks import DeepLabV3Plus, VGGClassifier
+from model_export.synthetic import synthetic_inputs
+from remesh.errors import IndexRangeError
+from remesh.manifest import Manifest
+
+
+def _trained_bn(net: torch.nn.Module) -> torch.nn.Module:
+    """Give BatchNorm non-trivial running statistics (a few training-mode passes)."""
+    net.train()
+    with torch.no_grad():
+        for s in range(3):
+            ex = synthetic_inputs([20, 12], net.depth, net.input_names, seed=s)
+            net(*[torch.from_numpy(ex[n]) for n in net.input_names])
+    return net.eval()
+
+
+@pytest.fixture(scope="module")
+def vgg(tmp_path_factory):
+    torch.manual_seed(0)
+    net = _trained_bn(VGGClassifier(5, depth=2, channels=(8, 16, 16), hidden=16))
+    path = export_onnx(net, tmp_path_factory.mktemp("vgg") / "model.onnx")
+    return net, path
+
+
+@pytest.fixture(scope="module")
+def deeplab(tmp_path_factory):
+    torch.manual_seed(1)
+    net = DeepLabV3Plus(
+        4, depth=3, widths=(8, 16, 16), blocks=(1, 1, 1, 1), aspp_channels=8, low_channels=8
+    )
+    net = _trained_bn(net)
+    path = export_onnx(net, tmp_path_factory.mktemp("deeplab") / "model.onnx")
+    return net, path
+
+
+def _torch(net, ex):
+    with torch.no_grad():
+        return net(*[torch.from_numpy(ex[n]) for n in net.input_names]).numpy()
+
+
+@pytest.mark.parametrize("arch", ["vgg", "deeplab"])
+def test_fold_batchnorm_keeps_outputs(arch, vgg, deeplab) -> None:
+    net = (vgg if arch == "vgg" else deeplab)[0]
+    folded = fold_batchnorm(net)
+    assert not any("MaskedBatchNorm" in type(m).__name__ for m in folded.modules())
+    ex = synthetic_inputs([20, 12], net.depth, net.input_names, seed=9)
+    np.testing.assert_allclose(_torch(folded, ex), _torch(net, ex), atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("arch", ["vgg", "deeplab"])
+def test_single_file_dynamic_axes_opset(arch, vgg, deeplab) -> None:
+    net, path = vgg if arch == "vgg" else deeplab
+    assert sorted(p.name for p in Path(path).parent.iterdir()) == ["model.onnx"]
+    model = onnx.load(str(path))
+    assert any(o.domain in ("", "ai.onnx") and o.version == OPSET for o in model.opset_import)
+    assert [i.name for i in model.graph.input] == net.input_names
+    for i in model.graph.input:
+        dims = i.type.tensor_type.shape.dim
+        assert dims[0].dim_param  # batch is symbolic
+        face_axis = 2 if i.name == "feats" else 1
+        assert dims[face_axis].dim_param, (i.name, dims)  # face axis is symbolic
+    assert not any(n.op_type == "GatherND" for n in model.graph.node)
+
+
+@pytest.mark.parametrize("arch", ["vgg", "deeplab"])
+def test_parity_three_sizes_one_file(arch, vgg, deeplab) -> None:
+    """One ONNX file; meshes of base 12, 20, 48 (3 mesh sizes) and a mixed padded batch."""
+    net, path = vgg if arch == "vgg" else deeplab
+    sess = make_session(path)
+    res = parity_check(net, sess, base_sets=([12], [20], [48], [12, 20]), atol=1e-4)
+    assert res["max_abs_diff"] <= 1e-4 and res["argmax_agreement"] == 1.0
+
+
+@pytest.mark.parametrize("bad", ["negative", "too_big", "dtype"])
+def test_malformed_index_rejected_before_onnxruntime(vgg, bad) -> None:
+    net, path = vgg
+    sess = make_session(path)
+    ex = synthetic_inputs([20], net.depth, net.input_names)
+    if bad == "negative":
+        ex["nbr1"][0, 5, 1] = -1  # ONNX Gather would silently wrap this
+    elif bad == "too_big":
+        ex["nbr2"][0, 0, 0] = ex["nbr2"].shape[1]
+    else:
+        ex["nbr0"] = ex["nbr0"].astype(np.int32)
+    with pytest.raises(IndexRangeError):
+        run_onnx(sess, ex)
+
+
+def test_tensor_specs_symbolic(deeplab) -> None:
+    net, _ = deeplab
+    ins, outs = tensor_specs(net, 4)
+    by = {t.name: t for t in ins}
+    assert by["feats"].shape == ["B", 13, "F_3"] and by["feats"].dtype == "float32"
+    assert by["ring3"].shape == ["B", "F_3", 9] and by["ring3"].dtype == "int64"
+    assert by["dil18_0"].shape == ["B", "F_0", 3]
+    assert outs[0].name == "logits" and outs[0].shape == ["B", 4, "F_3"]
+
+
+def test_export_checkpoint_round_trip(tmp_path) -> None:
+    """A checkpoint alone rebuilds the model; the manifest loads and matches the ONNX file."""
+    pytest.importorskip("remesh.features", reason="remesh.features not available yet")
+    from model_export.export import export_checkpoint
+    from remesh.manifest import sha256_file
+
+    torch.manual_seed(2)
+    kwargs = {"n_classes": 3, "depth": 2, "channels": (8, 8, 8), "hidden": 8}
+    net = _trained_bn(VGGClassifier(**kwargs))
+    ckpt = {
+        "architecture": "vgg",
+        "model_kwargs": kwargs,
+        "state_dict": net.state_dict(),
+        "labels": ["a", "b", "c"],
+        "metrics": {"val_acc": 0.5},
+        "remesh": {"base_faces": 48, "depth": 2},
+    }
+    torch.save(ckpt, tmp_path / "best.pt")
+    m = export_checkpoint(tmp_path / "best.pt", tmp_path / "out")
+    loaded = Manifest.load(tmp_path / "out" / "manifest.json")
+    assert loaded == m
+    assert loaded.sha256 == sha256_file(tmp_path / "out" / "model.onnx")
+    assert loaded.task == "classify" and loaded.labels == ["a", "b", "c"] and loaded.depth == 2
+    assert [t.name for t in loaded.inputs] == net.input_names
+    assert loaded.metrics["parity"]["max_abs_diff"] <= 1e-4
+    sess = make_session(tmp_path / "out" / "model.onnx")
+    ex = synthetic_inputs([48], 2, net.input_names, seed=4)
+    np.testing.assert_allclose(run_onnx(sess, ex), _torch(net, ex), atol=1e-4)
