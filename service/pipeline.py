@@ -151,7 +151,7 @@ def run_job(job: Job) -> dict[str, Any]:
     t2 = time.perf_counter()
     names = [t.name for t in m.inputs]
     inputs = model_inputs(hierarchies, feats, names)
-    validate_inputs(inputs)
+    validate_inputs(inputs, m.inputs)
     session = _session(job.onnx_path)
     out_names = [o.name for o in m.outputs]
     outputs = dict(zip(out_names, session.run(out_names, inputs), strict=True))
@@ -193,14 +193,18 @@ def _classify(m: Manifest, logits: np.ndarray, top_k: int) -> dict[str, Any]:
     }
 
 
-def _per_face_probs(logits: np.ndarray, n_classes: int) -> np.ndarray:
-    """The first mesh's per-face probabilities ``[F_D, K]`` from ``[B,K,F]`` or ``[B,F,K]``."""
-    x = np.asarray(logits)[0]
-    if x.ndim != 2:
-        raise ValueError(f"segment output must be [B, K, F] or [B, F, K], got {logits.shape}")
-    if x.shape[0] == n_classes and x.shape[1] != n_classes:
-        x = x.T
-    return softmax(x, axis=1)
+def _per_face_probs(logits: np.ndarray, n_classes: int, base_faces: int) -> np.ndarray:
+    """The first mesh's per-face probabilities ``[F_D, K]`` from ``[B,K,F]`` or ``[B,F,K]``
+    (batch padding at the base level removed with ``remesh.batching.unpad_faces``)."""
+    from remesh.batching import unpad_faces
+
+    x = np.asarray(logits)
+    if x.ndim != 3:
+        raise ValueError(f"segment output must be [B, K, F] or [B, F, K], got {x.shape}")
+    if x.shape[2] == n_classes and x.shape[1] != n_classes:
+        x = x.transpose(0, 2, 1)  # [B, K, F]
+    own = unpad_faces(x[:1], [base_faces])[0]  # [K, F_D]
+    return softmax(own.T, axis=1)
 
 
 def part_colors(n: int) -> np.ndarray:
@@ -227,9 +231,7 @@ def _segment(job: Job, logits: np.ndarray, hierarchy: Any, vertices: np.ndarray,
     """Per-face labels on the UPLOADED faces, through ``hierarchy.input_to_remeshed [F_in]``."""
     m = job.manifest
     k = len(m.labels)
-    probs = _per_face_probs(logits, k)  # [F_D, K]
-    n_fine = int(len(hierarchy.faces[-1]))
-    probs = probs[:n_fine]
+    probs = _per_face_probs(logits, k, int(hierarchy.base_faces))  # [F_D, K]
     to_remeshed = np.asarray(hierarchy.input_to_remeshed, dtype=np.int64)  # [F_in]
     face_probs = probs[to_remeshed]  # [F_in, K]
     channel = face_probs.argmax(axis=1)  # [F_in]

@@ -1,0 +1,335 @@
+"""Every endpoint and error code through ``TestClient(create_app(settings))``, on the REAL remesh
+pipeline (generated meshes, tiny ONNX models on the real input contract)."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from service_fixtures import (
+    CLASSES,
+    EMBED_DIM,
+    FORMATS,
+    PART_IDS,
+    PARTS,
+    mesh_bytes,
+    quad_obj,
+)
+
+from remesh.io import load
+from service.app import create_app
+from service.config import Settings
+from service.pipeline import part_colors
+
+PROBLEM = "application/problem+json"
+
+
+def _wait_ready(client: TestClient, timeout: float = 180.0) -> None:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if client.get("/readyz").status_code == 200:
+            return
+        time.sleep(0.2)
+    raise AssertionError("service did not become ready")
+
+
+@pytest.fixture(scope="module")
+def client(service_models_dir, tmp_path_factory):
+    settings = Settings(models_dir=service_models_dir, gallery_dir=tmp_path_factory.mktemp("g"),
+                        workers=1, max_queue=4, request_timeout_s=60)
+    with TestClient(create_app(settings)) as c:
+        _wait_ready(c)
+        yield c
+
+
+@pytest.fixture(scope="module")
+def strict(service_models_dir, tmp_path_factory):
+    """Tight limits, an API key, a 1 ms remesh budget, no queue, no warm-up."""
+    settings = Settings(models_dir=service_models_dir, gallery_dir=tmp_path_factory.mktemp("s"),
+                        workers=1, max_queue=0, max_upload_bytes=100_000, max_faces=500,
+                        max_vertices=100_000, request_timeout_s=60, remesh_timeout_s=0.001,
+                        api_key="s3cret", warm_workers=False, max_votes=3)
+    with TestClient(create_app(settings)) as c:
+        yield c
+
+
+def _up(data: bytes, name: str) -> dict:
+    return {"file": (name, data, "application/octet-stream")}
+
+
+def _problem(r, status: int, code: str) -> dict:
+    assert r.status_code == status, r.text
+    assert r.headers["content-type"] == PROBLEM
+    body = r.json()
+    assert body["status"] == status and body["code"] == code, body
+    assert body["detail"]
+    return body
+
+
+# --- meta -----------------------------------------------------------------------------------
+def test_healthz_readyz(client):
+    assert client.get("/healthz").json() == {"status": "ok"}
+    r = client.get("/readyz")
+    assert r.status_code == 200 and r.json()["models"] == [
+        "tiny_classify", "tiny_embed", "tiny_segment"]
+
+
+def test_readyz_reports_not_ready(strict):
+    rt = strict.app.state.runtime
+    was, rt.pool.ready = rt.pool.ready, False
+    try:
+        r = strict.get("/readyz")
+        _problem(r, 503, "not-ready")
+        assert r.headers["retry-after"]
+    finally:
+        rt.pool.ready = was
+
+
+def test_models(client):
+    models = {m["name"]: m for m in client.get("/v1/models").json()["models"]}
+    assert models["tiny_segment"]["task"] == "segment"
+    assert models["tiny_segment"]["labels"] == PARTS
+    assert models["tiny_segment"]["label_ids"] == PART_IDS
+    assert models["tiny_classify"]["metrics"] == {"note": "test model"}
+    assert models["tiny_embed"]["embedding_dim"] == EMBED_DIM
+
+
+def test_openapi_lists_endpoints(client):
+    paths = client.get("/openapi.json").json()["paths"]
+    for p in ["/v1/classify", "/v1/segment", "/v1/embed", "/v1/galleries",
+              "/v1/galleries/{gallery}/search", "/v1/models"]:
+        assert p in paths
+
+
+# --- inference ------------------------------------------------------------------------------
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_classify_every_format(client, fmt):
+    r = client.post("/v1/classify", files=_up(mesh_bytes(fmt), f"sphere.{fmt}"))
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["model"] == "tiny_classify" and body["label"] in CLASSES
+    scores = [s["score"] for s in body["scores"]]
+    assert scores == sorted(scores, reverse=True) and len(scores) == len(CLASSES)
+    assert body["scores"][0]["label"] == body["label"]  # one vote: label = best score
+    assert body["report"]["input_faces"] == 1280
+    assert {"load", "repair", "remesh", "inference"} <= set(body["timings"])
+
+
+def test_classify_votes_and_top_k(client):
+    r = client.post("/v1/classify?votes=3&top_k=2",
+                    files=_up(mesh_bytes("obj", "torus"), "t.obj"))
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert sum(body["votes"].values()) == 3 and len(body["scores"]) == 2
+    assert body["report"]["seeds"] == [0, 1, 2]
+    assert abs(sum(s["score"] for s in body["scores"])) <= 1.0 + 1e-6
+
+
+def test_classify_explicit_file_type(client):
+    r = client.post("/v1/classify", files=_up(mesh_bytes("ply"), "upload.bin"),
+                    data={"file_type": "ply"})
+    assert r.status_code == 200, r.text
+
+
+def test_model_param_errors(client):
+    data = _up(mesh_bytes("obj"), "s.obj")
+    _problem(client.post("/v1/classify?model=nope", files=data), 404, "model-not-found")
+    _problem(client.post("/v1/classify?model=tiny_segment", files=data), 422, "bad-parameter")
+
+
+def test_segment_json_one_label_per_uploaded_face(client):
+    data = mesh_bytes("obj", "ellipsoid")
+    r = client.post("/v1/segment?probabilities=true", files=_up(data, "e.obj"))
+    assert r.status_code == 200, r.text
+    body = r.json()
+    _, faces = load(data, "obj")
+    assert len(body["labels"]) == len(faces)
+    assert set(body["labels"]) <= set(PART_IDS)
+    assert body["label_names"] == {str(i): n for i, n in zip(PART_IDS, PARTS, strict=True)}
+    p = np.asarray(body["probabilities"])
+    assert p.shape == (len(faces), len(PARTS))
+    np.testing.assert_allclose(p.sum(axis=1), 1.0, atol=1e-3)
+    np.testing.assert_array_equal(np.asarray(PART_IDS)[p.argmax(axis=1)], body["labels"])
+
+
+def test_segment_quads_are_fan_triangulated(client):
+    r = client.post("/v1/segment", files=_up(quad_obj(6), "quads.obj"))
+    assert r.status_code == 200, r.text
+    assert len(r.json()["labels"]) == 2 * 6 * 36  # each quad -> 2 triangles, in place
+
+
+@pytest.mark.parametrize("fmt", ["ply", "glb"])
+def test_segment_coloured_mesh(client, fmt):
+    data = mesh_bytes("obj")
+    labels = client.post("/v1/segment", files=_up(data, "s.obj")).json()["labels"]
+    r = client.post(f"/v1/segment?format={fmt}", files=_up(data, "s.obj"))
+    assert r.status_code == 200
+    assert r.headers["content-type"] == {"ply": "application/x-ply",
+                                         "glb": "model/gltf-binary"}[fmt]
+    v, f = load(r.content, fmt)
+    assert len(f) == 1280
+    if fmt == "ply":
+        import trimesh
+
+        m = trimesh.load_mesh(__import__("io").BytesIO(r.content), file_type="ply",
+                              process=False)
+        channel = [PART_IDS.index(x) for x in labels]
+        np.testing.assert_array_equal(m.visual.face_colors, part_colors(len(PARTS))[channel])
+
+
+def test_embed(client):
+    r = client.post("/v1/embed", files=_up(mesh_bytes("stl"), "s.stl"))
+    assert r.status_code == 200, r.text
+    e = np.asarray(r.json()["embedding"])
+    assert e.shape == (EMBED_DIM,) and abs(np.linalg.norm(e) - 1) < 1e-5
+    assert r.json()["model"] == "tiny_embed"
+
+
+# --- upload errors --------------------------------------------------------------------------
+def test_415_unknown_format(client):
+    _problem(client.post("/v1/classify", files=_up(b"abc", "mesh.xyz")), 415,
+             "unsupported-format")
+    _problem(client.post("/v1/classify", files=_up(b"abc", "noext")), 415, "unsupported-format")
+
+
+def test_400_unparsable(client):
+    _problem(client.post("/v1/classify", files=_up(b"garbage nonsense", "m.ply")), 400,
+             "unparsable-mesh")
+
+
+def test_422_empty(client):
+    _problem(client.post("/v1/segment", files=_up(b"v 0 0 0\nv 1 0 0\n", "m.obj")), 422,
+             "empty-mesh")
+
+
+def test_422_cannot_remesh(client):
+    """Two disjoint triangles: no closed manifold, a typed 422, never a 500."""
+    data = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 5 5 5\nv 6 5 5\nv 5 6 5\nf 1 2 3\nf 4 5 6\n"
+    r = client.post("/v1/classify", files=_up(data, "m.obj"))
+    assert r.status_code in (200, 422), r.text
+    if r.status_code == 422:
+        assert r.json()["code"] in {"non-manifold", "remesh-failed", "base-size-unreachable",
+                                    "empty-mesh"}
+
+
+def test_422_missing_file(client):
+    _problem(client.post("/v1/classify"), 422, "invalid-request")
+
+
+def test_422_bad_query(client):
+    _problem(client.post("/v1/segment?format=xml", files=_up(b"x", "a.obj")), 422,
+             "invalid-request")
+
+
+def test_404_route_is_problem(client):
+    _problem(client.get("/v2/nothing"), 404, "not-found")
+
+
+def test_413_bytes(strict):
+    big = b"v 0 0 0\n" * 20_000
+    _problem(strict.post("/v1/classify", files=_up(big, "big.obj")), 413, "too-large")
+
+
+def test_413_content_length(strict):
+    r = strict.post("/v1/classify", content=b"x" * 200_000,
+                    headers={"content-type": "multipart/form-data; boundary=zz"})
+    _problem(r, 413, "too-large")
+
+
+def test_413_faces(strict):
+    _problem(strict.post("/v1/classify", files=_up(mesh_bytes("ply"), "s.ply")), 413,
+             "too-many-faces")
+
+
+def test_422_votes_limit(strict):
+    _problem(strict.post("/v1/classify?votes=9", files=_up(b"x", "s.obj")), 422,
+             "bad-parameter")
+
+
+def test_504_remesh_budget(strict):
+    data = mesh_bytes("obj", subdivisions=2)  # 320 faces, under the face limit
+    _problem(strict.post("/v1/classify", files=_up(data, "s.obj")), 504, "remesh-timeout")
+
+
+def test_503_when_full(strict):
+    pool = strict.app.state.runtime.pool
+    pool.in_flight += pool.capacity
+    try:
+        body = _problem(strict.post("/v1/embed", files=_up(mesh_bytes("obj", subdivisions=1),
+                                                           "s.obj")), 503, "overloaded")
+        assert body["detail"]
+        r = strict.post("/v1/embed", files=_up(b"x", "s.obj"))
+        assert r.headers["retry-after"] == "2"
+    finally:
+        pool.in_flight -= pool.capacity
+
+
+def test_401_writes_need_key(strict):
+    _problem(strict.post("/v1/galleries", json={"name": "g"}), 401, "unauthorized")
+    _problem(strict.post("/v1/galleries", json={"name": "g"}, headers={"X-API-Key": "x"}),
+             401, "unauthorized")
+    r = strict.post("/v1/galleries", json={"name": "g"}, headers={"X-API-Key": "s3cret"})
+    assert r.status_code == 201, r.text
+    _problem(strict.delete("/v1/galleries/g"), 401, "unauthorized")
+    assert strict.get("/v1/galleries").status_code == 200  # reads are open
+
+
+# --- galleries ------------------------------------------------------------------------------
+def test_gallery_flow(client):
+    r = client.post("/v1/galleries", json={"name": "shapes"})
+    assert r.status_code == 201, r.text
+    assert r.json() == {"name": "shapes", "dim": EMBED_DIM, "model": "tiny_embed", "count": 0}
+    _problem(client.post("/v1/galleries", json={"name": "shapes"}), 409, "conflict")
+    _problem(client.post("/v1/galleries", json={"name": "bad name"}), 422, "bad-parameter")
+
+    shapes = {"ball": ("obj", "sphere", {"class": "Sphere"}),
+              "ring": ("ply", "torus", {"class": "Torus"}),
+              "egg": ("stl", "ellipsoid", {"class": "Sphere", "n": 2})}
+    for sid, (fmt, kind, meta) in shapes.items():
+        r = client.post("/v1/galleries/shapes/shapes", files=_up(mesh_bytes(fmt, kind),
+                        f"{sid}.{fmt}"), data={"id": sid, "metadata": json.dumps(meta)})
+        assert r.status_code == 201, r.text
+        assert r.json()["id"] == sid and r.json()["metadata"] == meta
+    _problem(client.post("/v1/galleries/shapes/shapes", files=_up(mesh_bytes("obj"), "x.obj"),
+                         data={"id": "x", "metadata": "[1]"}), 422, "bad-parameter")
+    _problem(client.post("/v1/galleries/nope/shapes", files=_up(mesh_bytes("obj"), "x.obj"),
+                         data={"id": "x"}), 404, "gallery-not-found")
+    assert client.get("/v1/galleries/shapes").json()["count"] == 3
+    assert [g["name"] for g in client.get("/v1/galleries").json()["galleries"]] == ["shapes"]
+
+    got = client.get("/v1/galleries/shapes/shapes/ring?embedding=true").json()
+    assert got["metadata"] == {"class": "Torus"} and len(got["embedding"]) == EMBED_DIM
+    assert "embedding" not in client.get("/v1/galleries/shapes/shapes/ring").json()
+
+    hits = client.post("/v1/galleries/shapes/search?id=ring&k=2").json()["hits"]
+    assert hits[0]["id"] == "ring" and hits[0]["score"] == pytest.approx(1.0, abs=1e-5)
+    assert len(hits) == 2
+    r = client.post("/v1/galleries/shapes/search?k=3",
+                    files=_up(mesh_bytes("obj", "torus"), "q.obj"))
+    assert r.status_code == 200, r.text
+    assert r.json()["hits"][0]["id"] == "ring" and r.json()["model"] == "tiny_embed"
+    flt = json.dumps({"class": "Sphere"})
+    hits = client.post(f"/v1/galleries/shapes/search?id=ring&k=5&filter={flt}").json()["hits"]
+    assert sorted(h["id"] for h in hits) == ["ball", "egg"]
+    _problem(client.post("/v1/galleries/shapes/search?id=ring&filter=notjson"), 422,
+             "bad-parameter")
+    _problem(client.post("/v1/galleries/shapes/search"), 422, "bad-parameter")
+    _problem(client.post("/v1/galleries/shapes/search?id=ghost"), 404, "shape-not-found")
+
+    assert client.delete("/v1/galleries/shapes/shapes/egg").status_code == 204
+    _problem(client.get("/v1/galleries/shapes/shapes/egg"), 404, "shape-not-found")
+    _problem(client.delete("/v1/galleries/shapes/shapes/egg"), 404, "shape-not-found")
+    assert client.delete("/v1/galleries/shapes").status_code == 204
+    _problem(client.get("/v1/galleries/shapes"), 404, "gallery-not-found")
+
+
+def test_metrics_after_requests(client):
+    client.post("/v1/classify", files=_up(mesh_bytes("obj"), "s.obj"))
+    text = client.get("/metrics").text
+    assert 'subdivnet_requests_total{endpoint="/v1/classify",method="POST",status="200"}' in text
+    for stage in ("load", "repair", "remesh", "inference"):
+        assert f'subdivnet_stage_seconds_count{{stage="{stage}"}}' in text
+    assert "subdivnet_queue_depth" in text and "subdivnet_in_flight" in text
