@@ -2,7 +2,7 @@
 
 Every knob of the service lives here (no ``os.environ`` elsewhere). ``subdivnet serve`` with no
 configuration serves the bundled models in the repository's ``models/`` folder and keeps its
-gallery in ``./gallery``.
+gallery in ``~/.local/share/subdivnet/gallery``.
 
 Examples: ``SUBDIVNET_WORKERS=2``, ``SUBDIVNET_API_KEY=secret``,
 ``SUBDIVNET_GALLERY_BACKEND=qdrant``, ``SUBDIVNET_QDRANT_URL=http://qdrant:6333``.
@@ -65,7 +65,7 @@ class Settings(BaseSettings):
     # --- gallery -----------------------------------------------------------------------------
     gallery_backend: Literal["sqlite", "qdrant"] = "sqlite"
     #: folder of the gallery: ``gallery.sqlite3`` (sqlite) or ``qdrant/`` (qdrant local mode)
-    gallery_dir: Path = Path("gallery")
+    gallery_dir: Path = Path("~/.local/share/subdivnet/gallery")
     #: a Qdrant server (``http://host:6333``); empty: qdrant local mode in ``gallery_dir`` (qdrant/)
     qdrant_url: str = ""
     qdrant_api_key: str = ""

@@ -1,0 +1,251 @@
+"""Load benchmark of the HTTP service on loopback, and gallery search at 100k shapes.
+
+Starts ``subdivnet serve`` (a real uvicorn process, 127.0.0.1 only) on the bundled models in
+``models/`` (or ``--models DIR``; with none, tiny test models are built), then for each endpoint
+(classify, segment, embed) and 1, 2 and 4 concurrent clients sends the same ~20k-face upload,
+bounded by ``--requests`` per setting and ``--max-seconds``. Prints p50 / p95 / p99 latency,
+throughput and the status codes (any 5xx is flagged). Then fills a gallery with ``--gallery``
+random unit vectors (100k) and times top-10 search: the store alone, and ``POST
+/v1/galleries/{g}/search?id=`` end to end through the server.
+
+    python benchmarks/service.py                       # psb mesh of ~20k faces if data is present
+    python benchmarks/service.py --requests 10 --clients 1 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = ROOT.parent / "shared" / "data"
+
+
+def _pct(xs: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(xs), q)) if xs else float("nan")
+
+
+def _mesh(path: str | None) -> tuple[str, bytes, int]:
+    """(file name, bytes, faces) of the upload: given, a ~20k-face psb mesh, or an icosphere."""
+    from remesh.io import load
+
+    if path:
+        p = Path(path)
+    else:
+        p = DATA / "psb" / "meshes" / "109.off"
+    if p.is_file():
+        data = p.read_bytes()
+        return p.name, data, len(load(data, p.suffix.lstrip(".")))
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=5)  # 20480 faces
+    m.vertices += np.random.default_rng(0).normal(scale=0.01, size=m.vertices.shape)
+    data = m.export(file_type="ply")
+    return "icosphere5.ply", data, len(m.faces)
+
+
+def _models_dir(arg: str | None, tmp: Path) -> Path:
+    if arg:
+        return Path(arg)
+    bundled = ROOT / "models"
+    if any(bundled.glob("*/manifest.json")):
+        return bundled
+    sys.path.insert(0, str(ROOT / "tests"))
+    from service_fixtures import build_models_dir
+
+    print("# no bundled models: building tiny test models (timings then exclude real nets)")
+    return build_models_dir(tmp / "models")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _serve(env: dict, port: int) -> subprocess.Popen:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "subdivnet.cli", "serve", "--host", "127.0.0.1", "--port",
+         str(port), "--log-level", "warning"],
+        env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    url = f"http://127.0.0.1:{port}"
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 300:
+        if proc.poll() is not None:
+            raise SystemExit("server exited during start-up")
+        try:
+            if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
+                return proc
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.3)
+    raise SystemExit("server not ready after 300 s")
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+def _load_run(url: str, path: str, files: dict, clients: int, n: int, max_s: float) -> dict:
+    lat: list[float] = []
+    codes: Counter = Counter()
+    lock = threading.Lock()
+    budget = {"left": n}
+    deadline = time.monotonic() + max_s
+
+    def client() -> None:
+        with httpx.Client(timeout=120) as c:
+            while time.monotonic() < deadline:
+                with lock:
+                    if budget["left"] <= 0:
+                        return
+                    budget["left"] -= 1
+                t0 = time.perf_counter()
+                try:
+                    status = c.post(url + path, files=files).status_code
+                except httpx.HTTPError:
+                    status = -1
+                with lock:
+                    codes[status] += 1
+                    if status == 200:
+                        lat.append(time.perf_counter() - t0)
+
+    t0 = time.perf_counter()
+    threads = [threading.Thread(target=client) for _ in range(clients)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    wall = time.perf_counter() - t0
+    return {"lat": lat, "codes": dict(codes), "wall": wall,
+            "rps": sum(codes.values()) / wall if wall else 0.0}
+
+
+def _fill_gallery(gallery_dir: Path, name: str, dim: int, model: str, n: int) -> None:
+    from service.gallery import SQLiteGalleryStore
+
+    store = SQLiteGalleryStore(gallery_dir / "gallery.sqlite3")
+    store.create_gallery(name, dim, model)
+    rng = np.random.default_rng(0)
+    classes = [f"c{i}" for i in range(20)]
+    for start in range(0, n, 10_000):
+        vecs = rng.normal(size=(min(10_000, n - start), dim)).astype(np.float32)
+        store.add_many(name, [(f"s{start + i}", v, {"class": classes[(start + i) % 20]})
+                              for i, v in enumerate(vecs)])
+    store.close()
+
+
+def _search_alone(gallery_dir: Path, name: str, dim: int, queries: int) -> dict[str, list[float]]:
+    from service.gallery import SQLiteGalleryStore
+
+    t0 = time.perf_counter()
+    store = SQLiteGalleryStore(gallery_dir / "gallery.sqlite3")
+    rebuild = time.perf_counter() - t0
+    rng = np.random.default_rng(1)
+    out: dict[str, list[float]] = {"top-10": [], "top-10 + filter": []}
+    for i in range(queries):
+        q = rng.normal(size=dim)
+        t0 = time.perf_counter()
+        store.search(name, q, 10)
+        out["top-10"].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        store.search(name, q, 10, {"class": f"c{i % 20}"})
+        out["top-10 + filter"].append(time.perf_counter() - t0)
+    store.close()
+    print(f"# in-memory index rebuilt from SQLite in {rebuild:.2f} s")
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mesh", default=None, help="upload file (default: psb 109.off, ~20k faces)")
+    ap.add_argument("--models", default=None)
+    ap.add_argument("--clients", type=int, nargs="+", default=[1, 2, 4])
+    ap.add_argument("--endpoints", nargs="+", default=["classify", "segment", "embed"])
+    ap.add_argument("--requests", type=int, default=24, help="per endpoint and client count")
+    ap.add_argument("--max-seconds", type=float, default=90.0, help="per endpoint and clients")
+    ap.add_argument("--gallery", type=int, default=100_000, help="shapes in the search gallery")
+    ap.add_argument("--queries", type=int, default=300)
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    args = ap.parse_args()
+
+    tmp = Path(tempfile.mkdtemp(prefix="svcbench"))
+    models = _models_dir(args.models, tmp)
+    name, data, n_faces = _mesh(args.mesh)
+    print(f"# machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"python {platform.python_version()}; workers={args.workers}; models={models}")
+    print(f"# upload: {name}, {len(data) / 1e6:.2f} MB, {n_faces} faces")
+
+    from service.models import ModelRegistry
+
+    reg = ModelRegistry.load(models)
+    emb = reg.resolve("embed")
+    dim = emb.manifest.embedding_dim or int(emb.manifest.outputs[-1].shape[-1])
+    gallery_dir = tmp / "gallery"
+    t0 = time.perf_counter()
+    _fill_gallery(gallery_dir, "bench", dim, emb.name, args.gallery)
+    print(f"# gallery: {args.gallery} x {dim} filled in {time.perf_counter() - t0:.1f} s")
+
+    env = dict(os.environ, SUBDIVNET_MODELS_DIR=str(models), SUBDIVNET_GALLERY_DIR=str(gallery_dir),
+               SUBDIVNET_WORKERS=str(args.workers), SUBDIVNET_MAX_QUEUE="16")
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}"
+    proc = _serve(env, port)
+    fives = 0
+    try:
+        files = {"file": (name, data, "application/octet-stream")}
+        httpx.post(f"{url}/v1/classify", files=files, timeout=120)  # first-request effects
+        print("\n| endpoint | clients | n | p50 s | p95 s | p99 s | req/s | statuses |")
+        print("|---|---|---|---|---|---|---|---|")
+        for ep in args.endpoints:
+            for c in args.clients:
+                r = _load_run(url, f"/v1/{ep}", files, c, args.requests, args.max_seconds)
+                lat = r["lat"]
+                fives += sum(v for k, v in r["codes"].items() if k >= 500 or k < 0)
+                print(f"| {ep} | {c} | {len(lat)} | {_pct(lat, 50):.3f} | {_pct(lat, 95):.3f} | "
+                      f"{_pct(lat, 99):.3f} | {r['rps']:.2f} | {r['codes']} |", flush=True)
+        http_lat = []
+        with httpx.Client(timeout=30) as c:
+            for i in range(args.queries):
+                t0 = time.perf_counter()
+                resp = c.post(f"{url}/v1/galleries/bench/search", params={"id": f"s{i}", "k": 10})
+                http_lat.append(time.perf_counter() - t0)
+                fives += resp.status_code >= 500
+    finally:
+        _stop(proc)
+
+    alone = _search_alone(gallery_dir, "bench", dim, args.queries)
+    print(f"\n| search ({args.gallery} x {dim}) | n | p50 ms | p95 ms | p99 ms |")
+    print("|---|---|---|---|---|")
+    for label, xs in [*alone.items(), ("HTTP search by id, end to end", http_lat)]:
+        print(f"| {label} | {len(xs)} | {1e3 * _pct(xs, 50):.2f} | {1e3 * _pct(xs, 95):.2f} | "
+              f"{1e3 * _pct(xs, 99):.2f} |")
+    print(f"\n5xx or failed requests: {fives}")
+
+
+if __name__ == "__main__":
+    main()
