@@ -25,8 +25,10 @@ class RemeshConfig:
     max_input_faces: int = 2_000_000
     #: run the watertight reconstruction when repair leaves an open / non-manifold mesh
     allow_reconstruction: bool = True
-    #: resolution of the watertight reconstruction (Huang et al. 2018)
-    reconstruction_resolution: int = 20_000
+    #: resolution of the watertight reconstruction (Huang et al. 2018): octree leaf count. The
+    #: output size moves in octree-depth steps; 5000 gave 15k-32k faces in 0.2-0.7 s on the open
+    #: test meshes (8000: up to 124k faces, 3.4 s; 20000: ~155k faces, 2-3 s)
+    reconstruction_resolution: int = 5_000
 
     def __post_init__(self) -> None:
         if self.base_faces < 4 or self.base_faces % 2:
