@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from remesh.errors import EmptyMeshError, TooManyFacesError
+from remesh.errors import EmptyMeshError, MeshError, RemeshFailedError, TooManyFacesError
 from remesh.manifest import Manifest
 
 from .models import open_session, remesh_config
@@ -123,15 +123,32 @@ def softmax(x: np.ndarray, axis: int = -1) -> np.ndarray:
 
 
 def run_job(job: Job) -> dict[str, Any]:
-    """Run one job end to end; returns the task's answer plus ``timings`` (s) and ``report``."""
-    from remesh.batching import model_inputs, validate_inputs
-    from remesh.features import hierarchy_features
-    from remesh.pipeline import remesh_mesh
+    """Run one job end to end; returns the task's answer plus ``timings`` (s) and ``report``.
 
+    Typed :class:`MeshError` subclasses pass through; any other failure on an input (a bug or a
+    case the remesher does not handle) is logged with its traceback and answered as
+    :class:`RemeshFailedError` (422), so no upload yields a 500 or kills the worker.
+    """
+    try:
+        return _run_job(job)
+    except MeshError:
+        raise
+    except Exception as e:  # noqa: BLE001 - the boundary of untrusted input
+        log.exception("job %s on a %s upload failed", job.task, job.file_type)
+        raise RemeshFailedError(
+            f"this mesh could not be processed ({type(e).__name__}: {str(e)[:300]})"
+        ) from None
+
+
+def _run_job(job: Job) -> dict[str, Any]:
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     vertices, faces = load_mesh(job.data, job.file_type, job.max_faces, job.max_vertices)
     timings["load"] = time.perf_counter() - t0
+
+    from remesh.batching import model_inputs, validate_inputs
+    from remesh.features import hierarchy_features
+    from remesh.pipeline import remesh_mesh
 
     m = job.manifest
     hierarchies, feats, reports = [], [], []

@@ -4,9 +4,11 @@ store and metrics. No web framework here: routes read the upload, call one metho
 from __future__ import annotations
 
 import asyncio
+import functools
 import json
 import logging
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from typing import Any
 
@@ -70,6 +72,9 @@ class Runtime:
             reason="timeout" if "exceeded" in why else "crash").inc()
         metrics.bind_pool(lambda: self.pool.in_flight, lambda: self.pool.queue_depth)
         self._warm_task: asyncio.Task | None = None
+        # gallery calls leave the event loop; one thread serialises them for embedded stores
+        remote = settings.gallery_backend == "qdrant" and bool(settings.qdrant_url)
+        self._store_threads = ThreadPoolExecutor(8 if remote else 1, thread_name_prefix="gallery")
 
     # --- lifecycle ----------------------------------------------------------------------------
     async def start(self) -> None:
@@ -83,6 +88,7 @@ class Runtime:
         if self._warm_task is not None and not self._warm_task.done():
             self._warm_task.cancel()
         self.pool.close()
+        self._store_threads.shutdown(wait=True)
         self.store.close()
 
     @property
@@ -132,7 +138,8 @@ class Runtime:
 
     # --- galleries ----------------------------------------------------------------------------
     async def _store(self, method: str, *args: Any, **kw: Any) -> Any:
-        return await asyncio.to_thread(getattr(self.store, method), *args, **kw)
+        fn = functools.partial(getattr(self.store, method), *args, **kw)
+        return await asyncio.get_running_loop().run_in_executor(self._store_threads, fn)
 
     async def create_gallery(self, name: str, model: str | None) -> dict[str, Any]:
         entry = self.registry.resolve("embed", model)
@@ -185,9 +192,12 @@ class Runtime:
             query = (await self._store("get", gallery, shape_id)).embedding
         else:
             raise BadParameterError("search needs an uploaded `file` or a stored shape `id`")
-        t0 = time.perf_counter()
-        hits = await self._store("search", gallery, query, k, flt)
-        dt = time.perf_counter() - t0
+        def timed() -> tuple[list, float]:  # the search alone, without the thread hop
+            t0 = time.perf_counter()
+            found = self.store.search(gallery, query, k, flt)
+            return found, time.perf_counter() - t0
+
+        hits, dt = await asyncio.get_running_loop().run_in_executor(self._store_threads, timed)
         self.metrics.search.observe(dt)
         return {"hits": [asdict(h) for h in hits], "model": info.model,
                 "search_ms": 1000.0 * dt}
