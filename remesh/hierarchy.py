@@ -7,7 +7,8 @@ are the corner triangles at coarse vertices 0-2, child 3 the central one; see
 ``neighbours [F_d, 3]`` (CCW ring, :func:`remesh.topology.face_neighbours`) and kernel-5 rings
 ``[F_d, 9]`` (:mod:`remesh.rings`); zig-zag dilated rings are computed on demand by
 :meth:`MeshHierarchy.dilated`. ``input_to_remeshed [F_in]`` maps each uploaded face to the finest
-remeshed face nearest to its centroid (:func:`map_faces_to_surface`).
+remeshed face nearest to its centroid (:func:`map_faces_to_surface`, exact closest point:
+:mod:`remesh.closest`).
 """
 
 from __future__ import annotations
@@ -18,9 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numba import njit
-from scipy.spatial import cKDTree
 
+from .closest import closest_faces
 from .errors import NonManifoldError, RemeshFailedError
 from .rings import entry_index, kernel5_rings, zigzag_dilated
 from .topology import euler_characteristic, face_neighbours, is_closed_manifold
@@ -240,115 +240,6 @@ def _check_children(coarse: np.ndarray, fine: np.ndarray, nbr: np.ndarray, d: in
 
 
 # --- input faces -> remeshed faces (closest point on the remeshed surface) -------------------
-
-
-@njit(cache=True, nogil=True)
-def _tri_d2(p: np.ndarray, t: np.ndarray) -> float:  # pragma: no cover - numba
-    """Squared distance from point ``p [3]`` to triangle ``t [3, 3]`` (Voronoi regions, Ericson
-    2005 Sec. 5.1.5). Degenerate triangles end in a vertex or edge region, or in the nearest
-    corner, so the result is always finite."""
-    ab0, ab1, ab2 = t[1, 0] - t[0, 0], t[1, 1] - t[0, 1], t[1, 2] - t[0, 2]
-    ac0, ac1, ac2 = t[2, 0] - t[0, 0], t[2, 1] - t[0, 1], t[2, 2] - t[0, 2]
-    ap0, ap1, ap2 = p[0] - t[0, 0], p[1] - t[0, 1], p[2] - t[0, 2]
-    bp0, bp1, bp2 = p[0] - t[1, 0], p[1] - t[1, 1], p[2] - t[1, 2]
-    cp0, cp1, cp2 = p[0] - t[2, 0], p[1] - t[2, 1], p[2] - t[2, 2]
-    d1 = ab0 * ap0 + ab1 * ap1 + ab2 * ap2
-    d2 = ac0 * ap0 + ac1 * ap1 + ac2 * ap2
-    d3 = ab0 * bp0 + ab1 * bp1 + ab2 * bp2
-    d4 = ac0 * bp0 + ac1 * bp1 + ac2 * bp2
-    d5 = ab0 * cp0 + ab1 * cp1 + ab2 * cp2
-    d6 = ac0 * cp0 + ac1 * cp1 + ac2 * cp2
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    if d1 <= 0.0 and d2 <= 0.0:  # vertex a
-        return ap0 * ap0 + ap1 * ap1 + ap2 * ap2
-    if d3 >= 0.0 and d4 <= d3:  # vertex b
-        return bp0 * bp0 + bp1 * bp1 + bp2 * bp2
-    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0 and d1 - d3 > 0.0:  # edge ab
-        s = d1 / (d1 - d3)
-        x0, x1, x2 = ap0 - s * ab0, ap1 - s * ab1, ap2 - s * ab2
-        return x0 * x0 + x1 * x1 + x2 * x2
-    if d6 >= 0.0 and d5 <= d6:  # vertex c
-        return cp0 * cp0 + cp1 * cp1 + cp2 * cp2
-    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0 and d2 - d6 > 0.0:  # edge ac
-        s = d2 / (d2 - d6)
-        x0, x1, x2 = ap0 - s * ac0, ap1 - s * ac1, ap2 - s * ac2
-        return x0 * x0 + x1 * x1 + x2 * x2
-    e43, e56 = d4 - d3, d5 - d6
-    if va <= 0.0 and e43 >= 0.0 and e56 >= 0.0 and e43 + e56 > 0.0:  # edge bc
-        s = e43 / (e43 + e56)
-        x0 = bp0 - s * (t[2, 0] - t[1, 0])
-        x1 = bp1 - s * (t[2, 1] - t[1, 1])
-        x2 = bp2 - s * (t[2, 2] - t[1, 2])
-        return x0 * x0 + x1 * x1 + x2 * x2
-    den = va + vb + vc
-    if den > 0.0:  # interior
-        v = vb / den
-        w = vc / den
-        x0, x1, x2 = ap0 - ab0 * v - ac0 * w, ap1 - ab1 * v - ac1 * w, ap2 - ab2 * v - ac2 * w
-        return x0 * x0 + x1 * x1 + x2 * x2
-    da = ap0 * ap0 + ap1 * ap1 + ap2 * ap2
-    db = bp0 * bp0 + bp1 * bp1 + bp2 * bp2
-    dc = cp0 * cp0 + cp1 * cp1 + cp2 * cp2
-    return min(da, db, dc)
-
-
-@njit(cache=True, nogil=True)
-def _best_of(
-    p: np.ndarray, tri: np.ndarray, indptr: np.ndarray, cols: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - numba
-    """For point ``i`` the best face among ``cols[indptr[i]:indptr[i+1]]`` (first one on ties):
-    ``(face [N] int64, squared distance [N] float64)``."""
-    n = len(indptr) - 1
-    face = np.full(n, -1, dtype=np.int64)
-    best = np.full(n, np.inf)
-    for i in range(n):
-        for m in range(indptr[i], indptr[i + 1]):
-            d2 = _tri_d2(p[i], tri[cols[m]])
-            if d2 < best[i]:
-                best[i] = d2
-                face[i] = cols[m]
-    return face, best
-
-
-def closest_faces(
-    points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, k: int = 8
-) -> tuple[np.ndarray, np.ndarray]:
-    """Exact closest triangle of ``faces`` for each of ``points: [N, 3]``.
-
-    Returns ``(face [N] int64, dist [N] float64)``; ties go to the face with the nearer centre.
-    Candidates are the ``k`` faces with the nearest centres (cKDTree), scored by the exact
-    point-triangle distance (numba). The result is exact: a face outside the candidates is at least
-    ``|p - centre| - R_max`` away (``R_max`` the largest centre-to-corner distance), so points where
-    that bound does not rule out every other face are rescored with ``4k`` candidates, and so on.
-    """
-    p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    tri = np.ascontiguousarray(v[f])  # [F, 3, 3]
-    centre = tri.mean(axis=1)
-    r_max = float(np.sqrt(((tri - centre[:, None, :]) ** 2).sum(axis=2).max()))
-    tree = cKDTree(centre)
-    face = np.zeros(len(p), dtype=np.int64)
-    d2 = np.full(len(p), np.inf)
-    todo = np.arange(len(p))
-    k = max(1, int(k))
-    while len(todo):
-        k = min(k, len(f))
-        cd, cand = tree.query(p[todo], k=k)
-        cd, cand = cd.reshape(len(todo), k), cand.reshape(len(todo), k).astype(np.int64)
-        indptr = np.arange(0, len(todo) * k + 1, k, dtype=np.int64)
-        face[todo], d2[todo] = _best_of(p[todo], tri, indptr, cand.reshape(-1))
-        if k == len(f):
-            break
-        # every face outside the k candidates is >= cd[:, -1] - r_max away
-        todo = todo[cd[:, -1] - r_max < np.sqrt(d2[todo])]
-        log.debug(
-            "closest_faces: %d of %d points need more than %d candidates", len(todo), len(p), k
-        )
-        k *= 4
-    return face, np.sqrt(d2)
 
 
 def map_faces_to_surface(

@@ -215,8 +215,8 @@ def _slow_distances(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
     return out
 
 
-def _check_against_slow(p: np.ndarray, v: np.ndarray, f: np.ndarray, k: int = 8) -> None:
-    face, dist = closest_faces(p, v, f, k=k)
+def _check_against_slow(p: np.ndarray, v: np.ndarray, f: np.ndarray) -> None:
+    face, dist = closest_faces(p, v, f)
     ref = _slow_distances(p, v[f])
     best = ref.min(axis=1)
     assert np.allclose(dist, best, rtol=0, atol=1e-12)
@@ -235,8 +235,9 @@ def test_closest_faces_matches_brute_force_on_sphere() -> None:
 
 
 def test_closest_faces_exact_with_slivers_and_degenerate_triangles() -> None:
-    """Long thin triangles put the nearest centre far from the closest face: the candidate
-    escalation must still find it; zero-area triangles give finite distances."""
+    """Long thin triangles of a random soup (far-reaching boxes, nearest centre far from the
+    closest face) and zero-area triangles: still exact, finite distances; points far outside the
+    grid too."""
     rng = np.random.default_rng(1)
     n_t = 400
     a = rng.uniform(-1, 1, size=(n_t, 3))
@@ -247,8 +248,8 @@ def test_closest_faces_exact_with_slivers_and_degenerate_triangles() -> None:
     c[20:30] = a[20:30]  # points
     v = np.concatenate([a, b, c])
     f = np.stack([np.arange(n_t), n_t + np.arange(n_t), 2 * n_t + np.arange(n_t)], axis=1)
-    p = rng.uniform(-1.2, 1.2, size=(250, 3))
-    _check_against_slow(p, v, f, k=2)
+    p = np.concatenate([rng.uniform(-1.2, 1.2, size=(250, 3)), [[30.0, -40.0, 5.0]]])
+    _check_against_slow(p, v, f)
 
 
 def test_map_faces_to_surface_and_identity() -> None:
