@@ -283,3 +283,32 @@ def test_propagation_inputs() -> None:
     assert np.array_equal(idx[:, 0], map_faces_to_surface(vi * 1.1, li[1], v, f))
     idx2, _ = propagation_inputs(h, vi * 1.1, li[1], face_map=idx[:, 0])
     assert np.array_equal(idx2, idx)
+
+
+def test_closest_faces_near_surface_many_points() -> None:
+    """Points within a few face sizes of a sphere (the usual case: the remesh lies on the input
+    surface), including exact vertices, where all incident faces tie at 0: smallest id wins."""
+    v, lv = subdivided_icosahedron(3)
+    f = lv[3]
+    rng = np.random.default_rng(3)
+    p = rng.normal(size=(1500, 3))
+    p *= (rng.uniform(0.97, 1.03, size=len(p)) / np.linalg.norm(p, axis=1))[:, None]
+    p = np.concatenate([p, v[:12]])
+    _check_against_slow(p, v, f)
+    face, dist = closest_faces(v[:12], v, f)
+    assert np.allclose(dist, 0, atol=1e-15)
+    first_incident = [int(np.flatnonzero((f == i).any(axis=1)).min()) for i in range(12)]
+    assert face.tolist() == first_incident
+
+
+def test_fixture_subdivision_matches_remesh_subdivide() -> None:
+    """tests/meshes.py's stand-in split is the same as remesh.subdivide (ids and edges)."""
+    sub = pytest.importorskip("remesh.subdivide")
+    from meshes import subdivide_block
+
+    _, lv = subdivided_icosahedron(2)
+    for d in range(2):
+        n_v = int(lv[d].max()) + 1
+        fine, edges = sub.subdivide(lv[d], n_v)
+        fine2, edges2 = subdivide_block(lv[d], n_v)
+        assert np.array_equal(fine, fine2) and np.array_equal(edges, edges2)
