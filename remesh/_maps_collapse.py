@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._maps_geom import best_point, lscm_coeffs, signed_area2, tri_normal, tri_quality
+from ._maps_geom import best_point, lscm_coeffs, signed_area2, stretch, tri_normal, tri_quality
 from ._maps_kernels import (
     BUDGET,
     DONE,
@@ -83,11 +83,15 @@ def try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, 
     eps = fp[5] * L * L
     q3 = 1.0
     quv = 1.0
+    sb = 1.0
+    tuv = np.empty((3, 2))
     for t in range(m):
         a, b, c = uv[lf[t, 0]], uv[lf[t, 1]], uv[lf[t, 2]]
         if signed_area2(a, b, c) <= eps:
             return False  # flipped or degenerate UV triangle
         quv = min(quv, tri_quality(a, b, c))
+        tuv[0], tuv[1], tuv[2] = a, b, c
+        sb = max(sb, stretch(P[lv[lf[t, 0]]], P[lv[lf[t, 1]]], P[lv[lf[t, 2]]], tuv))
         q3 = min(q3, tri_quality(P[lv[lf[t, 0]]], P[lv[lf[t, 1]]], P[lv[lf[t, 2]]]))
     two_pi = 2.0 * np.pi + 1e-6
     if _angle_sum(uv, lf, m, 0) > two_pi or _angle_sum(uv, lf, m, 1) > two_pi:
@@ -126,6 +130,8 @@ def try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, 
                 c3[k] = uv[lf[t, k]]
         if signed_area2(c3[0], c3[1], c3[2]) <= eps or tri_quality(c3[0], c3[1], c3[2]) < thruv:
             return False
+        if stretch(Pn[t, 0], Pn[t, 1], Pn[t, 2], c3) > max(fp[6], fp[7] * sb):
+            return False  # the after-chart would stretch the surface too much
     # --- commit -------------------------------------------------------------------------------
     c = st[2]
     if ip[2]:

@@ -158,3 +158,28 @@ def best_point(q: np.ndarray, pa: np.ndarray, pb: np.ndarray, lam: float) -> tup
             if c < best:
                 best, bx, by, bz = c, x, y, z
     return max(best, 0.0) + lam * ll, bx, by, bz
+
+
+@njit(cache=True)
+def stretch(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, uv: np.ndarray) -> float:
+    """Anisotropy ``s_max / s_min`` of the affine map from the UV triangle ``uv [3, 2]`` to the
+    3D triangle ``(p0, p1, p2)`` (1 for a similarity, inf when degenerate)."""
+    x1, x2, y2 = local_frame(p0, p1, p2)
+    a00, a01 = uv[1, 0] - uv[0, 0], uv[2, 0] - uv[0, 0]
+    a10, a11 = uv[1, 1] - uv[0, 1], uv[2, 1] - uv[0, 1]
+    det_u = a00 * a11 - a01 * a10
+    det_x = x1 * y2
+    if det_u == 0.0 or det_x <= 0.0:
+        return np.inf
+    # J = X U^-1 with X = [[x1, x2], [0, y2]]
+    i00, i01, i10, i11 = a11 / det_u, -a01 / det_u, -a10 / det_u, a00 / det_u
+    j00 = x1 * i00 + x2 * i10
+    j01 = x1 * i01 + x2 * i11
+    j10 = y2 * i10
+    j11 = y2 * i11
+    s = j00 * j00 + j01 * j01 + j10 * j10 + j11 * j11
+    det = abs(j00 * j11 - j01 * j10)
+    if det <= 0.0:
+        return np.inf
+    h = s / (2.0 * det)  # (r + 1/r) / 2
+    return h + np.sqrt(max(h * h - 1.0, 0.0))

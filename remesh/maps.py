@@ -54,6 +54,12 @@ _ORDER_NOISE = 1.0
 _VALENCE_CAP = 20
 #: when the queue runs dry before the target, re-queue every edge at most this many times
 _MAX_ROUNDS = 8
+#: largest anisotropy of a new face's UV -> 3D map, or this factor of the patch's worst
+_STRETCH = 2.0
+_STRETCH_REL = 1.1
+#: when the collapses run out above the target, the checks are relaxed step by step:
+#: (stretch floor, quality floor factor, normal dot floor) per step after the first
+_RELAX = ((np.inf, 1.0, tol.normal_dot), (np.inf, 0.5, 0.0))
 #: heap pops per kernel call between two deadline checks
 _CHUNK = 256
 
@@ -184,7 +190,7 @@ def decimate(
     st = np.zeros(8, dtype=np.int64)
     st[1], st[3] = n_f, 1
     fp = np.array([_LENGTH_WEIGHT, _ORDER_NOISE, tol.quality, tol.quality_rel, tol.normal_dot,
-                   tol.zero])  # fmt: skip
+                   tol.zero, _STRETCH, _STRETCH_REL])  # fmt: skip
     ip = np.array([target_faces, _VALENCE_CAP, int(record), _MAX_ROUNDS], dtype=np.int64)
     rng = np.array([(int(seed) * 0x9E3779B97F4A7C15 + 0x632BE59BD9B4E019) % 2**64 or 1],
                    dtype=np.uint64)  # fmt: skip
@@ -194,6 +200,7 @@ def decimate(
     a_ptr = np.zeros(max_coll + 1, dtype=np.int64)
     b_face, a_face = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
     b_uv, a_uv = np.empty((cap, 6)), np.empty((cap, 6))
+    relax = 0
     while True:
         if deadline is not None and time.monotonic() > deadline:
             raise RemeshTimeoutError(
@@ -205,6 +212,11 @@ def decimate(
             hc, hv = _grow(hc), _grow(hv)
         elif status == _mk.RECORDS_FULL:
             b_face, b_uv, a_face, a_uv = _grow(b_face), _grow(b_uv), _grow(a_face), _grow(a_uv)
+        elif status == _mk.STALLED and relax < len(_RELAX) and st[1] > target_faces:
+            fp[6], fp[2], fp[4] = _RELAX[relax][0], tol.quality * _RELAX[relax][1], _RELAX[relax][2]
+            relax += 1
+            st[3], st[4] = 1, 0
+            log.debug("decimate: stalled at %d faces, relaxing checks (step %d)", st[1], relax)
         elif status in (_mk.DONE, _mk.STALLED):
             break
     reached = int(st[1])
@@ -216,8 +228,8 @@ def decimate(
     param = _assemble(V, F, P, Fc, falive, st, seed, target_faces, record,
                       (b_ptr, b_face, b_uv, a_ptr, a_face, a_uv))  # fmt: skip
     log.info(
-        "decimate: %d -> %d faces (target %d, seed %d), %d collapses, %d rounds, %.3f s",
-        n_f, reached, target_faces, seed, int(st[2]), int(st[4]), time.monotonic() - t0,
+        "decimate: %d -> %d faces (target %d, seed %d), %d collapses, relax %d, %.3f s",
+        n_f, reached, target_faces, seed, int(st[2]), relax, time.monotonic() - t0,
     )  # fmt: skip
     return param
 

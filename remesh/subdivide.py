@@ -148,7 +148,7 @@ def remesh_surface(
     fine_n = _unit(np.cross(fv[:, 1] - fv[:, 0], fv[:, 2] - fv[:, 0]))  # [V_D, 3]
     flips = flipped_faces(vertices, levels[-1], fine_n[levels[-1]])
     if len(flips):
-        log.warning("remesh_surface: %d of %d output faces flipped", len(flips), len(levels[-1]))
+        log.info("remesh_surface: %d of %d output faces flipped", len(flips), len(levels[-1]))
     if report is not None:
         report["flipped"] = int(len(flips))
         report["flipped_faces"] = flips
