@@ -1,0 +1,121 @@
+"""Simplify a closed 2-manifold to a working size, never changing its topology.
+
+fast-simplification (QEM, Garland & Heckbert 1997) is fast but does not check the link
+condition, so it can pinch, tear or fold the surface. Its output is verified (closed 2-manifold,
+consistent orientation with the same sign of volume, same Euler characteristic, no degenerate
+faces); if any check fails, the topology-preserving edge-collapse decimator
+``remesh.maps.decimate(..., record=False)`` is used instead.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from .tolerances import tol
+from .topology import euler_characteristic, is_closed_manifold
+
+__all__ = ["SimplifyResult", "simplify", "verify_simplified"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SimplifyResult:
+    """``vertices: [V, 3] f64``, ``faces: [F, 3] i64``; ``method``: "none" (already small
+    enough, the input arrays), "qem" (fast-simplification, verified) or "collapse" (fallback)."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    method: str
+
+
+def _signed_volume(v: np.ndarray, f: np.ndarray) -> float:
+    c = v[f].mean(axis=(0, 1)) if len(f) else np.zeros(3)
+    a, b, d = (v[f[:, k]] - c for k in range(3))
+    return float(np.einsum("ij,ij->i", a, np.cross(b, d)).sum() / 6.0)
+
+
+def _compact(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    used = np.zeros(len(v), dtype=bool)
+    used[f.reshape(-1)] = True
+    if used.all():
+        return v, f
+    return v[used], (np.cumsum(used) - 1)[f]
+
+
+def verify_simplified(
+    vertices: np.ndarray, faces: np.ndarray, euler: int, volume_sign: float
+) -> str | None:
+    """None if ``faces: [F, 3]`` on ``vertices: [V, 3]`` is a closed consistently oriented
+    2-manifold with Euler characteristic ``euler``, volume of sign ``volume_sign`` and no
+    degenerate face; else the first failed check, in words."""
+    f = faces
+    if len(f) == 0:
+        return "no faces"
+    if np.any((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])):
+        return "a face repeats a vertex"
+    v = vertices
+    diag = float(np.linalg.norm(np.ptp(v[np.unique(f)], axis=0)))
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    if np.any(area < tol.area * diag * diag):
+        return f"{int((area < tol.area * diag * diag).sum())} zero-area faces"
+    if not is_closed_manifold(f):
+        return "not a closed, consistently oriented 2-manifold"
+    chi = euler_characteristic(f)
+    if chi != euler:
+        return f"Euler characteristic changed from {euler} to {chi}"
+    if _signed_volume(v, f) * volume_sign <= 0:
+        return "orientation flipped (signed volume changed sign)"
+    return None
+
+
+def _qem(v: np.ndarray, f: np.ndarray, target_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    import fast_simplification
+
+    reduction = 1.0 - target_faces / len(f)
+    vs, fs = fast_simplification.simplify(
+        np.ascontiguousarray(v, dtype=np.float64),
+        np.ascontiguousarray(f, dtype=np.int64),
+        target_reduction=reduction,
+    )
+    return _compact(np.asarray(vs, dtype=np.float64), np.asarray(fs, dtype=np.int64))
+
+
+def simplify(
+    vertices: np.ndarray, faces: np.ndarray, target_faces: int, seed: int = 0
+) -> SimplifyResult:
+    """Simplify ``vertices: [V, 3] f64``, ``faces: [F, 3] i64`` (closed, oriented, one
+    component) to about ``target_faces`` faces (QEM may land a few faces off the target).
+
+    ``F <= target_faces``: returned unchanged (method "none"). ``seed`` only changes the
+    collapse order of the fallback. Errors of the fallback (``BaseSizeUnreachableError``,
+    ``RemeshTimeoutError``) propagate.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if target_faces < 4:
+        raise ValueError(f"target_faces must be >= 4, got {target_faces}")
+    if len(f) <= target_faces:
+        return SimplifyResult(vertices, faces, "none")
+    euler = euler_characteristic(f)
+    sign = np.sign(_signed_volume(v, f)) or 1.0
+    why: str | None
+    try:
+        vs, fs = _qem(v, f, target_faces)
+        why = verify_simplified(vs, fs, euler, sign)
+    except Exception as e:  # the C++ extension may raise anything; the fallback decides
+        why = f"fast-simplification raised {type(e).__name__}: {e}"
+    if why is None:
+        return SimplifyResult(vs, fs, "qem")
+    log.info("simplify: QEM output rejected (%s); edge-collapse fallback", why)
+    from .maps import decimate
+
+    base = decimate(v, f, target_faces, seed=seed, record=False)
+    return SimplifyResult(
+        np.asarray(base.base_vertices, dtype=np.float64),
+        np.asarray(base.base_faces, dtype=np.int64),
+        "collapse",
+    )

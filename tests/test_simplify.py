@@ -1,0 +1,139 @@
+"""remesh.simplify: QEM output is verified, broken topology falls back to edge collapse, and
+every result is a closed manifold of the input's Euler characteristic."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from remesh import simplify as simplify_mod
+from remesh.io import load_path
+from remesh.repair import repair
+from remesh.simplify import SimplifyResult, simplify, verify_simplified
+from remesh.topology import euler_characteristic, is_closed_manifold
+
+try:
+    from tests import meshgen
+except ImportError:  # tests/ is not a package: pytest put it on sys.path
+    import meshgen
+
+PSB = Path(__file__).resolve().parents[2] / "shared" / "data" / "psb" / "meshes"
+
+
+def _has_decimate() -> bool:
+    try:
+        from remesh.maps import decimate  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+needs_decimate = pytest.mark.skipif(not _has_decimate(), reason="remesh.maps.decimate missing")
+
+
+def _assert_valid(r: SimplifyResult, euler: int) -> None:
+    assert r.vertices.dtype == np.float64 and r.faces.dtype == np.int64
+    assert verify_simplified(r.vertices, r.faces, euler, 1.0) is None
+    assert np.array_equal(np.unique(r.faces), np.arange(len(r.vertices)))
+
+
+def test_small_enough_is_unchanged() -> None:
+    v, f = meshgen.icosphere(2)
+    r = simplify(v, f, target_faces=320)
+    assert r.method == "none" and r.vertices is v and r.faces is f
+
+
+@pytest.mark.parametrize(("name", "target"), [("icosphere", 1000), ("torus", 300)])
+def test_qem_result_verified(name: str, target: int) -> None:
+    v, f = meshgen.icosphere(4) if name == "icosphere" else meshgen.torus(48, 24)
+    r = simplify(v, f, target_faces=target)
+    assert r.method in ("qem", "collapse")
+    _assert_valid(r, euler_characteristic(f))
+    assert abs(len(r.faces) - target) <= 0.1 * target
+
+
+def test_verify_detects_each_defect() -> None:
+    v, f = meshgen.icosphere(2)
+    chi = euler_characteristic(f)
+    assert verify_simplified(v, f, chi, 1.0) is None
+    assert verify_simplified(v, f, chi, -1.0).startswith("orientation flipped")
+    assert verify_simplified(v, f, chi + 2, 1.0).startswith("Euler characteristic changed")
+    g = f.copy()
+    g[0] = g[0, ::-1]
+    assert verify_simplified(v, g, chi, 1.0).startswith("not a closed")
+    assert verify_simplified(v, f[1:], chi, 1.0).startswith("not a closed")
+    g = f.copy()
+    g[0, 1] = g[0, 0]
+    assert verify_simplified(v, g, chi, 1.0) == "a face repeats a vertex"
+    w = v.copy()
+    a, b, c = f[0]
+    w[c] = 0.5 * (w[a] + w[b])  # face 0 flattened to a segment
+    assert verify_simplified(w, f, chi, 1.0).endswith("zero-area faces")
+    # QEM's typical failure: a pinch (two vertices welded) changes the Euler characteristic
+    north, south = int(np.argmax(v[:, 2])), int(np.argmin(v[:, 2]))
+    assert verify_simplified(v, np.where(f == south, north, f), chi, 1.0) is not None
+
+
+@needs_decimate
+@pytest.mark.parametrize("failure", ["broken", "raises"])
+def test_fallback_to_collapse(monkeypatch: pytest.MonkeyPatch, failure: str) -> None:
+    v, f = meshgen.torus(40, 20)  # 1600 faces, genus 1
+
+    def broken_qem(vv: np.ndarray, ff: np.ndarray, target: int):
+        if failure == "raises":
+            raise RuntimeError("boom")
+        g = ff[: target + 2].copy()  # open: not a closed manifold
+        return vv, g
+
+    monkeypatch.setattr(simplify_mod, "_qem", broken_qem)
+    r = simplify(v, f, target_faces=400, seed=1)
+    assert r.method == "collapse"
+    _assert_valid(r, 0)
+    assert len(r.faces) <= 2.5 * 400
+
+
+@needs_decimate
+def test_fallback_seed_changes_result(monkeypatch: pytest.MonkeyPatch) -> None:
+    v, f = meshgen.icosphere(3)
+    monkeypatch.setattr(simplify_mod, "_qem", lambda vv, ff, t: (vv, ff[:10]))
+    a = simplify(v, f, 200, seed=0)
+    b = simplify(v, f, 200, seed=1)
+    c = simplify(v, f, 200, seed=0)
+    assert np.array_equal(a.vertices, c.vertices) and np.array_equal(a.faces, c.faces)
+    assert not (a.vertices.shape == b.vertices.shape and np.allclose(a.vertices, b.vertices))
+
+
+def _psb(ids: list[str] | None) -> list[Path]:
+    if not PSB.is_dir():
+        pytest.skip(f"{PSB} not present")
+    return [PSB / f"{i}.off" for i in ids] if ids else sorted(PSB.glob("*.off"))
+
+
+def _run_psb(paths: list[Path]) -> dict[str, int]:
+    methods: dict[str, int] = {}
+    for p in paths:
+        v, f = load_path(p)
+        rep = repair(v, f)
+        r = simplify(rep.vertices, rep.faces, 4000)
+        methods[r.method] = methods.get(r.method, 0) + 1
+        _assert_valid(r, euler_characteristic(rep.faces))
+        assert is_closed_manifold(r.faces)
+    return methods
+
+
+@pytest.mark.data
+@needs_decimate
+def test_psb_subset_qem_breaks_and_fallback_holds() -> None:
+    # 100.off: QEM pinches a vertex (Euler 2 -> 3); 114.off (genus 1): 19 non-manifold edges
+    methods = _run_psb(_psb(["100", "114", "102"]))
+    assert methods.get("collapse", 0) >= 2
+
+
+@pytest.mark.data
+@pytest.mark.slow
+@needs_decimate
+def test_psb_all_simplify_to_valid() -> None:
+    methods = _run_psb(_psb(None))
+    print("psb simplify methods:", methods)
