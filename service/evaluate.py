@@ -1,0 +1,265 @@
+"""``subdivnet evaluate MODEL_DIR DATA_DIR``: a model's figures on a labelled folder, through the
+service's own code path (load -> repair -> remesh -> features -> onnxruntime -> labels on the
+uploaded faces: :func:`service.pipeline.run_job`).
+
+Folder layouts (as in ``../shared/data``):
+
+* psb-style — ``meshes/<id>.<ext>`` + ``labels.csv`` (``id,class``): classification accuracy with
+  and without voting, confusion matrix (PNG); for an embedding model the retrieval figures NN,
+  first tier, second tier, DCG and mAP (each query shape against every other shape of the folder).
+* human_seg-style — ``meshes/<name>.obj`` + ``face_labels/<name>.txt`` (one label per face, in the
+  file's face order): per-face accuracy on the raw meshes, with and without voting.
+
+``--split FILE --subset val`` restricts the evaluated (query) shapes to a split list of
+``splits/``; retrieval still searches the whole folder. Meshes that fail are listed in the result.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["register", "evaluate", "read_dataset", "Sample"]
+
+log = logging.getLogger(__name__)
+_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf")
+
+
+@dataclass(frozen=True)
+class Sample:
+    id: str
+    path: Path
+    #: class name (psb-style) or None
+    label: str | None = None
+    #: per-face label file (human_seg-style) or None
+    face_labels: Path | None = None
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evaluate", help="evaluate a model on a labelled folder of meshes")
+    p.add_argument("model", type=Path, help="model folder (model.onnx + manifest.json)")
+    p.add_argument("data", type=Path, help="psb-style or human_seg-style folder")
+    p.add_argument("--votes", type=int, default=4, help="remeshings per shape (seeds 0..N-1)")
+    p.add_argument("--split", type=Path, default=None, help="split JSON (e.g. splits/psb.json)")
+    p.add_argument("--subset", default="val", help="key of the split to evaluate (train|val)")
+    p.add_argument("--limit", type=int, default=None, help="evaluate at most N shapes")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", type=Path, default=None, help="write results JSON (+ PNG) here")
+    p.set_defaults(handler=_main)
+
+
+def read_dataset(folder: Path) -> tuple[str, list[Sample]]:
+    """``("classes", samples)`` for a psb-style folder, ``("faces", samples)`` for human_seg."""
+    meshes = folder / "meshes"
+    if not meshes.is_dir():
+        raise FileNotFoundError(f"{folder} has no meshes/ folder")
+    files = {p.stem: p for p in sorted(meshes.iterdir()) if p.suffix.lower() in _SUFFIXES}
+    if (folder / "labels.csv").is_file():
+        with open(folder / "labels.csv", newline="") as f:
+            labels = {row["id"]: row["class"] for row in csv.DictReader(f)}
+        return "classes", [Sample(i, files[i], label=c) for i, c in labels.items() if i in files]
+    if (folder / "face_labels").is_dir():
+        return "faces", [
+            Sample(stem, path, face_labels=folder / "face_labels" / f"{stem}.txt")
+            for stem, path in files.items()
+            if (folder / "face_labels" / f"{stem}.txt").is_file()
+        ]
+    raise FileNotFoundError(f"{folder} has neither labels.csv nor face_labels/")
+
+
+def _predict(entry_path: str, manifest: Any, task: str, sample: Sample, votes: int) -> dict:
+    """Worker: one answer per seed for one shape (never raises: errors are returned)."""
+    from remesh.errors import MeshError
+
+    from .pipeline import Job, run_job
+
+    data = sample.path.read_bytes()
+    per_seed = []
+    t0 = time.monotonic()
+    try:
+        for seed in range(votes):
+            job = Job(task=task, model="eval", onnx_path=entry_path, manifest=manifest, data=data,
+                      file_type=sample.path.suffix[1:].lower(), seeds=(seed,),
+                      top_k=len(manifest.labels) or 1, probabilities=task == "segment",
+                      remesh_timeout_s=120.0)
+            ans = run_job(job)
+            if task == "classify":
+                scores = {s["label"]: s["score"] for s in ans["scores"]}
+                per_seed.append([scores.get(name, 0.0) for name in manifest.labels])
+            elif task == "segment":
+                per_seed.append(np.asarray(ans["probabilities"], dtype=np.float32))
+            else:
+                per_seed.append(np.asarray(ans["embedding"], dtype=np.float32))
+    except MeshError as e:
+        return {"id": sample.id, "error": f"{type(e).__name__}: {e}"}
+    return {"id": sample.id, "outputs": per_seed, "seconds": time.monotonic() - t0}
+
+
+def _classification(samples, results, labels) -> dict[str, Any]:
+    from remesh.metrics import confusion_matrix, majority_vote
+
+    index = {name: i for i, name in enumerate(labels)}
+    y, single, voted = [], [], []
+    for s in samples:
+        r = results.get(s.id)
+        if r is None or "outputs" not in r or s.label not in index:
+            continue
+        scores = np.asarray(r["outputs"])  # [votes, K]
+        y.append(index[s.label])
+        single.append(int(scores[0].argmax()))
+        voted.append(majority_vote(scores.argmax(axis=1), scores))
+    y, single, voted = map(np.asarray, (y, single, voted))
+    cm = confusion_matrix(y, voted, len(labels))
+    return {
+        "accuracy": float(np.mean(single == y)) if len(y) else float("nan"),
+        "accuracy_voted": float(np.mean(voted == y)) if len(y) else float("nan"),
+        "evaluated": int(len(y)),
+        "confusion_matrix": cm.tolist(),
+        "labels": list(labels),
+    }
+
+
+def _segmentation(samples, results) -> dict[str, Any]:
+    correct = correct_voted = total = 0
+    per_mesh = {}
+    for s in samples:
+        r = results.get(s.id)
+        if r is None or "outputs" not in r:
+            continue
+        truth = np.loadtxt(s.face_labels, dtype=np.int64).reshape(-1)
+        probs = np.stack(r["outputs"])  # [votes, F_in, K]
+        ids = np.asarray(r["label_ids"], dtype=np.int64)
+        single = ids[probs[0].argmax(axis=1)]
+        voted = ids[probs.mean(axis=0).argmax(axis=1)]
+        if len(truth) != len(single):
+            r["error"] = f"label file has {len(truth)} labels for {len(single)} faces"
+            continue
+        correct += int((single == truth).sum())
+        correct_voted += int((voted == truth).sum())
+        total += len(truth)
+        per_mesh[s.id] = float((voted == truth).mean())
+    return {
+        "face_accuracy": correct / total if total else float("nan"),
+        "face_accuracy_voted": correct_voted / total if total else float("nan"),
+        "evaluated": len(per_mesh),
+        "faces": total,
+        "per_mesh_accuracy_voted": per_mesh,
+    }
+
+
+def _retrieval(all_samples, results, query_ids) -> dict[str, Any]:
+    from remesh.metrics import retrieval_metrics
+
+    ok = [s for s in all_samples if "outputs" in results.get(s.id, {})]
+    emb = np.stack([np.mean(results[s.id]["outputs"], axis=0) for s in ok])
+    single = np.stack([results[s.id]["outputs"][0] for s in ok])
+    labels = [s.label for s in ok]
+    queries = [i for i, s in enumerate(ok) if s.id in query_ids]
+    return {
+        "voted": retrieval_metrics(emb, labels, queries),
+        "single": retrieval_metrics(single, labels, queries),
+        "queries": len(queries),
+        "database": len(ok),
+    }
+
+
+def _confusion_png(cm: list[list[int]], labels: list[str], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    a = np.asarray(cm)
+    fig, ax = plt.subplots(figsize=(0.45 * len(labels) + 3, 0.45 * len(labels) + 2.5))
+    ax.imshow(a, cmap="Blues")
+    ax.set_xticks(range(len(labels)), labels, rotation=90)
+    ax.set_yticks(range(len(labels)), labels)
+    for (i, j), v in np.ndenumerate(a):
+        if v:
+            ax.text(j, i, str(v), ha="center", va="center", fontsize=7,
+                    color="white" if v > a.max() / 2 else "black")
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("true")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[str] | None = None,
+             limit: int | None = None, workers: int = 2, progress: bool = True) -> dict[str, Any]:
+    """Run the model on the folder; returns the figures (see the module docstring)."""
+    from tqdm import tqdm
+
+    from .models import ModelRegistry
+    from .pipeline import init_worker
+
+    entry = ModelRegistry.load(model_dir.parent).resolve(
+        _task_of(model_dir), name=model_dir.name
+    )
+    kind, samples = read_dataset(data_dir)
+    task = entry.task
+    if task == "segment" and kind != "faces":
+        raise ValueError(f"a segmentation model needs a human_seg-style folder, {data_dir} is not")
+    if task in ("classify", "embed") and kind != "classes":
+        raise ValueError(f"a {task} model needs a psb-style folder, {data_dir} is not")
+    queries = [s for s in samples if subset_ids is None or s.id in subset_ids][:limit]
+    # retrieval: the database is the whole folder; classify / segment: only the queries
+    todo = samples if task == "embed" and limit is None else queries
+    results: dict[str, dict] = {}
+    ctx = get_context("spawn")
+    with ProcessPoolExecutor(max(1, workers), mp_context=ctx, initializer=init_worker,
+                             initargs=(1, {entry.name: str(entry.path)}, True)) as pool:
+        futs = [pool.submit(_predict, str(entry.path), entry.manifest, task, s, votes)
+                for s in todo]
+        for fut in tqdm(as_completed(futs), total=len(futs), desc=f"evaluate {entry.name}",
+                        disable=not progress):
+            r = fut.result()
+            r["label_ids"] = list(entry.manifest.label_ids)
+            results[r["id"]] = r
+    out: dict[str, Any] = {"model": entry.name, "task": task, "data": str(data_dir),
+                           "votes": votes, "shapes": len(queries)}
+    if task == "classify":
+        out.update(_classification(queries, results, entry.manifest.labels))
+    elif task == "segment":
+        out.update(_segmentation(queries, results))
+    else:
+        out.update(_retrieval(todo, results, {s.id for s in queries}))
+    out["failed"] = {i: r["error"] for i, r in results.items() if "error" in r}
+    secs = [r["seconds"] for r in results.values() if "seconds" in r]
+    out["median_seconds_per_shape"] = float(np.median(secs)) if secs else None
+    return out
+
+
+def _task_of(model_dir: Path) -> str:
+    from remesh.manifest import Manifest
+
+    return Manifest.load(model_dir / "manifest.json").task
+
+
+def _main(args: argparse.Namespace) -> int:
+    subset = None
+    if args.split is not None:
+        subset = {str(i) for i in json.loads(args.split.read_text())[args.subset]}
+    res = evaluate(args.model, args.data, args.votes, subset, args.limit, args.workers)
+    summary = {k: v for k, v in res.items()
+               if k not in ("confusion_matrix", "per_mesh_accuracy_voted")}
+    print(json.dumps(summary, indent=1))  # noqa: T201 - the command's output
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / f"{res['model']}_eval.json").write_text(json.dumps(res, indent=1))
+        if res["task"] == "classify":
+            _confusion_png(res["confusion_matrix"], res["labels"],
+                           args.out / f"{res['model']}_confusion.png",
+                           f"{res['model']}: {res['accuracy_voted']:.1%} with {args.votes} votes")
+    return 0 if not res["failed"] else 1
