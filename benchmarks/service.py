@@ -31,6 +31,9 @@ import httpx
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
+# this file is called service.py: keep its folder off sys.path so `import service` is the package
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+sys.path.insert(0, str(ROOT))
 DATA = ROOT.parent / "shared" / "data"
 
 
@@ -48,7 +51,7 @@ def _mesh(path: str | None) -> tuple[str, bytes, int]:
         p = DATA / "psb" / "meshes" / "109.off"
     if p.is_file():
         data = p.read_bytes()
-        return p.name, data, len(load(data, p.suffix.lstrip(".")))
+        return p.name, data, len(load(data, p.suffix.lstrip("."))[1])
     import trimesh
 
     m = trimesh.creation.icosphere(subdivisions=5)  # 20480 faces
@@ -66,8 +69,8 @@ def _models_dir(arg: str | None, tmp: Path) -> Path:
     sys.path.insert(0, str(ROOT / "tests"))
     from service_fixtures import build_models_dir
 
-    print("# no bundled models: building tiny test models (timings then exclude real nets)")
-    return build_models_dir(tmp / "models")
+    print("# no bundled models: tiny test models (base 96, depth 3; no real network cost)")
+    return build_models_dir(tmp / "models", base_faces=96, depth=3)
 
 
 def _free_port() -> int:

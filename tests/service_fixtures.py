@@ -70,29 +70,32 @@ def build_model(task: str, path: Path, n_out: int, depth: int = DEPTH, seed: int
     onnx.save(model, str(path))
 
 
-def build_models_dir(root: Path, feature_version: int | None = None) -> Path:
-    """``root/{tiny_classify, tiny_segment, tiny_embed}/{model.onnx, manifest.json}``."""
+def build_models_dir(root: Path, feature_version: int | None = None, base_faces: int = BASE_FACES,
+                     depth: int = DEPTH) -> Path:
+    """``root/{tiny_classify, tiny_segment, tiny_embed}/{model.onnx, manifest.json}``, with the
+    remeshing policy ``base_faces`` (up to 2x) and ``depth``."""
     from remesh.manifest import Manifest, TensorSpec, sha256_file
 
     if feature_version is None:
         from remesh.features import FEATURE_VERSION as feature_version
     specs = {
         "classify": (CLASSES, [], len(CLASSES), ["B", len(CLASSES)]),
-        "segment": (PARTS, PART_IDS, len(PARTS), ["B", len(PARTS), f"F_{DEPTH}"]),
+        "segment": (PARTS, PART_IDS, len(PARTS), ["B", len(PARTS), f"F_{depth}"]),
         "embed": (CLASSES, [], EMBED_DIM, ["B", EMBED_DIM]),
     }
     for task, (labels, ids, n_out, oshape) in specs.items():
         d = root / f"tiny_{task}"
-        build_model(task, d / "model.onnx", n_out)
+        build_model(task, d / "model.onnx", n_out, depth=depth)
         Manifest(
             name=f"tiny_{task}", task=task, labels=labels, label_ids=ids,
-            feature_version=int(feature_version), depth=DEPTH, base_faces=BASE_FACES,
-            base_faces_min=BASE_FACES, base_faces_max=2 * BASE_FACES,
-            inputs=[TensorSpec("feats", "float32", ["B", 13, f"F_{DEPTH}"]),
-                    TensorSpec(f"nbr{DEPTH}", "int64", ["B", f"F_{DEPTH}", 3])],
+            feature_version=int(feature_version), depth=depth, base_faces=base_faces,
+            base_faces_min=base_faces, base_faces_max=2 * base_faces,
+            inputs=[TensorSpec("feats", "float32", ["B", 13, f"F_{depth}"]),
+                    TensorSpec(f"nbr{depth}", "int64", ["B", f"F_{depth}", 3])],
             outputs=[TensorSpec("logits" if task != "embed" else "embedding", "float32", oshape)],
             opset=17, sha256=sha256_file(d / "model.onnx"),
-            remesh={"work_faces": 2000}, metrics={"note": "test model"},
+            remesh={"work_faces": 2000 if base_faces < 96 else 4000},
+            metrics={"note": "test model"},
             architecture="tiny", embedding_dim=EMBED_DIM if task == "embed" else 0,
         ).save(d / "manifest.json")
     return root

@@ -133,6 +133,25 @@ def test_delete_keeps_others_searchable(store):
     assert store.get("g", f"s{DIM - 1}").id == f"s{DIM - 1}"
 
 
+def test_filter_after_deletes_and_upserts(store):
+    """Filters stay exact as rows move (delete) and metadata changes (upsert)."""
+    store.create_gallery("g", DIM)
+    rng = np.random.default_rng(5)
+    meta = {f"s{i}": {"c": int(i % 4), "tag": ["x", "y"][i % 2]} for i in range(60)}
+    store.add_many("g", [(sid, rng.normal(size=DIM).tolist(), m) for sid, m in meta.items()])
+    for i in range(0, 60, 7):
+        store.delete("g", f"s{i}")
+        del meta[f"s{i}"]
+    for i in range(1, 60, 9):
+        if f"s{i}" in meta:
+            meta[f"s{i}"] = {"c": 9, "tag": [1, 2]}  # a list value never matches a scalar
+            store.add("g", f"s{i}", rng.normal(size=DIM).tolist(), meta[f"s{i}"])
+    for flt in ({"c": 1}, {"c": [0, 9]}, {"tag": "y", "c": [1, 3]}, {"tag": "x"}, {"c": True}):
+        hits = store.search("g", rng.normal(size=DIM).tolist(), k=100, filter=flt)
+        want = {sid for sid, m in meta.items() if matches(m, check_filter(flt))}
+        assert {h.id for h in hits} == want, flt
+
+
 def test_reopen_persists(store):
     store.create_gallery("g", DIM, "m")
     store.add_many("g", [(f"s{i}", _basis(i), {"i": i}) for i in range(5)])
