@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from meshes import icosahedron, subdivide_block, subdivide_levels, tetrahedron
 
 from remesh.maps import SelfParameterization, decimate, warmup
 from remesh.subdivide import remesh_surface, subdivide
 from remesh.topology import euler_characteristic, is_closed_manifold
-from tests.meshes import icosahedron, subdivide_block, subdivide_levels, tetrahedron
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
