@@ -312,3 +312,36 @@ def test_fixture_subdivision_matches_remesh_subdivide() -> None:
         fine, edges = sub.subdivide(lv[d], n_v)
         fine2, edges2 = subdivide_block(lv[d], n_v)
         assert np.array_equal(fine, fine2) and np.array_equal(edges, edges2)
+
+
+# ---------------------------------------------------------------- real meshes (../shared/data)
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+@pytest.mark.data
+@pytest.mark.parametrize("which", ["human_seg", "psb"])
+def test_real_remesh_hierarchy_validates_and_maps_exactly(which: str) -> None:
+    """A real remesh (pipeline output) passes validate(), and its input_to_remeshed is the exact
+    closest face: checked against the slow reference on a sample of input faces."""
+    if not DATA.is_dir():
+        pytest.skip(f"no data folder at {DATA}")
+    from remesh.config import RemeshConfig
+    from remesh.io import load
+    from remesh.pipeline import remesh_mesh
+
+    if which == "human_seg":
+        path = sorted((DATA / "human_seg" / "meshes").glob("*.obj"))[0]
+        cfg = RemeshConfig(base_faces=256, depth=3)
+    else:
+        path = min((DATA / "psb" / "meshes").glob("*.off"), key=lambda p: p.stat().st_size)
+        cfg = RemeshConfig(base_faces=96, depth=3)
+    v, f = load(path.read_bytes(), path.suffix[1:])
+    h = remesh_mesh(v, f, cfg).hierarchy
+    h.validate()
+    assert h.input_to_remeshed is not None and len(h.input_to_remeshed) == len(f)
+    sample = np.random.default_rng(0).choice(len(f), size=min(len(f), 150), replace=False)
+    top = h.faces[-1]
+    ref = _slow_distances(v[f[sample]].mean(axis=1), h.vertices[top])
+    got = ref[np.arange(len(sample)), h.input_to_remeshed[sample]]
+    assert np.allclose(got, ref.min(axis=1), rtol=0, atol=1e-12)
