@@ -105,9 +105,11 @@ def remesh_mesh(
             deadline=clock.deadline,
         ),
     )
-    surf = clock.run("subdivide", lambda: remesh_surface(param, config.depth))
-    out_vertices, level_faces = surf[0], surf[1]
-    flipped = int(surf[2]) if len(surf) > 2 else 0
+    surf_report: dict[str, Any] = {}
+    out_vertices, level_faces = clock.run(
+        "subdivide", lambda: remesh_surface(param, config.depth, report=surf_report)
+    )
+    flipped = int(surf_report.get("flipped", 0))
     hierarchy = clock.run(
         "hierarchy",
         lambda: build_hierarchy(out_vertices, level_faces, vertices, faces),
