@@ -67,6 +67,8 @@ def remesh_one(path: str, seed: int, config: RemeshConfig, out: str, save_mesh: 
     from .io import load_path, save_obj
     from .pipeline import remesh_mesh
 
+    if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
+        logging.getLogger("remesh").setLevel(logging.WARNING)
     entry: dict[str, Any] = {"input": str(path), "seed": seed, "status": "ok", "error": None}
     t0 = time.monotonic()
     try:
@@ -181,6 +183,8 @@ def _as_completed(futures: dict[Future, Any]):
 
 
 def _main(args: argparse.Namespace) -> int:
+    if not args.verbose:  # per-mesh library logs would drown the progress bar
+        logging.getLogger("remesh").setLevel(logging.WARNING)
     config = RemeshConfig(
         base_faces=args.base, depth=args.depth, work_faces=max(args.work_faces, args.base),
         timeout_s=args.timeout,
