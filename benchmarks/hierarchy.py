@@ -1,6 +1,6 @@
 """Hierarchy benchmark: index arrays, input -> remeshed map, features, batching.
 
-    python benchmarks/hierarchy.py [--repeats 7] [--input-faces 20000]
+    python benchmarks/hierarchy.py [--repeats 7] [--input-faces 20000] [--data ../shared/data]
 
 Synthetic closed meshes (no data needed): a genus-1 torus base mesh of F_0 = 48 / 96 / 256 faces
 subdivided D = 3 / 4 times in block order (vertices pushed onto a bumpy torus), and an "uploaded"
@@ -14,6 +14,10 @@ repeats (warm: numba kernels compiled before timing) of
 - ``feats``: ``hierarchy_features``; ``valid``: ``MeshHierarchy.validate``;
 - ``batch``: ``model_inputs`` of one mesh with nbr/ring at every level and the 3 dilations;
 - ``npz``: size of the saved ``.npz``.
+
+With the data folder present, a second table remeshes a few psb meshes (base 96, depth 3) and times
+``map_faces_to_surface`` from the real input faces, with the share of input faces for which the
+nearest face *centre* is the exact closest face (what a centre-only lookup would get right).
 """
 
 from __future__ import annotations
@@ -69,7 +73,43 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--input-faces", type=int, default=20000)
+    ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
+    ap.add_argument("--psb-count", type=int, default=4)
     args = ap.parse_args()
+    _synthetic(args)
+    if (args.data / "psb" / "meshes").is_dir():
+        _real(args)
+
+
+def _real(args: argparse.Namespace) -> None:
+    from scipy.spatial import cKDTree
+
+    from remesh.config import RemeshConfig
+    from remesh.io import load
+    from remesh.pipeline import remesh_mesh
+
+    paths = sorted((args.data / "psb" / "meshes").glob("*.off"), key=lambda p: int(p.stem))
+    step = max(1, len(paths) // max(args.psb_count, 1))
+    print("\npsb meshes, base 96, depth 3: input -> remeshed map")
+    print(" ".join(f"{c:>10}" for c in ["mesh", "F_in", "F_D", "i2r ms", "centre ok"]))
+    for path in paths[::step][: args.psb_count]:
+        v, f = load(path.read_bytes(), "off")
+        try:
+            h = remesh_mesh(v, f, RemeshConfig(base_faces=96, depth=3)).hierarchy
+        except Exception as e:  # noqa: BLE001 - a benchmark reports and goes on
+            print(f"{path.name:>10} remesh failed: {type(e).__name__}: {e}")
+            continue
+        top = h.faces[-1]
+        t = _median(
+            lambda v=v, f=f, h=h, top=top: map_faces_to_surface(v, f, h.vertices, top), args.repeats
+        )
+        exact = map_faces_to_surface(v, f, h.vertices, top)
+        _, by_centre = cKDTree(h.vertices[top].mean(axis=1)).query(v[f].mean(axis=1))
+        ok = float(np.mean(by_centre == exact))
+        print(" ".join(f"{x:>10}" for x in [path.name, len(f), len(top), f"{t:.1f}", f"{ok:.3f}"]))
+
+
+def _synthetic(args: argparse.Namespace) -> None:
 
     n = int(round(np.sqrt(args.input_faces / 2)))
     iv, if_ = torus(n, n)
