@@ -17,12 +17,14 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
 from .closest import closest_faces
 from .errors import NonManifoldError, RemeshFailedError
 from .rings import entry_index, kernel5_rings, zigzag_dilated
+from .tolerances import tol
 from .topology import euler_characteristic, face_neighbours, is_closed_manifold
 
 __all__ = [
@@ -40,7 +42,7 @@ log = logging.getLogger(__name__)
 HIERARCHY_VERSION = 1
 
 
-def _fail(msg: str) -> None:
+def _fail(msg: str) -> NoReturn:
     raise RemeshFailedError(f"invalid hierarchy: {msg}")
 
 
@@ -269,8 +271,6 @@ def propagation_inputs(
     A zero distance is clamped to ``tol.zero`` times the bounding-box diagonal, so that face
     takes (almost) all the weight.
     """
-    from .tolerances import tol
-
     iv = np.asarray(input_vertices, dtype=np.float64)
     fi = np.asarray(input_faces, dtype=np.int64)
     top = h.faces[-1]
