@@ -18,7 +18,7 @@ FROM python:3.11-slim
 ENV PYTHONUNBUFFERED=1 PYTHONDONTWRITEBYTECODE=1 \
     PATH=/opt/venv/bin:$PATH \
     NUMBA_CACHE_DIR=/opt/numba-cache \
-    OMP_NUM_THREADS=1 \
+    OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
     SUBDIVNET_MODELS_DIR=/app/models \
     SUBDIVNET_GALLERY_DIR=/data/gallery
 # libgomp: OpenMP runtime used by point-cloud-utils / scipy wheels

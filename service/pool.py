@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import multiprocessing as mp
+import os
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -29,6 +30,7 @@ from .pipeline import init_worker, warm_worker
 __all__ = ["WorkerPool"]
 
 log = logging.getLogger(__name__)
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 class WorkerPool:
@@ -63,7 +65,13 @@ class WorkerPool:
 
     # --- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
-        """Create the executor (workers start on the first jobs, or by :meth:`warm`)."""
+        """Create the executor (workers start on the first jobs, or by :meth:`warm`).
+
+        Spawned workers inherit the environment: BLAS / OpenMP pools are pinned to ``threads``
+        there (unless set already), so ``workers`` processes do not oversubscribe the cores.
+        """
+        for var in _THREAD_VARS:
+            os.environ.setdefault(var, str(self._threads))
         self._executor = ProcessPoolExecutor(
             max_workers=self.workers,
             mp_context=self._ctx,

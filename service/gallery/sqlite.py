@@ -4,7 +4,7 @@ Every acknowledged write is durable: ``journal_mode=WAL`` with ``synchronous=FUL
 WAL at each commit, and a method returns only after its commit. At start-up the in-memory index
 (one ``[N, E] float32`` matrix per gallery, ids and metadata alongside) is rebuilt from SQLite.
 Search is one matrix-vector product (cosine similarity of unit vectors) and a partial sort:
-exact, ~1-5 ms for 100k x 128 on one core.
+exact, ~1 ms for 100k x 16 and ~7 ms for 100k x 128 on one core (memory bound).
 
 Thread-safe (one connection, one lock): the service calls it from a thread pool.
 """
@@ -47,6 +47,12 @@ CREATE TABLE IF NOT EXISTS shapes (
     PRIMARY KEY (gallery, id)
 );
 """
+
+
+def _scores(matrix: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``matrix [N, E] @ q [E] -> [N]`` without BLAS threads: a multi-threaded sgemv on a busy
+    2-core machine measured 16-20 ms for 100k x 16 against 0.9 ms here (SIMD, one thread)."""
+    return np.einsum("ij,j->i", matrix, q)
 
 
 def _code_key(v: Any) -> tuple[str, Any] | None:
@@ -148,9 +154,9 @@ class _Index:
             rows = self._rows(flt)
             if rows.size == 0:
                 return []
-            sub = self.matrix[rows] @ q  # [M]
+            sub = _scores(self.matrix[rows], q)  # [M]
         else:
-            rows, sub = None, self.matrix[:n] @ q  # [N]
+            rows, sub = None, _scores(self.matrix[:n], q)  # [N]
         k = min(k, sub.shape[0])
         top = np.argpartition(-sub, k - 1)[:k] if k < sub.shape[0] else np.arange(sub.shape[0])
         top = top[np.argsort(-sub[top], kind="stable")]
