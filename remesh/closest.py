@@ -136,27 +136,26 @@ def _query(
         c = np.empty(3, dtype=np.int64)
         for a in range(3):
             c[a] = np.int64(np.floor((p[q, a] - origin[a]) / h))
-        s_max = 0  # beyond this shell no cell of the grid is left
+        s_min, s_max = 0, 0  # shells before s_min / after s_max hold no cell of the grid
         wall = np.inf  # distance from the point to the nearest wall of its own cell
         for a in range(3):
+            s_min = max(s_min, -c[a], c[a] - (dims[a] - 1))
             s_max = max(s_max, abs(c[a]), abs(dims[a] - 1 - c[a]))
             below = p[q, a] - (origin[a] + c[a] * h)
             wall = min(wall, below, h - below)
         wall = max(wall, 0.0)
         b2, bf = np.inf, np.int64(-1)
-        s = 0
+        s = s_min
         while s <= s_max:
-            for di in range(-s, s + 1):
+            for di in range(max(-s, -c[0]), min(s, dims[0] - 1 - c[0]) + 1):
                 i = c[0] + di
-                if i < 0 or i >= dims[0]:
-                    continue
-                for dj in range(-s, s + 1):
+                for dj in range(max(-s, -c[1]), min(s, dims[1] - 1 - c[1]) + 1):
                     j = c[1] + dj
-                    if j < 0 or j >= dims[1]:
-                        continue
-                    on_side = abs(di) == s or abs(dj) == s
-                    step = 1 if on_side else 2 * s
-                    for dk in range(-s, s + 1, max(step, 1)):
+                    if abs(di) == s or abs(dj) == s:  # on a side of the shell: the whole column
+                        k_lo, k_hi, k_step = max(-s, -c[2]), min(s, dims[2] - 1 - c[2]), 1
+                    else:  # inside: only the top and bottom cells
+                        k_lo, k_hi, k_step = -s, s, max(2 * s, 1)
+                    for dk in range(k_lo, k_hi + 1, k_step):
                         k = c[2] + dk
                         if k < 0 or k >= dims[2]:
                             continue
@@ -181,6 +180,19 @@ def _query(
                 break
             s += 1
         face[q], best[q] = bf, b2
+    return face, best
+
+
+@njit(cache=True, nogil=True)
+def _brute(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
+    """Best face and squared distance of each point over all triangles (far-away points)."""
+    face = np.zeros(len(p), dtype=np.int64)
+    best = np.full(len(p), np.inf)
+    for q in range(len(p)):
+        for g in range(len(tri)):
+            d2 = _tri_d2(p[q], tri[g])
+            if d2 < best[q]:
+                best[q], face[q] = d2, g
     return face, best
 
 
@@ -209,14 +221,32 @@ def closest_faces(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact closest triangle for each of ``points: [N, 3]`` on the mesh ``faces: [F, 3] int64``
     over ``vertices: [V, 3]``. Returns ``(face [N] int64, dist [N] float64)``; ties go to the
-    smaller face id. Faces need not form a closed or even connected mesh."""
+    smaller face id. Faces need not form a closed or even connected mesh. A point with a NaN or
+    infinite coordinate gets face 0 at distance ``inf``; points more than a million grid widths
+    away are scored against every face."""
     p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     f = np.asarray(faces, dtype=np.int64)
     if len(f) == 0:
         raise ValueError("closest_faces needs at least one face")
     tri = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64)[f])  # [F, 3, 3]
     origin, h, dims, indptr, cell_faces = _grid(tri)
-    face, d2 = _query(p, tri, origin, h, dims, indptr, cell_faces)
+    span = float(dims.max()) * h
+    finite = np.isfinite(p).all(axis=1)
+    far = np.zeros(len(p), dtype=bool)
+    far[finite] = (np.abs(p[finite] - origin) > 1e6 * span).any(axis=1)
+    near = finite & ~far
+    face = np.zeros(len(p), dtype=np.int64)
+    d2 = np.full(len(p), np.inf)
+    if near.all():
+        face, d2 = _query(p, tri, origin, h, dims, indptr, cell_faces)
+    else:  # non-finite points keep face 0 at infinite distance; far ones are brute-forced
+        face[near], d2[near] = _query(p[near], tri, origin, h, dims, indptr, cell_faces)
+        if far.any():
+            face[far], d2[far] = _brute(np.ascontiguousarray(p[far]), tri)
+        if not finite.all():
+            log.warning(
+                "closest_faces: %d non-finite points mapped to face 0", int((~finite).sum())
+            )
     log.debug("closest_faces: %d points, %d faces, grid %s, h=%.3g", len(p), len(f), dims, h)
     return face, np.sqrt(d2)
 

@@ -345,3 +345,15 @@ def test_real_remesh_hierarchy_validates_and_maps_exactly(which: str) -> None:
     ref = _slow_distances(v[f[sample]].mean(axis=1), h.vertices[top])
     got = ref[np.arange(len(sample)), h.input_to_remeshed[sample]]
     assert np.allclose(got, ref.min(axis=1), rtol=0, atol=1e-12)
+
+
+def test_closest_faces_odd_points_do_not_hang() -> None:
+    """NaN points get face 0 at inf; points far outside the grid are still exact."""
+    v, lv = subdivided_icosahedron(2)
+    f = lv[2]
+    p = np.array([[np.nan, 0, 0], [0, np.inf, 0], [1e12, -3e12, 2e11], [0, 0, 1e300], [5, 5, 5]])
+    face, dist = closest_faces(p, v, f)
+    assert face[:2].tolist() == [0, 0] and np.all(np.isinf(dist[:2]))
+    assert 0 <= face[3] < len(f)
+    ref = _slow_distances(p[[2, 4]], v[f])
+    assert np.allclose(dist[[2, 4]], ref.min(axis=1), rtol=1e-12)
