@@ -29,6 +29,7 @@ __all__ = [
     "run_job",
     "init_worker",
     "warm_worker",
+    "warm_jobs",
     "load_mesh",
     "softmax",
     "part_colors",
@@ -68,17 +69,19 @@ class Job:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def init_worker(threads: int = 1, models: dict[str, str] | None = None, warm: bool = True) -> None:
-    """Worker initializer: thread count, optional numba warm-up and sessions for ``models``."""
+def init_worker(threads: int = 1, models: dict[str, str] | None = None, warm: bool = True,
+                jobs: tuple[Job, ...] = ()) -> None:
+    """Worker initializer: thread count, then (``warm``) numba kernels, a session per model and
+    the warm-up ``jobs`` (:func:`warm_jobs`), so a worker's first request is not its slowest."""
     global _THREADS
     _THREADS = threads
-    os.environ.setdefault("OMP_NUM_THREADS", str(threads))
     if warm:
-        warm_worker(models or {})
+        warm_worker(models or {}, jobs)
 
 
-def warm_worker(models: dict[str, str]) -> int:
-    """Compile / load the numba kernels and open a session per model; returns the worker's pid."""
+def warm_worker(models: dict[str, str], jobs: tuple[Job, ...] = ()) -> int:
+    """Compile / load the numba kernels, open a session per model and run ``jobs`` (failures are
+    logged, never raised); returns the worker's pid."""
     try:
         from remesh.maps import warmup
     except ImportError:  # remesher not built yet
@@ -87,7 +90,25 @@ def warm_worker(models: dict[str, str]) -> int:
         warmup()
     for path in models.values():
         _session(path)
+    for job in jobs:
+        try:
+            run_job(job)
+        except Exception as e:  # noqa: BLE001 - warm-up must not stop a worker
+            log.warning("warm-up job %s/%s failed: %s", job.task, job.model, e)
     return os.getpid()
+
+
+def warm_jobs(entries: list[tuple[str, str, Manifest, str | None]]) -> tuple[Job, ...]:
+    """One small real job per model ``(name, onnx path, manifest, embedding output)``: a
+    1,280-face icosphere through the full pipeline (compiles every numba kernel on the path)."""
+    import trimesh
+
+    data = trimesh.creation.icosphere(subdivisions=3).export(file_type="obj").encode()
+    return tuple(
+        Job(task="embed" if m.task == "embed" else m.task, model=name, onnx_path=path,
+            manifest=m, data=data, file_type="obj", embedding_output=emb, remesh_timeout_s=120.0)
+        for name, path, m, emb in entries
+    )
 
 
 def _session(path: str) -> Any:

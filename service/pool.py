@@ -47,6 +47,7 @@ class WorkerPool:
         start_method: str = "spawn",
         retry_after_s: int = 2,
         warm: bool = True,
+        warm_jobs: tuple = (),
     ) -> None:
         self.workers = workers
         self.capacity = workers + max_queue
@@ -55,6 +56,7 @@ class WorkerPool:
         self._models = dict(models or {})
         self._threads = threads
         self._warm = warm
+        self._warm_jobs = tuple(warm_jobs)
         self._ctx = mp.get_context(start_method)
         self._executor: ProcessPoolExecutor | None = None
         self._generation = 0
@@ -76,7 +78,7 @@ class WorkerPool:
             max_workers=self.workers,
             mp_context=self._ctx,
             initializer=init_worker,
-            initargs=(self._threads, self._models, self._warm),
+            initargs=(self._threads, self._models, self._warm, self._warm_jobs),
         )
         self._generation += 1
 

@@ -19,7 +19,7 @@ from .errors import BadParameterError
 from .gallery import GalleryStore
 from .metrics import ServiceMetrics
 from .models import ModelEntry, ModelRegistry
-from .pipeline import Job, run_job
+from .pipeline import Job, run_job, warm_jobs
 from .pool import WorkerPool
 
 __all__ = ["Runtime", "file_type_of", "parse_json_object"]
@@ -67,6 +67,9 @@ class Runtime:
             settings.workers, settings.max_queue, settings.request_timeout_s,
             models=models, threads=settings.ort_threads, start_method=settings.start_method,
             retry_after_s=settings.retry_after_s, warm=settings.warm_workers,
+            warm_jobs=warm_jobs([(e.name, str(e.path), e.manifest, e.embedding_output)
+                                 for e in registry.entries.values()])
+            if settings.warm_workers else (),
         )
         self.pool.on_restart = lambda why: metrics.restarts.labels(
             reason="timeout" if "exceeded" in why else "crash").inc()
