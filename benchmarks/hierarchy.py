@@ -1,6 +1,6 @@
 """Hierarchy benchmark: index arrays, input -> remeshed map, features, batching.
 
-    python benchmarks/hierarchy.py [--repeats 7] [--input-faces 20000] [--data ../shared/data]
+    python benchmarks/hierarchy.py [--repeats 7] [--input-faces 20000] [--data DIR] [--cpu]
 
 Synthetic closed meshes (no data needed): a genus-1 torus base mesh of F_0 = 48 / 96 / 256 faces
 subdivided D = 3 / 4 times in block order (vertices pushed onto a bumpy torus), and an "uploaded"
@@ -59,13 +59,16 @@ def _bumpy(v: np.ndarray) -> np.ndarray:
     return axis + r[:, None] * (np.cos(w)[:, None] * axis + np.sin(w)[:, None] * [0, 0, 1])
 
 
+CLOCK = time.perf_counter
+
+
 def _median(fn: Callable[[], object], repeats: int) -> float:
     fn()  # warm-up (numba compile / caches)
     times = []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = CLOCK()
         fn()
-        times.append(time.perf_counter() - t)
+        times.append(CLOCK() - t)
     return statistics.median(times) * 1e3
 
 
@@ -75,7 +78,11 @@ def main() -> None:
     ap.add_argument("--input-faces", type=int, default=20000)
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
     ap.add_argument("--psb-count", type=int, default=4)
+    ap.add_argument("--cpu", action="store_true", help="time with process CPU time, not wall")
     args = ap.parse_args()
+    if args.cpu:
+        global CLOCK
+        CLOCK = time.process_time
     _synthetic(args)
     if (args.data / "psb" / "meshes").is_dir():
         _real(args)
@@ -119,7 +126,9 @@ def _synthetic(args: argparse.Namespace) -> None:
         f"machine: {platform.machine()} {platform.processor() or ''}, {os.cpu_count()} cpus, "
         f"python {platform.python_version()}, numpy {np.__version__}"
     )
-    print(f"input mesh for i2r: {len(if_)} faces; median of {args.repeats} runs, milliseconds\n")
+    clock = "process CPU time" if CLOCK is time.process_time else "wall time"
+    print(f"load average {os.getloadavg()[0]:.1f}; {clock}, median of {args.repeats} runs, ms")
+    print(f"input mesh for i2r: {len(if_)} faces\n")
     cols = [
         "F_0",
         "D",
