@@ -60,7 +60,7 @@ def index_folder(folder: Path, gallery: str, model: str | None = None,
                  workers: int | None = None) -> dict[str, int]:
     """Embed every mesh under ``folder`` and upsert it into ``gallery`` (id: the file stem).
     Uses the settings' store and models; returns counts ``{"added", "failed"}``."""
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
     from multiprocessing import get_context
 
     from tqdm import tqdm
@@ -80,35 +80,45 @@ def index_folder(folder: Path, gallery: str, model: str | None = None,
         try:
             store.get_gallery(gallery)
         except NotFoundError:
-            from .runtime import Runtime
-
-            dim = Runtime._embedding_dim(None, entry)  # type: ignore[arg-type]
-            store.create_gallery(gallery, dim, entry.name)
+            store.create_gallery(gallery, entry.embedding_dim, entry.name)
         files = sorted(p for p in folder.rglob("*")
                        if p.is_file() and p.suffix.lower().lstrip(".") in FORMATS)
         counts = {"added": 0, "failed": 0}
         n = workers or settings.workers
+
+        def job(p: Path) -> Job:
+            return Job(task="embed", model=entry.name, onnx_path=str(entry.path),
+                       manifest=entry.manifest, data=p.read_bytes(),
+                       file_type=p.suffix.lower().lstrip("."), max_faces=settings.max_faces,
+                       max_vertices=settings.max_vertices,
+                       remesh_timeout_s=float(settings.remesh_timeout_s or 60),
+                       embedding_output=entry.embedding_output)
+
+        def collect(fut: Future, p: Path) -> None:
+            try:
+                emb = fut.result()["embedding"]
+            except Exception as e:  # one bad file does not stop the run
+                log.warning("%s: %s", p.name, e)
+                counts["failed"] += 1
+                return
+            store.add(gallery, p.stem, emb, {"file": p.name, **metadata.get(p.stem, {})})
+            counts["added"] += 1
+
         with ProcessPoolExecutor(n, mp_context=get_context(settings.start_method),
                                  initializer=init_worker,
                                  initargs=(settings.ort_threads, {entry.name: str(entry.path)})
-                                 ) as ex:
-            futs = {ex.submit(run_job, Job(
-                task="embed", model=entry.name, onnx_path=str(entry.path),
-                manifest=entry.manifest, data=p.read_bytes(),
-                file_type=p.suffix.lower().lstrip("."), max_faces=settings.max_faces,
-                max_vertices=settings.max_vertices,
-                remesh_timeout_s=float(settings.remesh_timeout_s or 60),
-                embedding_output=entry.embedding_output)): p for p in files}
-            for fut in tqdm(as_completed(futs), total=len(futs), desc=f"gallery {gallery}"):
-                p = futs[fut]
-                try:
-                    emb = fut.result()["embedding"]
-                except Exception as e:  # one bad file does not stop the run
-                    log.warning("%s: %s", p.name, e)
-                    counts["failed"] += 1
-                    continue
-                store.add(gallery, p.stem, emb, {"file": p.name, **metadata.get(p.stem, {})})
-                counts["added"] += 1
+                                 ) as ex, tqdm(total=len(files), desc=f"gallery {gallery}") as bar:
+            pending: dict[Future, Path] = {}
+            for p in files:  # at most 2 jobs per worker in flight: bounded memory
+                pending[ex.submit(run_job, job(p))] = p
+                while len(pending) >= 2 * n:
+                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        collect(fut, pending.pop(fut))
+                        bar.update()
+            for fut in as_completed(list(pending)):
+                collect(fut, pending.pop(fut))
+                bar.update()
         return counts
     finally:
         store.close()

@@ -54,6 +54,17 @@ class ModelEntry:
             return "embedding"
         return names[0] if self.task == "embed" else None
 
+    @property
+    def embedding_dim(self) -> int:
+        """Size ``E`` of the embedding (manifest ``embedding_dim``, else the output's last axis);
+        0 when the model has no embedding output or does not state its size."""
+        if self.manifest.embedding_dim:
+            return int(self.manifest.embedding_dim)
+        out = next((o for o in self.manifest.outputs if o.name == self.embedding_output), None)
+        if out is not None and out.shape and isinstance(out.shape[-1], int):
+            return int(out.shape[-1])
+        return 0
+
     def describe(self) -> dict[str, Any]:
         m = self.manifest
         return {

@@ -146,16 +146,10 @@ class Runtime:
 
     async def create_gallery(self, name: str, model: str | None) -> dict[str, Any]:
         entry = self.registry.resolve("embed", model)
-        dim = self._embedding_dim(entry)
+        dim = entry.embedding_dim
+        if not dim:
+            raise BadParameterError(f"model {entry.name!r} does not state its embedding size")
         return asdict(await self._store("create_gallery", name, dim, entry.name))
-
-    def _embedding_dim(self, entry: ModelEntry) -> int:
-        if entry.manifest.embedding_dim:
-            return int(entry.manifest.embedding_dim)
-        out = next(o for o in entry.manifest.outputs if o.name == entry.embedding_output)
-        if isinstance(out.shape[-1], int):
-            return int(out.shape[-1])
-        raise BadParameterError(f"model {entry.name!r} does not state its embedding size")
 
     async def list_galleries(self) -> list[dict[str, Any]]:
         return [asdict(g) for g in await self._store("list_galleries")]

@@ -1,0 +1,71 @@
+"""``subdivnet serve`` / ``subdivnet gallery add DIR`` command line, and the Qdrant backend
+behind the real app."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from fastapi.testclient import TestClient
+from service_fixtures import EMBED_DIM, mesh_bytes
+
+from service.app import create_app
+from service.config import Settings
+from service.gallery import open_store
+from subdivnet.cli import build_parser, main
+
+
+def test_serve_and_gallery_are_registered():
+    p = build_parser()
+    args = p.parse_args(["serve", "--port", "9001"])
+    assert (args.host, args.port) == ("127.0.0.1", 9001) and callable(args.handler)
+    args = p.parse_args(["gallery", "add", "some/dir", "--gallery", "g"])
+    assert args.gallery == "g" and callable(args.handler)
+
+
+def test_gallery_add_dir(service_models_dir, tmp_path, monkeypatch):
+    folder = tmp_path / "meshes"
+    (folder / "sub").mkdir(parents=True)
+    (folder / "ball.obj").write_bytes(mesh_bytes("obj"))
+    (folder / "sub" / "ring.ply").write_bytes(mesh_bytes("ply", "torus"))
+    (folder / "egg.stl").write_bytes(mesh_bytes("stl", "ellipsoid"))
+    (folder / "broken.off").write_bytes(b"OFF\n3 1 0\n0 0 0\n")
+    (folder / "notes.txt").write_text("not a mesh")
+    meta = tmp_path / "meta.csv"
+    meta.write_text("id,class\nball,Sphere\nring,Torus\n")
+    monkeypatch.setenv("SUBDIVNET_MODELS_DIR", str(service_models_dir))
+    monkeypatch.setenv("SUBDIVNET_GALLERY_DIR", str(tmp_path / "gallery"))
+    rc = main(["gallery", "add", str(folder), "--gallery", "shapes", "--metadata", str(meta),
+               "--workers", "1"])
+    assert rc == 0
+    store = open_store(Settings())
+    try:
+        info = store.get_gallery("shapes")
+        assert (info.count, info.dim, info.model) == (3, EMBED_DIM, "tiny_embed")
+        assert store.get("shapes", "ring").metadata == {"file": "ring.ply", "class": "Torus"}
+        assert store.get("shapes", "egg").metadata == {"file": "egg.stl"}
+        assert store.search("shapes", store.get("shapes", "ball").embedding, 1)[0].id == "ball"
+    finally:
+        store.close()
+
+
+@pytest.mark.parametrize("backend", ["qdrant"])
+def test_gallery_api_on_qdrant(service_models_dir, tmp_path, backend):
+    settings = Settings(models_dir=service_models_dir, gallery_dir=tmp_path, workers=1,
+                        gallery_backend=backend, warm_workers=False, api_key="k")
+    head = {"X-API-Key": "k"}
+    with TestClient(create_app(settings)) as c:
+        assert c.post("/v1/galleries", json={"name": "q"}, headers=head).status_code == 201
+        for sid, kind in [("ball", "sphere"), ("ring", "torus")]:
+            r = c.post("/v1/galleries/q/shapes", headers=head,
+                       files={"file": (f"{sid}.obj", mesh_bytes("obj", kind))},
+                       data={"id": sid, "metadata": json.dumps({"kind": kind})})
+            assert r.status_code == 201, r.text
+        hits = c.post("/v1/galleries/q/search?id=ring&k=2").json()["hits"]
+        assert [h["id"] for h in hits][0] == "ring" and hits[0]["metadata"] == {"kind": "torus"}
+        flt = json.dumps({"kind": "sphere"})
+        assert [h["id"] for h in c.post(f"/v1/galleries/q/search?id=ring&filter={flt}").json()[
+            "hits"]] == ["ball"]
+        assert c.delete("/v1/galleries/q/shapes/ball", headers=head).status_code == 204
+        assert c.get("/v1/galleries/q").json()["count"] == 1
+    assert (tmp_path / "qdrant").is_dir()
