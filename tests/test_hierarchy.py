@@ -357,3 +357,30 @@ def test_closest_faces_odd_points_do_not_hang() -> None:
     assert 0 <= face[3] < len(f)
     ref = _slow_distances(p[[2, 4]], v[f])
     assert np.allclose(dist[[2, 4]], ref.min(axis=1), rtol=1e-12)
+
+
+@pytest.mark.data
+@pytest.mark.slow
+def test_all_human_seg_hierarchies_validate() -> None:
+    """Dataset-wide (``pytest -m slow``): every human_seg remesh (base 256, depth 3) validates,
+    maps every input face, and has finite features."""
+    if not DATA.is_dir():
+        pytest.skip(f"no data folder at {DATA}")
+    from remesh.config import RemeshConfig
+    from remesh.features import hierarchy_features
+    from remesh.io import load
+    from remesh.pipeline import remesh_mesh
+
+    paths = sorted((DATA / "human_seg" / "meshes").glob("*.obj"))
+    failures = []
+    for path in paths:
+        v, f = load(path.read_bytes(), "obj")
+        try:
+            h = remesh_mesh(v, f, RemeshConfig(base_faces=256, depth=3)).hierarchy
+            h.validate()
+        except RemeshFailedError as e:
+            failures.append(f"{path.name}: {e}")
+            continue
+        assert h.input_to_remeshed is not None and len(h.input_to_remeshed) == len(f)
+        assert np.all(np.isfinite(hierarchy_features(h))), path.name
+    assert not failures, failures
