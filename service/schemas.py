@@ -19,6 +19,8 @@ __all__ = [
     "HitOut",
     "SearchResponse",
     "ModelsResponse",
+    "Problem",
+    "problem_responses",
 ]
 
 
@@ -94,3 +96,28 @@ class SearchResponse(BaseModel):
 
 class ModelsResponse(BaseModel):
     models: list[dict[str, Any]]
+
+
+class Problem(BaseModel):
+    """``application/problem+json`` (RFC 9457) body of every error."""
+
+    type: str = Field(description="/problems/<code>")
+    title: str
+    status: int
+    detail: str = Field(description="what was expected and what was found")
+    code: str = Field(description="stable machine-readable slug")
+    instance: str | None = None
+
+
+_WHY = {
+    400: "unparsable mesh", 401: "missing or wrong X-API-Key", 404: "model / gallery / shape",
+    409: "gallery exists", 413: "too many bytes, faces or vertices",
+    415: "unknown mesh format", 422: "empty, cannot be made manifold, base size unreachable, "
+    "bad parameter", 503: "overloaded (Retry-After)", 504: "timed out",
+}
+
+
+def problem_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` entries for the given error statuses."""
+    return {s: {"model": Problem, "description": _WHY.get(s, "error"),
+                "content": {"application/problem+json": {}}} for s in statuses}

@@ -87,7 +87,7 @@ def test_crash_keeps_acknowledged_writes(service_models_dir, tmp_path):
     port = _free_port()
     url = f"http://127.0.0.1:{port}"
     env = dict(os.environ, SUBDIVNET_MODELS_DIR=str(service_models_dir),
-               SUBDIVNET_GALLERY_DIR=str(tmp_path / "gallery"), SUBDIVNET_WORKERS="2",
+               SUBDIVNET_GALLERY_DIR=str(tmp_path / "gallery"), SUBDIVNET_WORKERS="1",
                SUBDIVNET_API_KEY="k", SUBDIVNET_MAX_QUEUE="8")
     head = {"X-API-Key": "k"}
     proc = _start(env, port)

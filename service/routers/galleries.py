@@ -6,12 +6,21 @@ from fastapi import APIRouter, Depends, File, Form, Query, Request, UploadFile
 from fastapi.responses import Response
 
 from ..runtime import parse_json_object
-from ..schemas import GalleryCreate, GalleryList, GalleryOut, SearchResponse, ShapeAdded, ShapeOut
+from ..schemas import (
+    GalleryCreate,
+    GalleryList,
+    GalleryOut,
+    SearchResponse,
+    ShapeAdded,
+    ShapeOut,
+    problem_responses,
+)
 from .deps import read_upload, require_api_key, runtime
 
 __all__ = ["router"]
 
-router = APIRouter(prefix="/v1/galleries", tags=["galleries"])
+router = APIRouter(prefix="/v1/galleries", tags=["galleries"],
+                   responses=problem_responses(400, 401, 404, 409, 413, 415, 422, 503, 504))
 _WRITE = [Depends(require_api_key)]
 _SHAPE_FILE = File(..., description="the mesh")
 _QUERY_FILE = File(None, description="query mesh (or give `id`)")

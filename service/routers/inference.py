@@ -7,12 +7,13 @@ from typing import Literal
 from fastapi import APIRouter, File, Form, Query, Request, UploadFile
 from fastapi.responses import Response
 
-from ..schemas import ClassifyResponse, EmbedResponse, SegmentResponse
+from ..schemas import ClassifyResponse, EmbedResponse, SegmentResponse, problem_responses
 from .deps import read_upload, runtime
 
 __all__ = ["router"]
 
-router = APIRouter(prefix="/v1", tags=["inference"])
+router = APIRouter(prefix="/v1", tags=["inference"],
+                   responses=problem_responses(400, 404, 413, 415, 422, 503, 504))
 
 _UPLOAD = File(..., description="the mesh (OBJ, OFF, PLY, STL, GLB, GLTF); format from its name")
 _TYPE = Form(None, description="format, when the file name does not tell it")
