@@ -12,10 +12,12 @@ Steps, each applied only when needed and then reported in ``RepairResult.steps``
 6. orient consistently (face-adjacency BFS) and outward (positive signed volume).
 
 A closed genus-g input stays genus g: steps 1-6 change no topology of a valid closed
-manifold (and touch nothing in it). If the largest component is still not a closed manifold
-(holes, open sheets, non-orientable, cut non-manifold edges), the whole welded mesh is
-reconstructed watertight (Huang et al. 2018, ``point_cloud_utils.make_mesh_watertight``, the
-method used for Manifold40) and steps 1-6 run again on the result.
+manifold (and touch nothing in it). If the largest component is open but all its holes are small
+(:data:`HOLE_AREA_FRACTION`), each is closed by a fan around its centroid. Otherwise, if it is
+still not a closed manifold (large openings, open sheets, non-orientable, cut non-manifold
+edges), the whole welded mesh is reconstructed watertight (Huang et al. 2018,
+``point_cloud_utils.make_mesh_watertight``, the method used for Manifold40) and steps 1-6 run
+again on the result.
 """
 
 from __future__ import annotations
@@ -53,6 +55,11 @@ def _n(n: int, singular: str, plural: str | None = None) -> str:
     return f"{n} {singular if n == 1 else (plural or singular + 's')}"
 
 
+def _n_used(faces: np.ndarray, n_v: int) -> int:
+    """Number of distinct vertex ids in ``faces`` (ids < ``n_v``)."""
+    return int(np.count_nonzero(np.bincount(faces.reshape(-1), minlength=n_v)))
+
+
 def _weld(faces: np.ndarray, pairs: np.ndarray, n_v: int) -> tuple[np.ndarray, int]:
     """Rewrite faces so each group of vertices joined by ``pairs [P, 2]`` uses its lowest id."""
     g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n_v, n_v))
@@ -60,13 +67,14 @@ def _weld(faces: np.ndarray, pairs: np.ndarray, n_v: int) -> tuple[np.ndarray, i
     rep = np.full(n_c, n_v, dtype=np.int64)
     np.minimum.at(rep, lab, np.arange(n_v, dtype=np.int64))
     new = rep[lab][faces]
-    used = np.unique(faces)
-    return new, int(len(used) - len(np.unique(new)))
+    return new, _n_used(faces, n_v) - _n_used(new, n_v)
 
 
 def _merge_close(v: np.ndarray, f: np.ndarray, diag: float, steps: list[str]) -> np.ndarray:
-    used = np.unique(f)
-    pairs = cKDTree(v[used]).query_pairs(tol.merge * diag, output_type="ndarray")
+    used = np.flatnonzero(np.bincount(f.reshape(-1), minlength=len(v)))
+    pairs = cKDTree(v[used], balanced_tree=False, compact_nodes=False).query_pairs(
+        tol.merge * diag, output_type="ndarray"
+    )
     if len(pairs) == 0:
         return f
     f, n = _weld(f, used[pairs], len(v))
@@ -107,9 +115,12 @@ def _fix_degenerate(v: np.ndarray, f: np.ndarray, diag: float, steps: list[str])
 
 def _drop_duplicates(f: np.ndarray, steps: list[str]) -> np.ndarray:
     s = np.sort(f, axis=1)
-    _, first = np.unique(s, axis=0, return_index=True)
-    if len(first) == len(f):
+    order = np.lexsort((s[:, 2], s[:, 1], s[:, 0]))
+    ss = s[order]
+    new = np.r_[True, np.any(ss[1:] != ss[:-1], axis=1)]
+    if new.all():
         return f
+    first = order[new]
     steps.append(f"dropped {_n(len(f) - len(first), 'duplicate face')}")
     return f[np.sort(first)]
 
@@ -125,6 +136,7 @@ class _Edges:
     opposite: np.ndarray
     n_boundary: int
     n_multi: int
+    boundary: np.ndarray  # half-edges of the edges with one face
 
 
 def _edges(f: np.ndarray, n_v: int) -> _Edges:
@@ -136,9 +148,8 @@ def _edges(f: np.ndarray, n_v: int) -> _Edges:
     counts = np.diff(np.r_[starts, len(key)])
     two = starts[counts == 2]
     h1, h2 = order[two], order[two + 1]
-    return _Edges(
-        he, h1, h2, he[h1, 0] == he[h2, 1], int((counts == 1).sum()), int((counts > 2).sum())
-    )
+    one = order[starts[counts == 1]]
+    return _Edges(he, h1, h2, he[h1, 0] == he[h2, 1], len(one), int((counts > 2).sum()), one)
 
 
 def _split_non_manifold(
@@ -296,6 +307,43 @@ def _closed_candidate(
     return v, f, "not a manifold after splitting"
 
 
+#: a hole is filled with a fan (instead of reconstructing the mesh) when a disc with the hole's
+#: perimeter would cover at most this fraction of the surface area. Measured on test_meshes:
+#: bunny <= 0.018, ogre 0.006, suzanne's eyes 0.008; open shells: teapot body 0.16, woody 2.7.
+HOLE_AREA_FRACTION = 0.05
+
+
+def _fill_small_holes(
+    v: np.ndarray, f: np.ndarray, steps: list[str]
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Close every boundary loop with a fan around a new vertex at the loop's centroid, if all
+    loops are small (:data:`HOLE_AREA_FRACTION`) and ``f`` is consistently oriented; else None."""
+    n_v = len(v)
+    e = _edges(f, n_v)
+    if e.n_multi or not e.opposite.all():
+        return None
+    bnd = e.he[e.boundary]  # half-edges without a twin
+    nodes = np.sort(bnd[:, 0])
+    if np.any(nodes[1:] == nodes[:-1]):  # a vertex with two boundary fans: not simple loops
+        return None
+    ia, ib = np.searchsorted(nodes, bnd[:, 0]), np.searchsorted(nodes, bnd[:, 1])
+    g = coo_matrix((np.ones(len(bnd)), (ia, ib)), shape=(len(nodes),) * 2)
+    n_loops, lab = connected_components(g, directed=False)
+    loop = lab[ia]
+    perimeter = np.bincount(loop, np.linalg.norm(v[bnd[:, 1]] - v[bnd[:, 0]], axis=1), n_loops)
+    frac = perimeter**2 / (4 * np.pi) / _areas(v, f).sum()
+    if frac.max() > HOLE_AREA_FRACTION:
+        return None
+    count = np.bincount(loop, minlength=n_loops)[:, None]
+    centre = np.stack([np.bincount(loop, v[bnd[:, 0], k], n_loops) for k in range(3)], 1) / count
+    fill = np.stack([bnd[:, 1], bnd[:, 0], n_v + loop], axis=1)  # (b, a, centre) twins (a, b)
+    steps.append(
+        f"filled {_n(n_loops, 'hole')} ({_n(len(bnd), 'boundary edge')}; the largest a "
+        f"{100 * frac.max():.1f}%-of-area disc) with fans around the hole centroids"
+    )
+    return np.concatenate([v, centre]), np.concatenate([f, fill])
+
+
 def repair(
     vertices: np.ndarray, faces: np.ndarray, config: RemeshConfig | None = None
 ) -> RepairResult:
@@ -326,6 +374,12 @@ def repair(
         if not steps:
             return RepairResult(v_in, f_in, (), False)
         return RepairResult(vc, fc, tuple(steps), False)
+    filled = _fill_small_holes(vc, fc, steps) if reason.startswith("open") else None
+    if filled is not None:
+        vf, ff = filled[0], _orient(filled[0], filled[1], steps, None)
+        if is_closed_manifold(ff):
+            vf, ff = _compact(vf, ff, steps)
+            return RepairResult(vf, ff, tuple(steps), False)
     del steps[n_clean:]  # the candidate's component/orientation steps are moot now
     if not config.allow_reconstruction:
         raise NonManifoldError(
@@ -339,7 +393,7 @@ def _reconstruct(
 ) -> RepairResult:
     import point_cloud_utils as pcu
 
-    used = np.unique(f)
+    used = np.flatnonzero(np.bincount(f.reshape(-1), minlength=len(v)))
     remap = np.zeros(len(v), dtype=np.int64)
     remap[used] = np.arange(len(used))
     try:

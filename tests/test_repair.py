@@ -162,17 +162,35 @@ def test_non_manifold_edges_cut() -> None:
     assert np.array_equal(r.faces, sf) and not r.reconstructed
 
 
-def test_open_mesh_reconstructed() -> None:
-    v, f = meshgen.open_mesh(3, 10)
+def test_small_hole_filled_not_reconstructed() -> None:
+    """One face removed from a sphere: its 3-edge hole gets a centroid fan (3 faces, 1 vertex)."""
+    v, f = meshgen.icosphere(2)
+    r = repair(v, f[1:], NO_RECON)
+    assert r.steps == (
+        "filled 1 hole (3 boundary edges; the largest a 0.5%-of-area disc) with fans around "
+        "the hole centroids",
+    )
+    _assert_closed(r)
+    assert len(r.faces) == 319 + 3 and len(r.vertices) == 163 and genus(r.faces) == 0
+    assert np.array_equal(r.faces[:319], f[1:])  # the input faces first, in order
+    np.testing.assert_allclose(r.vertices[162], v[f[0]].mean(axis=0))
+    # several holes, one torus: genus kept
+    tv, tf = meshgen.torus(48, 24)
+    r = repair(tv, np.delete(tf, [0, 500, 1000, 1001], axis=0), NO_RECON)
+    assert r.steps[0].startswith("filled 3 holes") and genus(r.faces) == 1
+
+
+def test_large_opening_reconstructed() -> None:
+    v, f = meshgen.icosphere(3)
+    cap = v[f].mean(axis=1)[:, 2] > 0.6  # a big cap removed: not a small hole
     with pytest.raises(NonManifoldError, match="open surface"):
-        repair(v, f, NO_RECON)
-    r = repair(v, f, RemeshConfig(reconstruction_resolution=2000))
+        repair(v, f[~cap], NO_RECON)
+    r = repair(v, f[~cap], RemeshConfig(reconstruction_resolution=2000))
     assert r.reconstructed
     assert any(s.startswith("watertight reconstruction (open surface") for s in r.steps)
     _assert_closed(r)
-    # the reconstruction stays near the input surface (unit sphere)
-    radius = np.linalg.norm(r.vertices, axis=1)
-    assert np.all(np.abs(radius - 1.0) < 0.1)
+    # the reconstruction (a thin shell around the open surface) stays near the unit sphere
+    assert np.all(np.abs(np.linalg.norm(r.vertices, axis=1) - 1.0) < 0.1)
 
 
 def test_typed_errors() -> None:
