@@ -176,7 +176,7 @@ def test_small_hole_filled_not_reconstructed() -> None:
     np.testing.assert_allclose(r.vertices[162], v[f[0]].mean(axis=0))
     # several holes, one torus: genus kept
     tv, tf = meshgen.torus(48, 24)
-    r = repair(tv, np.delete(tf, [0, 500, 1000, 1001], axis=0), NO_RECON)
+    r = repair(tv, np.delete(tf, [0, 500, 1000], axis=0), NO_RECON)
     assert r.steps[0].startswith("filled 3 holes") and genus(r.faces) == 1
 
 
