@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -31,6 +32,8 @@ __all__ = [
     "warm_worker",
     "warm_jobs",
     "load_mesh",
+    "header_counts",
+    "check_limits",
     "softmax",
     "part_colors",
     "REMESH_STAGES",
@@ -118,11 +121,54 @@ def _session(path: str) -> Any:
     return sess
 
 
+_PLY_ELEMENT = re.compile(rb"^element\s+(vertex|face)\s+(\d+)\s*$", re.MULTILINE)
+
+
+def header_counts(data: bytes, file_type: str) -> tuple[int, int]:
+    """Lower bounds ``(vertices, faces)`` read from the header alone (0 when unknown): PLY
+    ``element`` lines, the OFF counts line, the binary STL triangle count. O(1): run before
+    any parsing to refuse oversize meshes early."""
+    head = data[:4096]
+    try:
+        if file_type == "ply":
+            counts = {k.decode(): int(n) for k, n in _PLY_ELEMENT.findall(
+                head.split(b"end_header")[0])}
+            return counts.get("vertex", 0), counts.get("face", 0)
+        if file_type == "off":
+            tokens = [t for line in head.decode("ascii", "replace").splitlines()[:20]
+                      if (t := line.split("#")[0].strip())]
+            first = tokens[0].split()
+            nums = first[1:] if first[0].upper().endswith("OFF") else first
+            if len(nums) < 2:
+                nums = tokens[1].split()
+            return max(0, int(nums[0])), max(0, int(nums[1]))
+        if file_type == "stl" and len(data) >= 84 and not head.lstrip().startswith(b"solid"):
+            n = int.from_bytes(data[80:84], "little")
+            if 84 + 50 * n == len(data):
+                return 3 * n if n else 0, n
+    except (ValueError, IndexError):  # malformed headers are the parser's business
+        pass
+    return 0, 0
+
+
+def check_limits(data: bytes, file_type: str, max_faces: int, max_vertices: int) -> None:
+    """Refuse by header counts (and, for OBJ, a count of ``f``/``v`` lines) before parsing."""
+    nv, nf = header_counts(data, file_type)
+    if file_type == "obj":
+        nf, nv = data.count(b"\nf "), data.count(b"\nv ")
+    if nf > max_faces:
+        raise TooManyFacesError(f"mesh declares {nf} faces, the limit is {max_faces}")
+    if nv > max_vertices:
+        raise TooManyFacesError(f"mesh declares {nv} vertices, the limit is {max_vertices}")
+
+
 def load_mesh(data: bytes, file_type: str, max_faces: int, max_vertices: int
               ) -> tuple[np.ndarray, np.ndarray]:
-    """Parse an upload: ``(V [V,3] f64, F [F_in,3] i64)``, limits checked before any remeshing."""
+    """Parse an upload: ``(V [V,3] f64, F [F_in,3] i64)``, limits checked before parsing (by
+    header counts) and after it (exact), so no oversize mesh reaches the remesher."""
     from remesh.io import load
 
+    check_limits(data, file_type, max_faces, max_vertices)
     vertices, faces = load(data, file_type)
     if len(faces) == 0 or len(vertices) == 0:
         raise EmptyMeshError(f"the {file_type} file holds no triangles")

@@ -12,14 +12,14 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from typing import Any
 
-from remesh.errors import TooLargeError, UnsupportedFormatError
+from remesh.errors import TooLargeError, TooManyFacesError, UnsupportedFormatError
 
 from .config import FORMATS, Settings
 from .errors import BadParameterError
 from .gallery import GalleryStore
 from .metrics import ServiceMetrics
 from .models import ModelEntry, ModelRegistry
-from .pipeline import Job, run_job, warm_jobs
+from .pipeline import Job, header_counts, run_job, warm_jobs
 from .pool import WorkerPool
 
 __all__ = ["Runtime", "file_type_of", "parse_json_object"]
@@ -109,6 +109,12 @@ class Runtime:
                    **kw: Any) -> dict[str, Any]:
         self.check_size(len(data))
         s = self.settings
+        nv, nf = header_counts(data, file_type)  # O(1): oversize meshes never take a worker
+        if nf > s.max_faces or nv > s.max_vertices:
+            raise TooManyFacesError(
+                f"mesh declares {nf} faces and {nv} vertices; the limits are {s.max_faces} "
+                f"and {s.max_vertices}"
+            )
         job = Job(
             task=task, model=entry.name, onnx_path=str(entry.path), manifest=entry.manifest,
             data=data, file_type=file_type, max_faces=s.max_faces, max_vertices=s.max_vertices,

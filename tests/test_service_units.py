@@ -210,3 +210,26 @@ def test_pool_survives_worker_crash():
             pool.close()
 
     asyncio.run(main())
+
+
+# --- header limits --------------------------------------------------------------------------
+def test_header_counts_goldens():
+    from service_fixtures import mesh_bytes
+
+    from service.pipeline import check_limits, header_counts
+
+    assert header_counts(mesh_bytes("ply"), "ply") == (642, 1280)
+    assert header_counts(mesh_bytes("off"), "off") == (642, 1280)
+    assert header_counts(mesh_bytes("stl"), "stl") == (3840, 1280)  # binary STL: unwelded
+    assert header_counts(b"# c\nOFF\n\n10 20 0\n", "off") == (10, 20)
+    assert header_counts(b"OFF 3 1 0\n0 0 0\n", "off") == (3, 1)
+    for bad in (b"OFF\n-5 -3 0\n", b"OFF\n", b"", b"\xff\xfe"):
+        assert header_counts(bad, "off") == (0, 0)
+    assert header_counts(b"solid x\nendsolid x\n", "stl") == (0, 0)
+    assert header_counts(b"ply\nformat ascii 1.0\nelement vertex 9\nelement face 99\n"
+                         b"end_header\n", "ply") == (9, 99)
+    with pytest.raises(me.TooManyFacesError):
+        check_limits(mesh_bytes("obj"), "obj", max_faces=1000, max_vertices=10**6)
+    with pytest.raises(me.TooManyFacesError):
+        check_limits(mesh_bytes("ply"), "ply", max_faces=10**6, max_vertices=600)
+    check_limits(mesh_bytes("obj"), "obj", max_faces=1280, max_vertices=642)
