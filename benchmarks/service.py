@@ -200,7 +200,8 @@ def main() -> None:
     models = _models_dir(args.models, tmp)
     name, data, n_faces = _mesh(args.mesh)
     print(f"# machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"python {platform.python_version()}; workers={args.workers}; models={models}")
+          f"python {platform.python_version()}; workers={args.workers}; models={models}; "
+          f"load average {os.getloadavg()[0]:.1f} (shared machine: other jobs inflate latency)")
     print(f"# upload: {name}, {len(data) / 1e6:.2f} MB, {n_faces} faces")
 
     from service.models import ModelRegistry
@@ -247,7 +248,8 @@ def main() -> None:
     for label, xs in [*alone.items(), ("HTTP search by id, end to end", http_lat)]:
         print(f"| {label} | {len(xs)} | {1e3 * _pct(xs, 50):.2f} | {1e3 * _pct(xs, 95):.2f} | "
               f"{1e3 * _pct(xs, 99):.2f} |")
-    print(f"\n5xx or failed requests: {fives}")
+    print(f"\n5xx or failed requests: {fives}; load average at the end "
+          f"{os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":
