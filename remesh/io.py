@@ -15,7 +15,8 @@ triangles before quads (OFF, PLY, OBJ with only quads). Therefore:
 - OBJ and OFF (text) are parsed here directly (OBJ: ``v``/``f`` statements, ``i/j/k`` corners,
   negative relative indices, ``\\`` line continuation; all objects/groups/materials concatenated
   in file order);
-- PLY is read with trimesh's PLY element parser and triangulated here;
+- PLY is read with trimesh's PLY element parser (binary files whose face lists vary in length,
+  which trimesh cannot read, with a small reader here) and triangulated here;
 - STL (only triangles), GLB and GLTF go through ``trimesh.load(..., process=False)``. Scenes with
   several meshes are concatenated in the order of the file's ``nodes`` array (instances of one
   mesh by several nodes each count), each with its node's world transform applied.
@@ -30,6 +31,7 @@ import io
 import json
 import logging
 import re
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -187,10 +189,72 @@ def _parse_off(data: bytes) -> tuple[np.ndarray, np.ndarray]:
 
 
 # ----------------------------------------------------------------------------- binary / scenes
+_PLY_TYPES = {
+    "char": "b", "int8": "b", "uchar": "B", "uint8": "B", "short": "h", "int16": "h",
+    "ushort": "H", "uint16": "H", "int": "i", "int32": "i", "uint": "I", "uint32": "I",
+    "float": "f", "float32": "f", "double": "d", "float64": "d",
+}  # fmt: skip
+_PLY_INDEX_NAMES = ("vertex_indices", "vertex_index")
+
+
+def _ply_binary_ragged(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Binary PLY whose face lists vary in length (trimesh reads fixed-length lists only).
+    Returns ``vertices [V, 3]``, flat corner indices and corners per face."""
+    end = data.find(b"end_header")
+    if end < 0:
+        raise MeshParseError("PLY header has no end_header")
+    body = data.index(b"\n", end) + 1
+    elements: list[tuple[str, int, list[list[str]]]] = []
+    order = "<"
+    for line in data[:end].decode("ascii", errors="replace").splitlines():
+        tok = line.split()
+        if tok[:1] == ["format"]:
+            order = ">" if "big" in tok[1] else "<"
+        elif tok[:1] == ["element"]:
+            elements.append((tok[1], int(tok[2]), []))
+        elif tok[:1] == ["property"] and elements:
+            elements[-1][2].append(tok[1:])
+    pos, vertices, flat, counts = body, None, [], []
+    for name, count, props in elements:
+        if all(p[0] != "list" for p in props):
+            dtype = np.dtype([(p[1], order + _PLY_TYPES[p[0]]) for p in props])
+            if pos + count * dtype.itemsize > len(data):
+                raise MeshParseError(f"PLY element {name!r} runs past the end of the file")
+            arr = np.frombuffer(data, dtype, count, pos)
+            pos += count * dtype.itemsize
+            if name == "vertex":
+                vertices = np.stack([arr[k].astype(np.float64) for k in "xyz"], axis=1)
+            continue
+        if count > len(data) - pos:  # every record takes at least one byte
+            raise MeshParseError(f"PLY element {name!r} declares {count} records, file too short")
+        for _ in range(count):
+            for p in props:
+                if p[0] != "list":
+                    pos += struct.calcsize(_PLY_TYPES[p[0]])
+                    continue
+                ct, it = order + _PLY_TYPES[p[1]], order + _PLY_TYPES[p[2]]
+                (c,) = struct.unpack_from(ct, data, pos)
+                pos += struct.calcsize(ct)
+                vals = struct.unpack_from(f"{order}{c}{_PLY_TYPES[p[2]]}", data, pos)
+                pos += c * struct.calcsize(it)
+                if name == "face" and p[-1] in _PLY_INDEX_NAMES:
+                    flat.extend(vals)
+                    counts.append(c)
+    if vertices is None:
+        raise EmptyMeshError("PLY file has no vertices")
+    return vertices, np.array(flat, dtype=np.int64), np.array(counts, dtype=np.int64)
+
+
 def _parse_ply(data: bytes) -> tuple[np.ndarray, np.ndarray]:
     f = io.BytesIO(data)
     elements, is_ascii, _ = _ply._parse_header(f)
-    (_ply._ply_ascii if is_ascii else _ply._ply_binary)(elements, f)
+    try:
+        (_ply._ply_ascii if is_ascii else _ply._ply_binary)(elements, f)
+    except ValueError:
+        if is_ascii:
+            raise
+        vertices, flat, counts = _ply_binary_ragged(data)
+        return vertices, fan_triangulate(flat, counts)
     vd = elements["vertex"]["data"] if "vertex" in elements else None
     if vd is None or len(vd["x"]) == 0:
         raise EmptyMeshError("PLY file has no vertices")

@@ -4,6 +4,7 @@ and untrusted bytes only ever raise MeshError subclasses."""
 from __future__ import annotations
 
 import io
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -96,6 +97,27 @@ def test_off_and_ply_polygons_in_place() -> None:
     quads = ply.replace("element face 5", "element face 2").split("end_header\n")[0]
     quads += "end_header\n" + _V.replace("v ", "") + "4 0 1 2 3\n4 1 2 3 4\n"
     assert load(quads.encode(), "ply")[1].tolist() == [[0, 1, 2], [0, 2, 3], [1, 2, 3], [1, 3, 4]]
+
+
+@pytest.mark.parametrize("order", ["<", ">"])
+def test_binary_ply_with_varying_polygons(order: str) -> None:
+    """trimesh reads only fixed-length binary face lists; ours reads any, in place."""
+    verts = [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1)]
+    endian = "little" if order == "<" else "big"
+    head = (
+        f"ply\nformat binary_{endian}_endian 1.0\nelement vertex 5\nproperty float x\n"
+        "property float y\nproperty float z\nproperty uchar red\n"
+        f"element face {len(_POLY_FACES)}\nproperty list uchar int vertex_indices\n"
+        "property float quality\nend_header\n"
+    ).encode()
+    body = b"".join(struct.pack(order + "3fB", *p, 7) for p in verts)
+    for p in _POLY_FACES:
+        body += struct.pack(f"{order}B{len(p)}if", len(p), *p, 0.5)
+    v, f = load(head + body, "ply")
+    assert f.tolist() == _GOLDEN
+    np.testing.assert_array_equal(v, np.array(verts, dtype=np.float64))
+    with pytest.raises(MeshParseError):
+        load(head + body[:-7], "ply")
 
 
 @pytest.mark.parametrize("ft", SUPPORTED_FORMATS)
