@@ -25,6 +25,8 @@ from torch import Tensor, nn
 
 __all__ = [
     "gather_faces",
+    "gather_ring",
+    "gather_positions",
     "level_mask",
     "MeshConv",
     "MaskedBatchNorm",
@@ -44,6 +46,53 @@ def gather_faces(x: Tensor, idx: Tensor) -> Tensor:
     offsets = torch.arange(b, device=idx.device, dtype=idx.dtype).view(b, 1, 1) * f
     flat = (idx + offsets).reshape(-1)
     return x.reshape(b * f, c).index_select(0, flat).view(b, g, k, c)
+
+
+def gather_ring(x: Tensor, idx: Tensor) -> Tensor:
+    """Ring-major row gather: ``x: [B, F, C]``, ``idx: [B, G, n]`` -> ``[n, B, G, C]`` with
+    ``out[j, b, g] = x[b, idx[b, g, j]]`` (ring position first, so per-position slices are
+    contiguous blocks and sums over the ring are plain adds)."""
+    b, f, c = x.shape
+    g, n = idx.shape[1], idx.shape[2]
+    offsets = torch.arange(b, device=idx.device, dtype=idx.dtype).view(1, b, 1) * f
+    flat = (idx.permute(2, 0, 1) + offsets).reshape(-1)
+    return x.reshape(b * f, c).index_select(0, flat).view(n, b, g, c)
+
+
+def gather_positions(x: Tensor, idx: Tensor) -> list[Tensor]:
+    """One row gather per ring position: ``x: [B, F, C]``, ``idx: [B, G, n]`` -> ``n`` tensors
+    ``[B, G, C]`` with ``out[j][b, g] = x[b, idx[b, g, j]]`` (no split or concat copies)."""
+    b, f, c = x.shape
+    g, n = idx.shape[1], idx.shape[2]
+    offsets = torch.arange(b, device=idx.device, dtype=idx.dtype).view(1, b, 1) * f
+    flat = (idx.permute(2, 0, 1) + offsets).reshape(n, b * g)
+    rows = x.reshape(b * f, c)
+    return [rows.index_select(0, fj).view(b, g, c) for fj in flat.unbind(0)]
+
+
+def _chain_sum(ts: list[Tensor]) -> Tensor:
+    s = ts[0]
+    for t in ts[1:]:
+        s = s + t
+    return s
+
+
+def _sum_leading(z: Tensor) -> Tensor:
+    """Sum over dim 0 as a chain of adds of contiguous blocks (onnxruntime's ReduceSum over a
+    short axis is several times slower): ``[n, ...] -> [...]``."""
+    parts = z.split(1, dim=0)
+    s = parts[0]
+    for p in parts[1:]:
+        s = s + p
+    return s.squeeze(0)
+
+
+def _max_leading(z: Tensor) -> Tensor:
+    parts = z.split(1, dim=0)
+    s = parts[0]
+    for p in parts[1:]:
+        s = torch.maximum(s, p)
+    return s.squeeze(0)
 
 
 def level_mask(mask: Tensor, level: int) -> Tensor:
@@ -94,18 +143,12 @@ class MeshConv(nn.Module):
             idx = idx[:, 3 * fc :, :]
         else:
             centre = x
-        nb = gather_faces(x, idx)  # [B, G, n, C]
-        rolled = torch.cat([nb[:, :, 1:, :], nb[:, :, :1, :]], dim=2)  # e_{j+1}
-        stacked = torch.cat(
-            [
-                centre,
-                nb.sum(dim=2),
-                (rolled - nb).abs().sum(dim=2),
-                (centre.unsqueeze(2) - nb).abs().sum(dim=2),
-            ],
-            dim=-1,
-        )  # [B, G, 4C]
-        return self.linear(stacked)
+        e = gather_positions(x, idx)  # n tensors [B, G, C]: e[j] = e_j
+        n = len(e)
+        s1 = _chain_sum(e)
+        s2 = _chain_sum([(e[(j + 1) % n] - e[j]).abs() for j in range(n)])
+        s3 = _chain_sum([(centre - e[j]).abs() for j in range(n)])
+        return self.linear(torch.cat([centre, s1, s2, s3], dim=-1))
 
     def extra_repr(self) -> str:
         return (
@@ -165,8 +208,8 @@ class MeshPool(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         b, f, c = x.shape
-        v = x.view(b, 4, f // 4, c)
-        return v.amax(dim=1) if self.mode == "max" else v.mean(dim=1)
+        v = x.view(b, 4, f // 4, c).transpose(0, 1)  # [4, B, F/4, C]; a view when B == 1
+        return _max_leading(v) if self.mode == "max" else 0.25 * _sum_leading(v)
 
 
 class MeshUnpool(nn.Module):

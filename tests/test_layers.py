@@ -22,7 +22,14 @@ from model_export.synthetic import sphere_levels, synthetic_inputs
 from remesh.rings import kernel5_rings, zigzag_dilated
 from remesh.topology import face_neighbours
 
-torch.set_default_dtype(torch.float64)
+
+@pytest.fixture(autouse=True)
+def _float64():
+    """Exact comparisons in double precision; restored so other test modules see float32."""
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    yield
+    torch.set_default_dtype(old)
 
 
 @pytest.fixture(scope="module")
