@@ -133,6 +133,7 @@ class WorkerPool:
             self.in_flight -= 1
 
     async def _run(self, fn: Callable[..., Any], args: tuple, timeout_s: float) -> Any:
+        own = False
         for attempt in (0, 1):
             ex = self._require()
             gen = self._generation
@@ -149,11 +150,14 @@ class WorkerPool:
                     f"the request took longer than {timeout_s:.1f} s; its worker was stopped"
                 ) from None
             except BrokenProcessPool:
-                own = gen == self._generation
+                own = gen == self._generation  # False: another job's timeout killed the pool
                 self._replace(gen, "a worker died")
-                if attempt == 1 and own:
+                if attempt == 1:
                     break
-        raise WorkerCrashedError("a worker process died while handling this input")
+        if own:
+            raise WorkerCrashedError("a worker process died while handling this input")
+        raise OverloadedError("the worker pool was restarted while this request waited",
+                              self.retry_after_s)
 
     def _require(self) -> ProcessPoolExecutor:
         if self._executor is None:

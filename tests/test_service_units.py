@@ -197,6 +197,25 @@ def test_pool_kills_hung_worker_and_recovers():
     asyncio.run(main())
 
 
+def test_pool_resubmits_innocent_job_after_kill():
+    """A hung job's pool is killed; a job running beside it is resubmitted and succeeds."""
+    async def main():
+        pool = _pool(workers=2, max_queue=2)
+        pool.start()
+        try:
+            await asyncio.gather(pool.run(abs, 0), pool.run(abs, 0))
+            hung = asyncio.create_task(pool.run(time.sleep, 30, timeout_s=1.0))
+            innocent = asyncio.create_task(pool.run(time.sleep, 2.0))
+            with pytest.raises(RequestTimeoutError):
+                await hung
+            assert await innocent is None
+            assert pool.restarts == 1
+        finally:
+            pool.close()
+
+    asyncio.run(main())
+
+
 def test_pool_survives_worker_crash():
     async def main():
         pool = _pool()
