@@ -72,42 +72,45 @@ def _interleaved(fns: dict[str, object], repeats: int) -> dict[str, float]:
     return {k: statistics.median(v) for k, v in ts.items()}
 
 
+def _bench_size(name: str, net: MeshNetwork, sess: object, n_faces: int, repeats: int) -> dict:
+    base = n_faces // 4**net.depth
+    ex = synthetic_inputs([base], net.depth, net.input_names, seed=0)
+    args = [torch.from_numpy(ex[n]) for n in net.input_names]
+
+    def fwd_torch() -> None:
+        with torch.inference_mode():
+            net(*args)
+
+    def fwd_torch1() -> None:
+        torch.set_num_threads(1)
+        fwd_torch()
+
+    def fwd_torchn() -> None:
+        torch.set_num_threads(os.cpu_count() or 1)
+        fwd_torch()
+
+    def fwd_ort() -> None:
+        run_onnx(sess, ex)
+
+    row = {"net": name, "faces": n_faces, "base": base, "depth": net.depth}
+    torch.set_num_threads(1)
+    row["torch1_mib"] = _peak(fwd_torch)
+    row["ort_mib"] = _peak(fwd_ort)
+    t = _interleaved({"torch1": fwd_torch1, "torchN": fwd_torchn, "ort": fwd_ort}, repeats)
+    row.update({f"{k}_ms": v for k, v in t.items()})
+    with torch.inference_mode():
+        ref = net(*args).numpy()
+    row["max_diff"] = float(np.abs(run_onnx(sess, ex) - ref).max())
+    return row
+
+
 def bench(name: str, net: MeshNetwork, sizes: list[int], repeats: int, tmp: Path) -> list[dict]:
     net.eval()
-    path = export_onnx(net, tmp / name / "model.onnx")
-    sess = make_session(path, threads=1)
+    sess = make_session(export_onnx(net, tmp / name / "model.onnx"), threads=1)
     rows = []
     for n_faces in sizes:
-        base = n_faces // 4**net.depth
-        ex = synthetic_inputs([base], net.depth, net.input_names, seed=0)
-        args = [torch.from_numpy(ex[n]) for n in net.input_names]
-
-        def fwd_torch() -> None:
-            with torch.inference_mode():
-                net(*args)
-
-        def fwd_torch1() -> None:
-            torch.set_num_threads(1)
-            fwd_torch()
-
-        def fwd_torchn() -> None:
-            torch.set_num_threads(os.cpu_count() or 1)
-            fwd_torch()
-
-        def fwd_ort() -> None:
-            run_onnx(sess, ex)
-
-        row = {"net": name, "faces": n_faces, "base": base, "depth": net.depth}
-        torch.set_num_threads(1)
-        row["torch1_mib"] = _peak(fwd_torch)
-        row["ort_mib"] = _peak(fwd_ort)
-        t = _interleaved({"torch1": fwd_torch1, "torchN": fwd_torchn, "ort": fwd_ort}, repeats)
-        row.update({f"{k}_ms": v for k, v in t.items()})
-        with torch.inference_mode():
-            ref = net(*args).numpy()
-        row["max_diff"] = float(np.abs(run_onnx(sess, ex) - ref).max())
-        rows.append(row)
-        print(_fmt(row), flush=True)
+        rows.append(_bench_size(name, net, sess, n_faces, repeats))
+        print(_fmt(rows[-1]), flush=True)
     return rows
 
 
