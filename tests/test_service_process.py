@@ -140,3 +140,21 @@ def test_crash_keeps_acknowledged_writes(service_models_dir, tmp_path):
             assert r.json()["metadata"] == {"w": int(w), "i": int(i)}
     finally:
         _kill(proc)
+
+
+def test_serve_refuses_manifest_mismatch(service_models_dir, tmp_path):
+    import shutil
+
+    bad = tmp_path / "models"
+    shutil.copytree(service_models_dir, bad)
+    mpath = bad / "tiny_segment" / "manifest.json"
+    m = json.loads(mpath.read_text())
+    m["inputs"][1]["name"] = "ring2"
+    mpath.write_text(json.dumps(m))
+    env = dict(os.environ, SUBDIVNET_MODELS_DIR=str(bad),
+               SUBDIVNET_GALLERY_DIR=str(tmp_path / "g"))
+    r = subprocess.run([sys.executable, "-m", "subdivnet.cli", "serve", "--port",
+                        str(_free_port())], env=env, cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode != 0
+    assert "ONNX inputs" in r.stderr and "tiny_segment" in r.stderr
