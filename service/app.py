@@ -55,7 +55,7 @@ class _Edge:
         if length is not None and length.isdigit() and int(length) > self.max_body:
             await self._too_large(scope, _send, int(length))
         else:
-            await self.app(scope, receive, _send)
+            await self.app(scope, self._counting(receive), _send)
         dt = time.perf_counter() - t0
         route = scope.get("route")
         endpoint = getattr(route, "path", None) or "unmatched"
@@ -63,6 +63,23 @@ class _Edge:
         self.metrics.latency.labels(endpoint).observe(dt)
         log.info("method=%s path=%s status=%d ms=%.1f", scope["method"], scope["path"],
                  status["code"], 1000 * dt)
+
+    def _counting(self, receive: Any) -> Any:
+        """``receive`` that refuses a body (e.g. chunked, no Content-Length) past the limit."""
+        seen = {"n": 0}
+        limit = self.max_body
+
+        async def _receive() -> dict:
+            message = await receive()
+            if message["type"] == "http.request":
+                seen["n"] += len(message.get("body", b""))
+                if seen["n"] > limit:
+                    from starlette.exceptions import HTTPException
+
+                    raise HTTPException(413, f"request body exceeds {limit} bytes")
+            return message
+
+        return _receive
 
     async def _too_large(self, scope: dict, send: Any, length: int) -> None:
         import json

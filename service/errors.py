@@ -179,7 +179,8 @@ def install_handlers(app: FastAPI) -> None:
         return problem_response(422, "invalid-request", "; ".join(parts), request.url.path)
 
     async def _http(request: Request, exc: HTTPException) -> Response:
-        code = {404: "not-found", 405: "method-not-allowed"}.get(exc.status_code, "http-error")
+        code = {404: "not-found", 405: "method-not-allowed", 413: "too-large"}.get(
+            exc.status_code, "http-error")
         return problem_response(
             exc.status_code, code, str(exc.detail), request.url.path, dict(exc.headers or {})
         )

@@ -239,6 +239,20 @@ def test_413_content_length(strict):
     _problem(r, 413, "too-large")
 
 
+def test_413_chunked_body_without_length(strict):
+    boundary = b"zz"
+
+    def body():
+        yield b"--zz\r\nContent-Disposition: form-data; name=\"file\"; filename=\"a.obj\"\r\n\r\n"
+        for _ in range(50):
+            yield b"v 0 0 0\n" * 1000
+        yield b"\r\n--zz--\r\n"
+
+    r = strict.post("/v1/classify", content=body(),
+                    headers={"content-type": "multipart/form-data; boundary=" + boundary.decode()})
+    assert "request body exceeds" in _problem(r, 413, "too-large")["detail"]  # cut off early
+
+
 def test_413_faces(strict):
     _problem(strict.post("/v1/classify", files=_up(mesh_bytes("ply"), "s.ply")), 413,
              "too-many-faces")
