@@ -22,7 +22,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     g = sub.add_parser("gallery", help="manage shape galleries offline")
     gsub = g.add_subparsers(dest="gallery_command", required=True)
-    a = gsub.add_parser("add", help="embed every mesh of a folder into a gallery")
+    a = gsub.add_parser(
+        "add", help="embed every mesh of a folder into a gallery",
+        description="Embed every mesh under DIR (id: file stem) into the settings' gallery store. "
+        "A running server on the same SQLite store picks the new shapes up on its next call; "
+        "Qdrant local mode locks its folder (stop the server, or use a Qdrant server).")
     a.add_argument("dir", type=Path, help="folder of meshes (searched recursively)")
     a.add_argument("--gallery", default="default", help="gallery name (created if missing)")
     a.add_argument("--model", default=None, help="embedding model (default: the default)")

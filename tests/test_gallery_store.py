@@ -175,3 +175,19 @@ def test_filter_helpers():
     assert not matches({"a": True, "b": "y"}, f)  # bool is not int
     assert not matches({"b": "y"}, f)
     assert check_filter({}) is None
+
+
+def test_sqlite_sees_other_process_writes(tmp_path):
+    a = SQLiteGalleryStore(tmp_path / "g.sqlite3")
+    b = SQLiteGalleryStore(tmp_path / "g.sqlite3")
+    try:
+        a.create_gallery("g", DIM)
+        a.add("g", "x", _basis(2), {"k": 1})
+        assert b.get_gallery("g").count == 1
+        assert b.search("g", _basis(2), k=1)[0].id == "x"
+        b.delete("g", "x")
+        b.add("g", "y", _basis(3))
+        assert [h.id for h in a.search("g", _basis(3), k=5)] == ["y"]
+    finally:
+        a.close()
+        b.close()

@@ -6,7 +6,10 @@ WAL at each commit, and a method returns only after its commit. At start-up the 
 Search is one matrix-vector product (cosine similarity of unit vectors) and a partial sort:
 exact, ~1 ms for 100k x 16 and ~7 ms for 100k x 128 on one core (memory bound).
 
-Thread-safe (one connection, one lock): the service calls it from a thread pool.
+Thread-safe (one connection, one lock): the service calls it from a thread pool. Several
+processes may share the file (a ``subdivnet gallery add`` run beside the server, replicas on one
+host): each call checks ``PRAGMA data_version`` (a few microseconds) and reloads the in-memory
+index when another connection has committed.
 """
 
 from __future__ import annotations
@@ -179,10 +182,24 @@ class SQLiteGalleryStore:
         self._db.executescript(_SCHEMA)
         self._info: dict[str, GalleryInfo] = {}
         self._index: dict[str, _Index] = {}
+        self._version = self._data_version()
         self._rebuild()
+
+    def _data_version(self) -> int:
+        return int(self._db.execute("PRAGMA data_version").fetchone()[0])
+
+    def _sync(self) -> None:
+        """Reload when another connection (a CLI bulk add, a second replica) has committed."""
+        v = self._data_version()
+        if v != self._version:
+            log.info("gallery store %s changed by another process: reloading", self.path)
+            self._version = v
+            self._rebuild()
 
     def _rebuild(self) -> None:
         t0 = time.monotonic()
+        self._info.clear()
+        self._index.clear()
         for name, dim, model, created in self._db.execute("SELECT * FROM galleries"):
             self._info[name] = GalleryInfo(name, int(dim), model, 0, float(created))
             self._index[name] = _Index(int(dim))
@@ -194,6 +211,7 @@ class SQLiteGalleryStore:
                  len(self._info), total, time.monotonic() - t0)
 
     def _gallery(self, name: str) -> _Index:
+        self._sync()
         idx = self._index.get(name)
         if idx is None:
             raise GalleryNotFoundError(f"no gallery {name!r}")
@@ -215,6 +233,7 @@ class SQLiteGalleryStore:
     def create_gallery(self, name: str, dim: int, model: str = "") -> GalleryInfo:
         check_name(name)
         with self._lock:
+            self._sync()
             if name in self._info:
                 raise ConflictError(f"gallery {name!r} exists")
             info = GalleryInfo(name, int(dim), model, 0, time.time())
@@ -226,6 +245,7 @@ class SQLiteGalleryStore:
 
     def list_galleries(self) -> list[GalleryInfo]:
         with self._lock:
+            self._sync()
             return [self.get_gallery(n) for n in sorted(self._info)]
 
     def get_gallery(self, name: str) -> GalleryInfo:
