@@ -84,6 +84,13 @@ def test_add_get_delete_shape(store):
         store.add("nope", "a", _basis(0))
 
 
+@pytest.mark.parametrize("sid", ["", "a/b", "x" * 257, "tab\there"])
+def test_bad_shape_id(store, sid):
+    store.create_gallery("g", DIM)
+    with pytest.raises(BadParameterError):
+        store.add("g", sid, _basis(0))
+
+
 @pytest.mark.parametrize("emb", [[1.0] * (DIM - 1), [0.0] * DIM, [float("nan")] * DIM])
 def test_bad_embedding(store, emb):
     store.create_gallery("g", DIM)

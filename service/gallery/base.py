@@ -100,11 +100,11 @@ def check_name(name: str) -> str:
 
 
 def check_shape_id(shape_id: str) -> str:
-    """Shape ids: 1-256 printable characters."""
+    """Shape ids: 1-256 printable characters, no ``/`` (ids are URL path segments)."""
     if not isinstance(shape_id, str) or not 0 < len(shape_id) <= _MAX_ID or not (
         shape_id.isprintable()
-    ):
-        raise BadParameterError(f"shape id must be 1-{_MAX_ID} printable characters")
+    ) or "/" in shape_id:
+        raise BadParameterError(f"shape id must be 1-{_MAX_ID} printable characters, no '/'")
     return shape_id
 
 
