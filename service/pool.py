@@ -83,23 +83,26 @@ class WorkerPool:
         self._generation += 1
 
     async def warm(self) -> None:
-        """Start every worker now (one warm-up job each) and mark the pool ready."""
+        """Start every worker now (one warm-up job each) and mark the pool ready.
+
+        No time limit: a cold numba cache can take minutes to compile on a busy machine, and
+        ``/readyz`` says 503 meanwhile. If warming fails, the first job that succeeds marks the
+        pool ready instead.
+        """
         self.ready = False
-        loop = asyncio.get_running_loop()
         ex = self._require()
+        t0 = time.monotonic()
         futs = [
             asyncio.wrap_future(ex.submit(warm_worker, self._models)) for _ in range(self.workers)
         ]
-        t0 = time.monotonic()
-        try:
-            pids = await asyncio.wait_for(asyncio.gather(*futs), timeout=max(120, self.timeout_s))
-        except Exception:
-            log.exception("worker warm-up failed")
-            raise
-        log.info("%d workers warm in %.1f s (pids %s)", len(set(pids)), time.monotonic() - t0,
-                 sorted(set(pids)))
+        results = await asyncio.gather(*futs, return_exceptions=True)
+        errors = [r for r in results if isinstance(r, BaseException)]
+        if errors:
+            log.error("worker warm-up failed: %r", errors[0])
+            return
+        log.info("%d workers warm in %.1f s (pids %s)", len(set(results)),
+                 time.monotonic() - t0, sorted(set(results)))
         self.ready = True
-        del loop
 
     def close(self) -> None:
         ex, self._executor = self._executor, None
@@ -143,7 +146,9 @@ class WorkerPool:
                 self._replace(gen, "broken pool on submit")
                 continue
             try:
-                return await asyncio.wait_for(asyncio.wrap_future(fut), timeout=timeout_s)
+                result = await asyncio.wait_for(asyncio.wrap_future(fut), timeout=timeout_s)
+                self.ready = True
+                return result
             except TimeoutError:
                 self._replace(gen, f"job exceeded {timeout_s:.1f} s")
                 raise RequestTimeoutError(
