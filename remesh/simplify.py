@@ -6,8 +6,8 @@ consistent orientation with the same sign of volume, same Euler characteristic, 
 faces). If any check fails, QEM runs again in halving stages (``..., 4t, 2t`` faces), each
 verified, and the topology-preserving edge-collapse decimator
 ``remesh.maps.decimate(..., record=False)`` takes the last verified stage (or the input) down to
-the target: on psb that starts it from ~2-8x the target instead of up to 14x, which cuts the
-fallback from ~1.3 s to a fraction of that on 50k-face inputs.
+the target: that often starts it from 2-8x the target instead of up to 14x (1.0-1.5 s of
+collapses on a 50k-face psb mesh).
 """
 
 from __future__ import annotations
@@ -75,6 +75,14 @@ def verify_simplified(
     return None
 
 
+#: fast-simplification's ``agg`` (how many collapses per sweep it accepts; its default is 7).
+#: Measured on psb -> 4000 faces: agg 7 broke the topology of 19/63 sampled meshes, agg 3 of
+#: 5/63 at about the same speed; agg <= 2 often stops far above the target (e.g. 49k of 50k).
+QEM_AGGRESSIVENESS = 3
+#: a QEM result above ``QEM_SLACK * target_faces`` faces counts as failed (it stalled)
+QEM_SLACK = 1.5
+
+
 def _qem(v: np.ndarray, f: np.ndarray, target_faces: int) -> tuple[np.ndarray, np.ndarray]:
     import fast_simplification
 
@@ -83,8 +91,17 @@ def _qem(v: np.ndarray, f: np.ndarray, target_faces: int) -> tuple[np.ndarray, n
         np.ascontiguousarray(v, dtype=np.float64),
         np.ascontiguousarray(f, dtype=np.int64),
         target_reduction=reduction,
+        agg=QEM_AGGRESSIVENESS,
     )
     return _compact(np.asarray(vs, dtype=np.float64), np.asarray(fs, dtype=np.int64))
+
+
+def _check_qem(
+    vs: np.ndarray, fs: np.ndarray, target_faces: int, euler: int, sign: float
+) -> str | None:
+    if len(fs) > QEM_SLACK * target_faces:
+        return f"stalled at {len(fs)} faces (target {target_faces})"
+    return verify_simplified(vs, fs, euler, sign)
 
 
 def simplify(
@@ -108,7 +125,7 @@ def simplify(
     why: str | None
     try:
         vs, fs = _qem(v, f, target_faces)
-        why = verify_simplified(vs, fs, euler, sign)
+        why = _check_qem(vs, fs, target_faces, euler, sign)
     except Exception as e:  # the C++ extension may raise anything; the fallback decides
         why = f"fast-simplification raised {type(e).__name__}: {e}"
     if why is None:
@@ -139,7 +156,7 @@ def _staged_qem(
     for t in reversed(stages):
         try:
             vs, fs = _qem(v, f, t)
-            why = verify_simplified(vs, fs, euler, sign)
+            why = _check_qem(vs, fs, t, euler, sign)
         except Exception as e:  # noqa: BLE001 - see simplify
             why = f"raised {type(e).__name__}"
         if why is not None:
