@@ -25,7 +25,14 @@ from ._maps_kernels import (
     _lscm_patch,
     _push_edge,
     _refill,
+    tutte_patch,
 )
+
+#: why a collapse was rejected; ``st[7 + code]`` counts rejections with ``code``
+REJECT_REASONS = (
+    "valence", "link", "lscm", "uv-flip", "uv-fold", "normal", "quality-3d", "new-uv",
+    "uv-after", "stretch",
+)  # fmt: skip
 
 
 @njit(cache=True)
@@ -65,22 +72,9 @@ def _new_uv(Pn, lf, is_del, m, uv) -> tuple:
 
 
 @njit(cache=True)
-def try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, rng,
-                 b_ptr, b_face, b_uv, a_ptr, a_face, a_uv, vi, vj) -> bool:  # fmt: skip
-    """Check and (when every test passes) perform the collapse of edge ``vi -> vj`` into vi."""
-    if vfn[vi] + vfn[vj] - 4 > ip[1]:
-        return False
-    ok, lv, n, lf, slots, is_del, m = _gather(Fc, vf, vfn, vi, vj)
-    if not ok:
-        return False
-    pi, pj = P[vi], P[vj]
-    L = np.sqrt((pi[0] - pj[0]) ** 2 + (pi[1] - pj[1]) ** 2 + (pi[2] - pj[2]) ** 2)
-    if L <= 0.0:
-        return False
-    ok, uv = _lscm_patch(P, lv, lf, n, m, L)
-    if not ok:
-        return False
-    eps = fp[5] * L * L
+def _chart_stats(P, lv, lf, m, uv, eps) -> tuple:
+    """Validity of a before-chart: ``(code, worst 3D quality, worst UV quality, worst stretch)``;
+    code 4 for a flipped or degenerate UV triangle, 5 for a fold-over at vi or vj, else 0."""
     q3 = 1.0
     quv = 1.0
     sb = 1.0
@@ -88,14 +82,66 @@ def try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, 
     for t in range(m):
         a, b, c = uv[lf[t, 0]], uv[lf[t, 1]], uv[lf[t, 2]]
         if signed_area2(a, b, c) <= eps:
-            return False  # flipped or degenerate UV triangle
+            return 4, q3, quv, sb
         quv = min(quv, tri_quality(a, b, c))
         tuv[0], tuv[1], tuv[2] = a, b, c
-        sb = max(sb, stretch(P[lv[lf[t, 0]]], P[lv[lf[t, 1]]], P[lv[lf[t, 2]]], tuv))
-        q3 = min(q3, tri_quality(P[lv[lf[t, 0]]], P[lv[lf[t, 1]]], P[lv[lf[t, 2]]]))
+        p0, p1, p2 = P[lv[lf[t, 0]]], P[lv[lf[t, 1]]], P[lv[lf[t, 2]]]
+        sb = max(sb, stretch(p0, p1, p2, tuv))
+        q3 = min(q3, tri_quality(p0, p1, p2))
     two_pi = 2.0 * np.pi + 1e-6
     if _angle_sum(uv, lf, m, 0) > two_pi or _angle_sum(uv, lf, m, 1) > two_pi:
-        return False  # UV fold-over
+        return 5, q3, quv, sb
+    return 0, q3, quv, sb
+
+
+@njit(cache=True)
+def _after_check(Pn, lf, is_del, m, uv, uvn, eps, thruv, smax) -> int:
+    """Validity of the after-chart with the merged vertex at ``uvn``: 0, 9 (flipped or poor UV
+    triangle) or 10 (too much stretch)."""
+    c3 = np.empty((3, 2))
+    for t in range(m):
+        if is_del[t]:
+            continue
+        for k in range(3):
+            if lf[t, k] < 2:
+                c3[k] = uvn
+            else:
+                c3[k] = uv[lf[t, k]]
+        if signed_area2(c3[0], c3[1], c3[2]) <= eps or tri_quality(c3[0], c3[1], c3[2]) < thruv:
+            return 9
+        if stretch(Pn[t, 0], Pn[t, 1], Pn[t, 2], c3) > smax:
+            return 10
+    return 0
+
+
+@njit(cache=True)
+def try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, rng,
+                 b_ptr, b_face, b_uv, a_ptr, a_face, a_uv, vi, vj) -> int:  # fmt: skip
+    """Check and (when every test passes) perform the collapse of edge ``vi -> vj`` into vi.
+
+    Returns 0 on success, else the reason of the rejection (``REJECT_REASONS[code - 1]``).
+    """
+    if vfn[vi] + vfn[vj] - 4 > ip[1]:
+        return 1
+    ok, lv, n, lf, slots, is_del, m = _gather(Fc, vf, vfn, vi, vj)
+    if not ok:
+        return 2
+    pi, pj = P[vi], P[vj]
+    L = np.sqrt((pi[0] - pj[0]) ** 2 + (pi[1] - pj[1]) ** 2 + (pi[2] - pj[2]) ** 2)
+    if L <= 0.0:
+        return 3
+    ok, uv = _lscm_patch(P, lv, lf, n, m, L)
+    code, q3, quv, sb = 3, 1.0, 1.0, 1.0
+    eps = fp[5] * L * L
+    if ok:
+        code, q3, quv, sb = _chart_stats(P, lv, lf, m, uv, eps)
+    if code and ip[4]:  # fallback: Tutte embedding on a circle (always valid in exact arithmetic)
+        ok, uv = tutte_patch(P, lv, lf, is_del, n, m)
+        eps = fp[5]
+        if ok:
+            code, q3, quv, sb = _chart_stats(P, lv, lf, m, uv, eps)
+    if code:
+        return code
     _, x, y, z = best_point(Q[vi] + Q[vj], pi, pj, fp[0])
     pn = np.array([x, y, z])
     thr3 = min(fp[2], fp[3] * q3)
@@ -112,26 +158,18 @@ def try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, 
         n_old = _unit(tri_normal(P[lv[lf[t, 0]]], P[lv[lf[t, 1]]], P[lv[lf[t, 2]]]))
         n_new = _unit(tri_normal(Pn[t, 0], Pn[t, 1], Pn[t, 2]))
         if n_old[0] * n_new[0] + n_old[1] * n_new[1] + n_old[2] * n_new[2] < fp[4]:
-            return False  # large normal change
+            return 6  # large normal change
         if tri_quality(Pn[t, 0], Pn[t, 1], Pn[t, 2]) < thr3:
-            return False
+            return 7
     ok, un, vn = _new_uv(Pn, lf, is_del, m, uv)
-    if not ok:
-        return False
     uvn = np.array([un, vn])
-    for t in range(m):
-        if is_del[t]:
-            continue
-        c3 = np.empty((3, 2))
-        for k in range(3):
-            if lf[t, k] < 2:
-                c3[k] = uvn
-            else:
-                c3[k] = uv[lf[t, k]]
-        if signed_area2(c3[0], c3[1], c3[2]) <= eps or tri_quality(c3[0], c3[1], c3[2]) < thruv:
-            return False
-        if stretch(Pn[t, 0], Pn[t, 1], Pn[t, 2], c3) > max(fp[6], fp[7] * sb):
-            return False  # the after-chart would stretch the surface too much
+    smax = max(fp[6], fp[7] * sb)
+    code = _after_check(Pn, lf, is_del, m, uv, uvn, eps, thruv, smax) if ok else 8
+    if code and ip[4]:  # fallback: the mean of the ring (inside a convex ring)
+        uvn[0], uvn[1] = uv[2:n, 0].mean(), uv[2:n, 1].mean()
+        code = _after_check(Pn, lf, is_del, m, uv, uvn, eps, thruv, smax)
+    if code:
+        return code
     # --- commit -------------------------------------------------------------------------------
     c = st[2]
     if ip[2]:
@@ -183,7 +221,7 @@ def try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, 
     st[3] += 1
     for q in range(2, n):
         _push_edge(P, Q, vstamp, hc, hv, st, fp, rng, vi, lv[q])
-    return True
+    return 0
 
 
 @njit(cache=True)
@@ -210,6 +248,8 @@ def run(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, rng,
         if not (valive[a] and valive[b] and vstamp[a] == sa and vstamp[b] == sb):
             continue
         # the checks are symmetric in (a, b): LSCM pinning differs only by a rigid motion
-        try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, rng,
-                     b_ptr, b_face, b_uv, a_ptr, a_face, a_uv, a, b)  # fmt: skip
+        code = try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, rng,
+                            b_ptr, b_face, b_uv, a_ptr, a_face, a_uv, a, b)  # fmt: skip
+        if code:
+            st[7 + code] += 1
     return BUDGET

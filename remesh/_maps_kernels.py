@@ -3,11 +3,13 @@
 All state lives in arrays owned by the caller, so the collapse loop runs in bounded chunks
 (``run(..., max_pops)``) and the caller can check its deadline and grow buffers in between.
 
-``st [8] int64`` counters: 0 heap size, 1 live faces, 2 collapses done, 3 collapses since the
-last heap refill, 4 refill rounds, 5 before-chart records, 6 after-chart records.
-``fp [6] f64``: lam (edge-length term), sigma (order perturbation), quality floor, relative
-quality factor, normal dot floor, zero. ``ip [4] int64``: target faces, valence cap,
-record (0/1), max refill rounds. ``rng [1] uint64``: xorshift state (seeded by the caller).
+``st [20] int64`` counters: 0 heap size, 1 live faces, 2 collapses done, 3 collapses since the
+last heap refill, 4 refill rounds, 5 before-chart records, 6 after-chart records, 8..17
+rejections by reason (``remesh._maps_collapse.REJECT_REASONS``).
+``fp [8] f64``: lam (edge-length term), sigma (order perturbation), quality floor, relative
+quality factor, normal dot floor, zero, stretch floor, relative stretch factor.
+``ip [5] int64``: target faces, valence cap, record (0/1), max refill rounds, fallback chart
+(0/1). ``rng [1] uint64``: xorshift state (seeded by the caller).
 Heap entries: ``hc [cap]`` cost, ``hv [cap, 4]`` = (a, b, stamp of a, stamp of b).
 """
 
@@ -222,3 +224,58 @@ def _gather(Fc, vf, vfn, vi, vj):
             common += 1
     ok = n_del == 2 and common == 2 and n - 2 == di + dj - 4
     return ok, lv, n, lf, slots, is_del, m
+
+
+@njit(cache=True)
+def tutte_patch(P, lv, lf, is_del, n, m) -> tuple:
+    """Fallback flattening, valid by Tutte's theorem: the patch boundary (local 2..n-1) on the
+    unit circle by 3D arc length, vi and vj (local 0, 1) at the mean of their neighbours.
+    Returns ``(ok, uv [n, 2])``."""
+    nxt = np.full(n, -1, dtype=np.int64)
+    for t in range(m):
+        if is_del[t]:
+            continue
+        for k in range(3):
+            a, b = lf[t, k], lf[t, (k + 1) % 3]
+            if a >= 2 and b >= 2:
+                nxt[a] = b
+    uv = np.zeros((n, 2))
+    order = np.empty(n - 2, dtype=np.int64)
+    cum = np.zeros(n - 1)
+    cur = 2
+    for q in range(n - 2):
+        if cur < 0:
+            return False, uv
+        order[q] = cur
+        b = nxt[cur]
+        if b < 0:
+            return False, uv
+        d = P[lv[b]] - P[lv[cur]]
+        cum[q + 1] = cum[q] + np.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
+        cur = b
+    if cur != 2 or cum[n - 2] <= 0.0:
+        return False, uv
+    for q in range(n - 2):
+        ang = 2.0 * np.pi * cum[q] / cum[n - 2]
+        uv[order[q], 0] = np.cos(ang)
+        uv[order[q], 1] = np.sin(ang)
+    # uniform weights: deg_i x_i - [i~j] x_j = sum of ring neighbours, same for j
+    s = np.zeros((2, 2))
+    deg = np.zeros(2)
+    for t in range(m):
+        for k in range(3):
+            a = lf[t, k]
+            if a < 2:
+                b = lf[t, (k + 1) % 3]  # each directed edge a->b once per face
+                if b >= 2:
+                    s[a] += uv[b]
+                deg[a] += 1.0
+    a00, a01, a11 = deg[0], -1.0, deg[1]
+    det = a00 * a11 - a01 * a01
+    if det <= 0.0:
+        return False, uv
+    for c in range(2):
+        r0, r1 = s[0, c], s[1, c]
+        uv[0, c] = (a11 * r0 - a01 * r1) / det
+        uv[1, c] = (a00 * r1 - a01 * r0) / det
+    return True, uv

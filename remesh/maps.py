@@ -57,9 +57,19 @@ _MAX_ROUNDS = 8
 #: largest anisotropy of a new face's UV -> 3D map, or this factor of the patch's worst
 _STRETCH = 2.0
 _STRETCH_REL = 1.1
-#: when the collapses run out above the target, the checks are relaxed step by step:
-#: (stretch floor, quality floor factor, normal dot floor) per step after the first
-_RELAX = ((np.inf, 1.0, tol.normal_dot), (np.inf, 0.5, 0.0))
+#: Tutte-embedding fallback chart when LSCM folds (valid by construction, more distortion)
+_FALLBACK = False
+#: when the collapses run out above ``max_faces`` (the base would be rejected), the checks are
+#: relaxed step by step until the base is under ``max_faces``; each step: (stretch floor,
+#: quality floor factor, relative quality factor, normal dot floor, fallback chart). Link
+#: condition and UV validity (flip, fold-over) are never relaxed: they make the map bijective
+#: and keep the topology.
+_RELAX = (
+    (np.inf, 1.0, tol.quality_rel, tol.normal_dot, True),
+    (np.inf, 0.5, tol.quality_rel, 0.0, True),
+    (np.inf, 0.1, 0.5, -0.5, True),
+    (np.inf, 0.0, 0.0, -1.0, True),
+)
 #: heap pops per kernel call between two deadline checks
 _CHUNK = 256
 
@@ -187,51 +197,81 @@ def decimate(
     vstamp = np.zeros(n_v, dtype=np.int64)
     hc = np.empty(3 * n_f + 256)
     hv = np.empty((len(hc), 4), dtype=np.int64)
-    st = np.zeros(8, dtype=np.int64)
+    st = np.zeros(20, dtype=np.int64)
     st[1], st[3] = n_f, 1
     fp = np.array([_LENGTH_WEIGHT, _ORDER_NOISE, tol.quality, tol.quality_rel, tol.normal_dot,
                    tol.zero, _STRETCH, _STRETCH_REL])  # fmt: skip
-    ip = np.array([target_faces, _VALENCE_CAP, int(record), _MAX_ROUNDS], dtype=np.int64)
+    ip = np.array([target_faces, _VALENCE_CAP, int(record), _MAX_ROUNDS, int(_FALLBACK)],
+                  dtype=np.int64)  # fmt: skip
     rng = np.array([(int(seed) * 0x9E3779B97F4A7C15 + 0x632BE59BD9B4E019) % 2**64 or 1],
                    dtype=np.uint64)  # fmt: skip
     max_coll = max(n_f - target_faces, 0) // 2 + 2
     cap = 12 * max_coll + 64 if record else 1
-    b_ptr = np.zeros(max_coll + 1, dtype=np.int64)
-    a_ptr = np.zeros(max_coll + 1, dtype=np.int64)
-    b_face, a_face = np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
-    b_uv, a_uv = np.empty((cap, 6)), np.empty((cap, 6))
-    relax = 0
-    while True:
-        if deadline is not None and time.monotonic() > deadline:
-            raise RemeshTimeoutError(
-                f"decimation passed its deadline at {int(st[1])} faces (target {target_faces})"
-            )
-        status = _mc.run(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, rng,
-                         b_ptr, b_face, b_uv, a_ptr, a_face, a_uv, _CHUNK)  # fmt: skip
-        if status == _mk.HEAP_FULL:
-            hc, hv = _grow(hc), _grow(hv)
-        elif status == _mk.RECORDS_FULL:
-            b_face, b_uv, a_face, a_uv = _grow(b_face), _grow(b_uv), _grow(a_face), _grow(a_uv)
-        elif status == _mk.STALLED and relax < len(_RELAX) and st[1] > target_faces:
-            fp[6], fp[2], fp[4] = _RELAX[relax][0], tol.quality * _RELAX[relax][1], _RELAX[relax][2]
-            relax += 1
-            st[3], st[4] = 1, 0
-            log.debug("decimate: stalled at %d faces, relaxing checks (step %d)", st[1], relax)
-        elif status in (_mk.DONE, _mk.STALLED):
-            break
+    k = {
+        "mesh": [P, Fc, falive, valive, vf, vfn, Q, vstamp],
+        "heap": [hc, hv],
+        "ctl": [st, fp, ip, rng],
+        "charts": [np.zeros(max_coll + 1, dtype=np.int64), np.empty(cap, dtype=np.int64),
+                   np.empty((cap, 6)), np.zeros(max_coll + 1, dtype=np.int64),
+                   np.empty(cap, dtype=np.int64), np.empty((cap, 6))],
+    }  # fmt: skip
+    relax = _collapse_loop(k, target_faces, max_faces, deadline)
     reached = int(st[1])
+    rejected = dict(zip(_mc.REJECT_REASONS, st[8:18].tolist(), strict=True))
+    log.debug("decimate: rejections %s", rejected)
     if reached > max(target_faces, max_faces):
         raise BaseSizeUnreachableError(
             f"decimation stalled at {reached} faces: requested {target_faces}, "
             f"at most {max_faces} accepted"
         )
-    param = _assemble(V, F, P, Fc, falive, st, seed, target_faces, record,
-                      (b_ptr, b_face, b_uv, a_ptr, a_face, a_uv))  # fmt: skip
+    param = _assemble(V, F, P, Fc, falive, st, seed, target_faces, record, k["charts"])
     log.info(
         "decimate: %d -> %d faces (target %d, seed %d), %d collapses, relax %d, %.3f s",
         n_f, reached, target_faces, seed, int(st[2]), relax, time.monotonic() - t0,
     )  # fmt: skip
     return param
+
+
+def _run(k: dict) -> int:
+    return _mc.run(*k["mesh"], *k["heap"], *k["ctl"], *k["charts"], _CHUNK)
+
+
+def _collapse_loop(k: dict, target: int, max_faces: int, deadline: float | None) -> int:
+    """Run the kernel in chunks until the target or a stall; returns the relaxation steps used.
+
+    On a stall above ``max_faces`` the checks are relaxed one step (``_RELAX``) only until the
+    base is under ``max_faces``; then the strict checks resume toward the target.
+    """
+    st, fp, ip, _ = k["ctl"]
+    strict_fp, strict_ip = fp.copy(), ip.copy()
+    relax, relaxed = 0, False
+    while True:
+        if deadline is not None and time.monotonic() > deadline:
+            raise RemeshTimeoutError(
+                f"decimation passed its deadline at {int(st[1])} faces (target {target})"
+            )
+        status = _run(k)
+        if status == _mk.HEAP_FULL:
+            k["heap"] = [_grow(a) for a in k["heap"]]
+            continue
+        if status == _mk.RECORDS_FULL:
+            c = k["charts"]
+            k["charts"] = [c[0], _grow(c[1]), _grow(c[2]), c[3], _grow(c[4]), _grow(c[5])]
+            continue
+        if status == _mk.BUDGET:
+            continue
+        if relaxed and st[1] <= max_faces:  # unblocked: back to the strict checks
+            fp[:], ip[:] = strict_fp, strict_ip
+            relaxed = False
+            st[3], st[4] = 1, 0
+            continue
+        if st[1] <= target or st[1] <= max_faces or relax == len(_RELAX):
+            return relax
+        stretch, q_factor, fp[3], fp[4], fallback = _RELAX[relax]
+        fp[6], fp[2], ip[4], ip[0] = stretch, tol.quality * q_factor, int(fallback), max_faces
+        relax, relaxed = relax + 1, True
+        st[3], st[4] = 1, 0
+        log.debug("decimate: stalled at %d faces, relaxing checks (step %d)", st[1], relax)
 
 
 def _assemble(V, F, P, Fc, falive, st, seed, target_faces, record, charts) -> SelfParameterization:

@@ -24,9 +24,11 @@ import logging
 
 import numpy as np
 
+from ._fold_repair import repair_folds
 from .maps import SelfParameterization
+from .topology import face_neighbours
 
-__all__ = ["subdivide", "remesh_surface", "flipped_faces"]
+__all__ = ["subdivide", "remesh_surface"]
 
 log = logging.getLogger(__name__)
 
@@ -80,27 +82,8 @@ def _split_bary(cb: np.ndarray) -> np.ndarray:
     return out.reshape(-1, 3, 3)
 
 
-def _unit(x: np.ndarray) -> np.ndarray:
-    return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-300)
-
-
-def flipped_faces(
-    vertices: np.ndarray, faces: np.ndarray, fine_normals_at_corners: np.ndarray
-) -> np.ndarray:
-    """Indices ``[K]`` of output faces whose normal opposes the fine surface's.
-
-    ``vertices [V, 3]``, ``faces [F, 3]``, ``fine_normals_at_corners [F, 3, 3]``: unit normal of
-    the fine face each corner was mapped into. A face is flipped when its normal has a negative
-    dot product with the sum of its corners' fine normals.
-    """
-    tri = vertices[faces]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    ref = fine_normals_at_corners.sum(axis=1)
-    return np.flatnonzero(np.einsum("fc,fc->f", n, ref) < 0.0)
-
-
 def remesh_surface(
-    param: SelfParameterization, depth: int, *, report: dict | None = None
+    param: SelfParameterization, depth: int, *, report: dict | None = None, repair: bool = True
 ) -> tuple[np.ndarray, list[np.ndarray]]:
     """Subdivide the base mesh ``depth`` times and map every vertex onto the fine surface.
 
@@ -108,9 +91,14 @@ def remesh_surface(
     ``f % F_0``; each corner carries its barycentric coordinate in that base face, a midpoint is
     the mean of two corner coordinates, and every vertex is mapped once via ``param.locate``.
     Returns ``(vertices [V_D, 3], level_faces)`` with ``level_faces[d]: [F_0 * 4**d, 3]``;
-    level ``d`` uses the prefix of ``vertices`` referenced by its faces. When ``report`` is a
-    dict it receives ``flipped`` (count of finest faces whose normal opposes the fine surface's
-    at the mapped location) and ``flipped_faces`` (their indices).
+    level ``d`` uses the prefix of ``vertices`` referenced by its faces.
+
+    Final fold check: a finest face is flipped when its normal opposes the fine surface's at
+    its mapped corners. With ``repair`` the finest-level vertices of flipped faces are relaxed
+    on the fine surface (``remesh._fold_repair``; they stay on it, but are then no longer exact
+    parameter-space midpoints). When ``report`` is a dict it receives ``flipped`` (count after
+    the repair), ``flipped_faces`` (their indices), ``flipped_before_repair`` and ``moved``
+    (vertices the repair moved).
     """
     if depth < 0:
         raise ValueError(f"depth must be >= 0, got {depth}")
@@ -145,11 +133,19 @@ def remesh_surface(
     fine_face, fine_bary = param.locate(all_face, all_bary)
     fv = np.asarray(param.vertices)[np.asarray(param.faces)[fine_face]]  # [V_D, 3, 3]
     vertices = np.einsum("nk,nkc->nc", fine_bary, fv)
-    fine_n = _unit(np.cross(fv[:, 1] - fv[:, 0], fv[:, 2] - fv[:, 0]))  # [V_D, 3]
-    flips = flipped_faces(vertices, levels[-1], fine_n[levels[-1]])
-    if len(flips):
-        log.info("remesh_surface: %d of %d output faces flipped", len(flips), len(levels[-1]))
+    fine_v, fine_f = np.asarray(param.vertices), np.asarray(param.faces)
+    first_movable = int(levels[-2].max()) + 1 if depth else len(vertices)
+    fixed, _, flips, n_before = repair_folds(
+        vertices, levels[-1], fine_face, fine_v, fine_f, face_neighbours(fine_f), first_movable,
+        iterations=4 if repair else 0,
+    )  # fmt: skip
+    moved = np.flatnonzero(np.any(fixed != vertices, axis=1))
+    if len(flips) or len(moved):
+        log.info("remesh_surface: %d of %d output faces flipped (%d vertices moved)",
+                 len(flips), len(levels[-1]), len(moved))  # fmt: skip
     if report is not None:
         report["flipped"] = int(len(flips))
         report["flipped_faces"] = flips
-    return vertices, levels
+        report["flipped_before_repair"] = n_before
+        report["moved"] = int(len(moved))
+    return fixed, levels
