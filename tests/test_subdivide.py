@@ -182,3 +182,30 @@ def test_human_seg_remesh_depth3() -> None:
         assert is_closed_manifold(levels[-1])
         assert euler_characteristic(levels[-1]) == euler_characteristic(f)
         assert report["flipped"] <= 0.02 * len(levels[-1]), fn
+
+
+def test_fold_repair_untangles_a_pushed_vertex() -> None:
+    """A flat 6x6 grid; one interior vertex pushed past its neighbour folds some faces. The
+    repair moves it back between its neighbours, on the plane."""
+    from remesh._fold_repair import fold_faces, repair_folds
+
+    n = 6
+    ii, jj = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    verts = np.stack([ii.ravel(), jj.ravel(), np.zeros(ii.size)], 1).astype(np.float64)
+    vid = np.arange(ii.size).reshape(ii.shape)
+    quads = [(vid[i, j], vid[i + 1, j], vid[i + 1, j + 1], vid[i, j + 1])
+             for i in range(n) for j in range(n)]  # fmt: skip
+    faces = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
+    flat = trimesh.Trimesh(verts, faces, process=False)
+    fine_v, fine_f = np.asarray(flat.vertices), np.asarray(flat.faces)
+    out = verts.copy()
+    u = vid[3, 3]
+    out[u, :2] = [4.6, 3.2]  # past its neighbour (4, 3)
+    where = np.asarray(trimesh.proximity.closest_point(flat, out)[2], dtype=np.int64)
+    normals = np.tile([0.0, 0.0, 1.0], (len(faces), 3, 1))
+    assert len(fold_faces(out, faces, normals)) > 0
+    nbr = np.zeros((len(fine_f), 3), dtype=np.int64)  # open grid: the ring's faces suffice
+    fixed, fixed_where, folds, before = repair_folds(out, faces, where, fine_v, fine_f, nbr, 0)
+    assert before > 0 and len(folds) == 0
+    assert np.allclose(fixed[:, 2], 0.0)
+    assert np.linalg.norm(fixed[u, :2] - [3.0, 3.0]) < 0.6
