@@ -76,8 +76,8 @@ def verify_simplified(
 
 
 #: fast-simplification's ``agg`` (how many collapses per sweep it accepts; its default is 7).
-#: Measured on psb -> 4000 faces: agg 7 broke the topology of 19/63 sampled meshes, agg 3 of
-#: 5/63 at about the same speed; agg <= 2 often stops far above the target (e.g. 49k of 50k).
+#: Measured on all psb meshes -> 4000 faces: agg 7 broke the topology of 75/246 (30%), agg 3
+#: of 14/246 (5.7%) at about the same speed; agg <= 2 often stalls far above the target.
 QEM_AGGRESSIVENESS = 3
 #: a QEM result above ``QEM_SLACK * target_faces`` faces counts as failed (it stalled)
 QEM_SLACK = 1.5
