@@ -10,7 +10,6 @@ keeping an iteration only when it lowers the fold count. Every vertex stays on t
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import coo_matrix
 from trimesh.triangles import closest_point
 
 __all__ = ["fold_faces", "repair_folds"]
@@ -26,6 +25,45 @@ def fold_faces(vertices: np.ndarray, faces: np.ndarray, corner_normals: np.ndarr
     tri = vertices[faces]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     return np.flatnonzero(np.einsum("fc,fc->f", n, corner_normals.sum(axis=1)) < 0.0)
+
+
+def _is_fold(verts, tri, where, fine_n) -> np.ndarray:
+    """``[K] bool`` fold test of the faces ``tri [K, 3]``."""
+    p = verts[tri]
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    ref = fine_n[where[tri]].sum(axis=1)
+    return np.einsum("fc,fc->f", n, ref) < 0.0
+
+
+def _relax_step(verts, where, faces, move, tri_fine, fine_nbr) -> tuple:
+    """Targets of ``move`` (umbrella mean) put back on the fine surface: ``(touch, pos, face)``
+    with ``touch`` the faces around the moved vertices."""
+    n_v = len(verts)
+    is_move = np.zeros(n_v, dtype=bool)
+    is_move[move] = True
+    touch = np.flatnonzero(is_move[faces].any(axis=1))
+    tf = faces[touch]
+    acc = np.zeros((n_v, 3))
+    cnt = np.zeros(n_v)
+    pv, pf = [move], [where[move]]
+    for k in range(3):
+        a, b, c = tf[:, k], tf[:, (k + 1) % 3], tf[:, (k + 2) % 3]
+        np.add.at(acc, a, verts[b] + verts[c])
+        np.add.at(cnt, a, 2.0)
+        sel = is_move[a]
+        pv += [a[sel], a[sel]]
+        pf += [where[b[sel]], where[c[sel]]]
+    target = acc / np.maximum(cnt, 1.0)[:, None]
+    pv, pf = np.concatenate(pv), np.concatenate(pf)
+    pv = np.concatenate([pv, np.repeat(pv, 3)])  # and the fine faces' edge neighbours
+    pf = np.concatenate([pf, fine_nbr[pf].ravel()])
+    key = np.unique(pv * np.int64(len(tri_fine)) + pf)
+    pv, pf = key // len(tri_fine), key % len(tri_fine)
+    pts = closest_point(tri_fine[pf], target[pv])
+    dist = np.einsum("ij,ij->i", pts - target[pv], pts - target[pv])
+    order = np.lexsort((dist, pv))
+    first = order[np.r_[True, pv[order][1:] != pv[order][:-1]]]
+    return touch, pv[first], pts[first], pf[first]
 
 
 def repair_folds(
@@ -48,38 +86,28 @@ def repair_folds(
     where = vert_fine_face.copy()
     tri_fine = fine_vertices[fine_faces]
     fine_n = _unit(np.cross(tri_fine[:, 1] - tri_fine[:, 0], tri_fine[:, 2] - tri_fine[:, 0]))
-    folds = fold_faces(verts, faces, fine_n[where[faces]])
-    n_before = len(folds)
-    n_v = len(verts)
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    adj = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n_v, n_v)).tocsr()
-    adj.data[:] = 1.0
-    deg = np.asarray(adj.sum(axis=1)).ravel()
+    fold = _is_fold(verts, faces, where, fine_n)
+    n_before = int(fold.sum())
     for _ in range(iterations):
-        if len(folds) == 0:
-            break
-        move = np.unique(faces[folds])
+        move = np.unique(faces[fold])
         move = move[move >= first_movable]
         if len(move) == 0:
             break
-        target = (adj[move] @ verts) / deg[move, None]
-        cand_v, cand_f = [], []
-        for i, u in enumerate(move):
-            ring = adj.indices[adj.indptr[u] : adj.indptr[u + 1]]
-            near = np.unique(np.concatenate([where[ring], [where[u]]]))
-            near = np.unique(np.concatenate([near, fine_nbr[near].ravel()]))
-            cand_v.append(np.full(len(near), i))
-            cand_f.append(near)
-        cv, cf = np.concatenate(cand_v), np.concatenate(cand_f)
-        pts = closest_point(tri_fine[cf], target[cv])
-        dist = np.linalg.norm(pts - target[cv], axis=1)
-        order = np.lexsort((dist, cv))
-        first = order[np.r_[True, cv[order][1:] != cv[order][:-1]]]
+        touch, moved, pos, face = _relax_step(verts, where, faces, move, tri_fine, fine_nbr)
+        new_verts_all, new_where_all = verts.copy(), where.copy()
+        new_verts_all[moved], new_where_all[moved] = pos, face
+        # keep the move of a vertex only where it lowers the folds around it
+        trial = _is_fold(new_verts_all, faces[touch], new_where_all, fine_n)
+        old_cnt, new_cnt = np.zeros(len(verts)), np.zeros(len(verts))
+        for k in range(3):
+            np.add.at(old_cnt, faces[touch, k], fold[touch])
+            np.add.at(new_cnt, faces[touch, k], trial)
+        keep = moved[new_cnt[moved] < old_cnt[moved]]
         new_verts, new_where = verts.copy(), where.copy()
-        new_verts[move] = pts[first]
-        new_where[move] = cf[first]
-        new_folds = fold_faces(new_verts, faces, fine_n[new_where[faces]])
-        if len(new_folds) >= len(folds):
+        new_verts[keep], new_where[keep] = new_verts_all[keep], new_where_all[keep]
+        new_fold = fold.copy()
+        new_fold[touch] = _is_fold(new_verts, faces[touch], new_where, fine_n)
+        if len(keep) == 0 or new_fold.sum() >= fold.sum():
             break
-        verts, where, folds = new_verts, new_where, new_folds
-    return verts, where, folds, n_before
+        verts, where, fold = new_verts, new_where, new_fold
+    return verts, where, np.flatnonzero(fold), n_before

@@ -32,6 +32,9 @@ __all__ = ["subdivide", "remesh_surface"]
 
 log = logging.getLogger(__name__)
 
+#: relaxation rounds of the fold repair (each keeps only moves that lower the local folds)
+_REPAIR_ITERATIONS = 6
+
 
 def _split(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(faces_fine [4F, 3], edges [E, 2], mid [F, 3])``; ``mid[f, k]`` is the new vertex on
@@ -137,7 +140,7 @@ def remesh_surface(
     first_movable = int(levels[-2].max()) + 1 if depth else len(vertices)
     fixed, _, flips, n_before = repair_folds(
         vertices, levels[-1], fine_face, fine_v, fine_f, face_neighbours(fine_f), first_movable,
-        iterations=4 if repair else 0,
+        iterations=_REPAIR_ITERATIONS if repair else 0,
     )  # fmt: skip
     moved = np.flatnonzero(np.any(fixed != vertices, axis=1))
     if len(flips) or len(moved):
