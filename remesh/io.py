@@ -152,9 +152,33 @@ _OBJ_KEYS = frozenset(
 _OFF_HEADER = re.compile(r"^(ST)?(C)?(N)?(4)?(n)?OFF$")
 
 
+def _parse_off_triangles(text: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """Fast path: no comments, ``OFF nv nf ne``, 3 coordinates per vertex, only triangles."""
+    if "#" in text:
+        return None
+    tok = text.split()
+    if len(tok) < 4 or tok[0] not in ("OFF", "COFF", "NOFF", "CNOFF"):
+        return None
+    try:
+        n_v, n_f = int(tok[1]), int(tok[2])
+        if n_v < 0 or n_f <= 0 or len(tok) != 4 + 3 * n_v + 4 * n_f:
+            return None
+        vertices = np.array(tok[4 : 4 + 3 * n_v], dtype=np.float64).reshape(-1, 3)
+        faces = np.array(tok[4 + 3 * n_v :], dtype=np.int64).reshape(-1, 4)
+    except ValueError:
+        return None
+    if not np.all(faces[:, 0] == 3):
+        return None
+    return vertices, np.ascontiguousarray(faces[:, 1:])
+
+
 def _parse_off(data: bytes) -> tuple[np.ndarray, np.ndarray]:
+    text = _decode(data)
+    fast = _parse_off_triangles(text)
+    if fast is not None:
+        return fast
     lines = []
-    for raw in _decode(data).splitlines():
+    for raw in text.splitlines():
         s = raw.split("#", 1)[0].split()
         if s:
             lines.append(s)

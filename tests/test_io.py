@@ -99,6 +99,15 @@ def test_off_and_ply_polygons_in_place() -> None:
     assert load(quads.encode(), "ply")[1].tolist() == [[0, 1, 2], [0, 2, 3], [1, 2, 3], [1, 3, 4]]
 
 
+def test_off_fast_path_matches_line_parser() -> None:
+    v, f = meshgen.torus(10, 5)
+    text = _encode(v, f, "off").decode()
+    fast = load(text.encode(), "off")
+    slow = load(("# a comment forces the line-by-line parser\n" + text).encode(), "off")
+    assert np.array_equal(fast[0], slow[0]) and np.array_equal(fast[1], slow[1])
+    np.testing.assert_allclose(fast[0][fast[1]], v[f], atol=1e-9)
+
+
 @pytest.mark.parametrize("order", ["<", ">"])
 def test_binary_ply_with_varying_polygons(order: str) -> None:
     """trimesh reads only fixed-length binary face lists; ours reads any, in place."""
