@@ -169,7 +169,7 @@ def _search_alone(gallery_dir: Path, name: str, dim: int, queries: int) -> dict[
     store = SQLiteGalleryStore(gallery_dir / "gallery.sqlite3")
     rebuild = time.perf_counter() - t0
     rng = np.random.default_rng(1)
-    out: dict[str, list[float]] = {"top-10": [], "top-10 + filter": []}
+    out: dict[str, list[float]] = {"top-10": [], "top-10 + filter (1/20)": []}
     for i in range(queries):
         q = rng.normal(size=dim)
         t0 = time.perf_counter()
@@ -177,9 +177,9 @@ def _search_alone(gallery_dir: Path, name: str, dim: int, queries: int) -> dict[
         out["top-10"].append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         store.search(name, q, 10, {"class": f"c{i % 20}"})
-        out["top-10 + filter"].append(time.perf_counter() - t0)
+        out["top-10 + filter (1/20)"].append(time.perf_counter() - t0)
     store.close()
-    print(f"# in-memory index rebuilt from SQLite in {rebuild:.2f} s")
+    print(f"# {name}: in-memory index rebuilt from SQLite in {rebuild:.2f} s")
     return out
 
 
@@ -193,6 +193,8 @@ def main() -> None:
     ap.add_argument("--max-seconds", type=float, default=90.0, help="per endpoint and clients")
     ap.add_argument("--gallery", type=int, default=100_000, help="shapes in the search gallery")
     ap.add_argument("--queries", type=int, default=300)
+    ap.add_argument("--search-dims", type=int, nargs="*", default=[128, 256],
+                    help="extra embedding sizes timed for search alone (beside the model's)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     args = ap.parse_args()
 
@@ -213,6 +215,9 @@ def main() -> None:
     t0 = time.perf_counter()
     _fill_gallery(gallery_dir, "bench", dim, emb.name, args.gallery)
     print(f"# gallery: {args.gallery} x {dim} filled in {time.perf_counter() - t0:.1f} s")
+    extra = [d for d in args.search_dims if d != dim]
+    for d in extra:
+        _fill_gallery(gallery_dir, f"bench{d}", d, emb.name, args.gallery)
 
     env = dict(os.environ, SUBDIVNET_MODELS_DIR=str(models), SUBDIVNET_GALLERY_DIR=str(gallery_dir),
                SUBDIVNET_WORKERS=str(args.workers), SUBDIVNET_MAX_QUEUE="16")
@@ -242,10 +247,14 @@ def main() -> None:
     finally:
         _stop(proc)
 
-    alone = _search_alone(gallery_dir, "bench", dim, args.queries)
-    print(f"\n| search ({args.gallery} x {dim}) | n | p50 ms | p95 ms | p99 ms |")
+    rows = []
+    for name, d in [("bench", dim)] + [(f"bench{d}", d) for d in extra]:
+        for label, xs in _search_alone(gallery_dir, name, d, args.queries).items():
+            rows.append((f"{label}, dim {d}, store alone", xs))
+    rows.append((f"HTTP search by id, dim {dim}, end to end", http_lat))
+    print(f"\n| search top-10, {args.gallery} shapes | n | p50 ms | p95 ms | p99 ms |")
     print("|---|---|---|---|---|")
-    for label, xs in [*alone.items(), ("HTTP search by id, end to end", http_lat)]:
+    for label, xs in rows:
         print(f"| {label} | {len(xs)} | {1e3 * _pct(xs, 50):.2f} | {1e3 * _pct(xs, 95):.2f} | "
               f"{1e3 * _pct(xs, 99):.2f} |")
     print(f"\n5xx or failed requests: {fives}; load average at the end "
