@@ -1,5 +1,6 @@
 """ONNX export: BN folding, one file for every base size, parity torch <-> onnxruntime,
-malformed index inputs rejected before onnxruntime, checkpoint -> model.onnx + manifest.json."""
+malformed index inputs rejected before onnxruntime. The checkpoint -> model.onnx +
+manifest.json round trip through ``subdivnet export`` is in test_train.py."""
 
 from __future__ import annotations
 
@@ -22,7 +23,6 @@ from model_export.export import (
 from model_export.networks import DeepLabV3Plus, VGGClassifier
 from model_export.synthetic import synthetic_inputs
 from remesh.errors import IndexRangeError
-from remesh.manifest import Manifest
 
 
 def _trained_bn(net: torch.nn.Module) -> torch.nn.Module:
@@ -115,33 +115,3 @@ def test_tensor_specs_symbolic(deeplab) -> None:
     assert by["ring3"].shape == ["B", "F_3", 9] and by["ring3"].dtype == "int64"
     assert by["dil18_0"].shape == ["B", "F_0", 3]
     assert outs[0].name == "logits" and outs[0].shape == ["B", 4, "F_3"]
-
-
-def test_export_checkpoint_round_trip(tmp_path) -> None:
-    """A checkpoint alone rebuilds the model; the manifest loads and matches the ONNX file."""
-    pytest.importorskip("remesh.features", reason="remesh.features not available yet")
-    from model_export.export import export_checkpoint
-    from remesh.manifest import sha256_file
-
-    torch.manual_seed(2)
-    kwargs = {"n_classes": 3, "depth": 2, "channels": (8, 8, 8), "hidden": 8}
-    net = _trained_bn(VGGClassifier(**kwargs))
-    ckpt = {
-        "architecture": "vgg",
-        "model_kwargs": kwargs,
-        "state_dict": net.state_dict(),
-        "labels": ["a", "b", "c"],
-        "metrics": {"val_acc": 0.5},
-        "remesh": {"base_faces": 48, "depth": 2},
-    }
-    torch.save(ckpt, tmp_path / "best.pt")
-    m = export_checkpoint(tmp_path / "best.pt", tmp_path / "out")
-    loaded = Manifest.load(tmp_path / "out" / "manifest.json")
-    assert loaded == m
-    assert loaded.sha256 == sha256_file(tmp_path / "out" / "model.onnx")
-    assert loaded.task == "classify" and loaded.labels == ["a", "b", "c"] and loaded.depth == 2
-    assert [t.name for t in loaded.inputs] == net.input_names
-    assert loaded.metrics["parity"]["max_abs_diff"] <= 1e-4
-    sess = make_session(tmp_path / "out" / "model.onnx")
-    ex = synthetic_inputs([48], 2, net.input_names, seed=4)
-    np.testing.assert_allclose(run_onnx(sess, ex), _torch(net, ex), atol=1e-4)

@@ -1,0 +1,60 @@
+"""``subdivnet train`` and ``subdivnet export``; torch is imported only when they run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+
+from .config import TrainConfig, config_fields
+
+__all__ = ["register"]
+
+log = logging.getLogger(__name__)
+
+_HELP = {
+    "task": "classify | segment | embed",
+    "data": "folder of remeshed <stem>_s<seed>.npz files (subdivnet remesh)",
+    "labels": "classify/embed: CSV id,class; segment: folder of <stem>.txt face labels",
+    "raw": "segment: folder of the raw meshes <stem>.obj|off|ply|...",
+    "split": "JSON with 'train' and 'val' stem lists (default: seeded 80/20 split by shape)",
+    "out": "output folder (best.pt, last.pt, log.csv, curves.png)",
+    "arch": "vgg | unet | deeplabv3plus | vgg-embed (default per task)",
+    "label_names": "comma-separated label names in output order (default: sorted)",
+    "max_steps": "stop after this many optimiser steps (0: no limit)",
+    "resume": "continue from this last.pt",
+}
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``train`` and ``export`` subcommands to the ``subdivnet`` dispatcher."""
+    p = sub.add_parser("train", help="train a SubdivNet model on remeshed .npz files")
+    for name, typ, default in config_fields():
+        flag = "--" + name.replace("_", "-")
+        if typ is bool:
+            p.add_argument(flag, action="store_true", default=default, help=_HELP.get(name))
+        else:
+            p.add_argument(flag, type=typ, default=default, help=_HELP.get(name))
+    p.set_defaults(handler=_train)
+    e = sub.add_parser("export", help="export a checkpoint to OUTDIR/model.onnx + manifest.json")
+    e.add_argument("checkpoint", help="a best.pt written by subdivnet train")
+    e.add_argument("outdir", help="output folder")
+    e.add_argument("--name", default=None, help="model name in the manifest")
+    e.set_defaults(handler=_export)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from .train import train
+
+    cfg = TrainConfig(**{name: getattr(args, name) for name, _, _ in config_fields()})
+    best = train(cfg)
+    log.info("best validation metrics: %s", json.dumps(best))
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from .export import export_checkpoint
+
+    m = export_checkpoint(args.checkpoint, args.outdir, name=args.name)
+    log.info("wrote %s/model.onnx (sha256 %s) and manifest.json", args.outdir, m.sha256[:12])
+    return 0

@@ -1,0 +1,264 @@
+"""Datasets over remeshed ``.npz`` files written by ``subdivnet remesh``.
+
+Files are ``DIR/<stem>_s<seed>.npz`` (one per remeshing; several seeds per shape), loadable with
+``MeshHierarchy.load``. Labels never come from filesystem order:
+
+- classify / embed: a CSV ``id,class`` (e.g. ``psb/labels.csv``) maps each stem to a class name;
+  the class order is the one passed in (``label_names``) or else the class names sorted
+  alphabetically (``sorted(set(...))``), stored in the checkpoint and the manifest.
+- segment: a folder of ``<stem>.txt`` files (one integer label per raw face, raw OBJ face order)
+  plus the raw meshes (``<stem>.obj|off|ply|...``); each remeshed face takes the label of the raw
+  face nearest to its centre (:func:`remeshed_face_labels`). Output channel ``k`` is dataset
+  label ``label_ids[k]`` (the label ids sorted numerically).
+
+Augmentation (paper Sec. 4): random rotation by multiples of pi/2 about each axis (optional),
+unit-cube normalisation, then random anisotropic scaling ``N(1, scale_std)`` per axis.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import re
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from remesh.batching import model_inputs, pad_face_ids
+from remesh.errors import MeshError
+from remesh.features import face_features, normalize_unit_cube
+from remesh.hierarchy import MeshHierarchy, map_faces_to_surface
+
+__all__ = [
+    "IGNORE",
+    "Sample",
+    "Augment",
+    "parse_remeshed_name",
+    "list_remeshed",
+    "read_class_csv",
+    "read_split",
+    "resolve_label_names",
+    "remeshed_face_labels",
+    "find_raw_mesh",
+    "augmented_features",
+    "MeshDataset",
+    "collate",
+    "balanced_batches",
+]
+
+log = logging.getLogger(__name__)
+
+#: target value of faces without a label (padding); ignored by the loss and the metrics
+IGNORE = -100
+_NAME_RE = re.compile(r"^(?P<stem>.+)_s(?P<seed>\d+)$")
+_MESH_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf")
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One remeshing of one shape: ``target`` is a class index (classify / embed) or -1."""
+
+    shape: str
+    seed: int
+    path: Path
+    target: int = -1
+
+
+@dataclass(frozen=True)
+class Augment:
+    scale_std: float = 0.1
+    rotate: bool = False
+
+
+def parse_remeshed_name(path: str | Path) -> tuple[str, int]:
+    """``DIR/<stem>_s<seed>.npz`` -> ``(stem, seed)``; ``ValueError`` on another name."""
+    m = _NAME_RE.match(Path(path).stem)
+    if m is None:
+        raise ValueError(f"not a remeshed file name <stem>_s<seed>.npz: {path}")
+    return m.group("stem"), int(m.group("seed"))
+
+
+def list_remeshed(data_dir: str | Path) -> dict[str, list[tuple[int, Path]]]:
+    """``stem -> [(seed, path), ...]`` sorted by stem and seed (deterministic)."""
+    out: dict[str, list[tuple[int, Path]]] = defaultdict(list)
+    for p in Path(data_dir).glob("*.npz"):
+        try:
+            stem, seed = parse_remeshed_name(p)
+        except ValueError:
+            log.warning("skipping %s: not <stem>_s<seed>.npz", p)
+            continue
+        out[stem].append((seed, p))
+    return {k: sorted(v) for k, v in sorted(out.items())}
+
+
+def read_class_csv(path: str | Path) -> dict[str, str]:
+    """``id,class`` CSV (header row) -> ``{id: class}``."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows or not {"id", "class"} <= set(rows[0]):
+        raise ValueError(f"{path}: expected a CSV with columns id,class")
+    return {r["id"].strip(): r["class"].strip() for r in rows}
+
+
+def read_split(path: str | Path) -> dict[str, list[str]]:
+    """A split JSON with ``train`` and ``val`` lists of stems (``splits/*.json``)."""
+    d = json.loads(Path(path).read_text())
+    if "train" not in d or "val" not in d:
+        raise ValueError(f"{path}: a split needs 'train' and 'val' lists")
+    return {"train": [str(s) for s in d["train"]], "val": [str(s) for s in d["val"]]}
+
+
+def resolve_label_names(values: Sequence[str], given: Sequence[str] | None = None) -> list[str]:
+    """The fixed label order: ``given`` (checked to cover ``values``) or ``sorted(set(values))``."""
+    if given:
+        missing = sorted(set(values) - set(given))
+        if missing:
+            raise ValueError(f"labels {missing} are not in the given label names {list(given)}")
+        return list(given)
+    return sorted(set(values))
+
+
+def remeshed_face_labels(
+    h: MeshHierarchy,
+    raw_vertices: np.ndarray,
+    raw_faces: np.ndarray,
+    raw_labels: np.ndarray,
+) -> np.ndarray:
+    """``[F_D] int64``: for each finest remeshed face, the label of the raw face holding the
+    surface point closest to its centre (``raw_labels: [F_in]``, raw face order)."""
+    raw_labels = np.asarray(raw_labels, dtype=np.int64)
+    if len(raw_labels) != len(raw_faces):
+        raise ValueError(f"{len(raw_labels)} labels for {len(raw_faces)} raw faces")
+    nearest = map_faces_to_surface(h.vertices, h.faces[-1], raw_vertices, raw_faces)
+    return raw_labels[nearest]
+
+
+def find_raw_mesh(raw_dir: str | Path, stem: str) -> Path:
+    """The raw mesh file ``<stem>.<mesh suffix>`` in ``raw_dir``."""
+    for suffix in _MESH_SUFFIXES:
+        p = Path(raw_dir) / f"{stem}{suffix}"
+        if p.exists():
+            return p
+    raise FileNotFoundError(f"no raw mesh {stem}.* ({', '.join(_MESH_SUFFIXES)}) in {raw_dir}")
+
+
+def _rotation(rng: np.random.Generator) -> np.ndarray:
+    """Rotation by random multiples of pi/2 about x, y and z: ``[3, 3]``."""
+    r = np.eye(3)
+    for axis in range(3):
+        k = int(rng.integers(4))
+        c, s = np.round(np.cos(k * np.pi / 2)), np.round(np.sin(k * np.pi / 2))
+        i, j = [a for a in range(3) if a != axis]
+        m = np.eye(3)
+        m[i, i], m[i, j], m[j, i], m[j, j] = c, -s, s, c
+        r = m @ r
+    return r
+
+
+def augmented_features(
+    h: MeshHierarchy, rng: np.random.Generator | None, aug: Augment | None
+) -> np.ndarray:
+    """``[13, F_D] float32``: features after the optional augmentation (none when ``aug`` or
+    ``rng`` is None; then equal to ``remesh.features.hierarchy_features(h)``)."""
+    v = np.asarray(h.vertices, dtype=np.float64)
+    if aug is not None and rng is not None and aug.rotate:
+        v = v @ _rotation(rng).T
+    v = normalize_unit_cube(v)
+    if aug is not None and rng is not None and aug.scale_std > 0:
+        v = v * rng.normal(1.0, aug.scale_std, size=3)[None, :]
+    return face_features(v, h.faces[-1])
+
+
+class MeshDataset(torch.utils.data.Dataset):
+    """Remeshed samples; items are dicts ``{"h", "feats", "target", "shape", "seed"}``.
+
+    ``target``: class index (classify / embed) or ``[F_D] int64`` channel ids with ``IGNORE``
+    where unknown (segment, from ``face_labels[shape]`` via :func:`remeshed_face_labels`).
+    """
+
+    def __init__(
+        self,
+        samples: Sequence[Sample],
+        task: str,
+        augment: Augment | None = None,
+        seed: int = 0,
+        raw: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
+        label_ids: Sequence[int] = (),
+    ) -> None:
+        self.samples = list(samples)
+        self.task, self.augment = task, augment
+        self.rng = np.random.default_rng(seed)
+        self.raw = raw or {}
+        self.label_ids = list(label_ids)
+        self._lut = {int(v): k for k, v in enumerate(self.label_ids)}
+        self._face_targets: dict[Path, np.ndarray] = {}
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def _segment_target(self, s: Sample, h: MeshHierarchy) -> np.ndarray:
+        if s.path not in self._face_targets:
+            rv, rf, rl = self.raw[s.shape]
+            lab = remeshed_face_labels(h, rv, rf, rl)
+            self._face_targets[s.path] = np.array([self._lut.get(int(x), IGNORE) for x in lab])
+        return self._face_targets[s.path]
+
+    def __getitem__(self, i: int) -> dict:
+        s = self.samples[i]
+        try:
+            h = MeshHierarchy.load(s.path)
+        except MeshError as e:
+            raise MeshError(f"sample {s.path}: {e}") from e
+        feats = augmented_features(h, self.rng if self.augment else None, self.augment)
+        target: int | np.ndarray = s.target
+        if self.task == "segment":
+            target = self._segment_target(s, h)
+        return {"h": h, "feats": feats, "target": target, "shape": s.shape, "seed": s.seed}
+
+
+def collate(
+    items: Sequence[dict], input_names: Sequence[str], task: str
+) -> tuple[list[torch.Tensor], torch.Tensor, list[dict]]:
+    """Batch items: network arguments in ``input_names`` order (``remesh.batching``, padded at
+    the base level), targets (``[B]`` or ``[B, N * 4**D]`` with ``IGNORE`` on padding), meta."""
+    hs = [it["h"] for it in items]
+    inp = model_inputs(hs, [it["feats"] for it in items], list(input_names))
+    args = [torch.from_numpy(inp[n]) for n in input_names]
+    if task == "segment":
+        n_pad, depth = inp["mask"].shape[1], hs[0].depth
+        t = np.full((len(items), n_pad * 4**depth), IGNORE, dtype=np.int64)
+        for b, (h, it) in enumerate(zip(hs, items, strict=True)):
+            f = np.arange(len(h.faces[-1]))
+            t[b, pad_face_ids(f, h.base_faces, n_pad)] = it["target"]
+        target = torch.from_numpy(t)
+    else:
+        target = torch.tensor([int(it["target"]) for it in items], dtype=torch.long)
+    meta = [{"shape": it["shape"], "seed": it["seed"], "h": it["h"]} for it in items]
+    return args, target, meta
+
+
+def balanced_batches(
+    classes: Sequence[int], batch_size: int, rng: np.random.Generator, per_class: int = 2
+) -> list[list[int]]:
+    """Index batches of ``batch_size // per_class`` classes x ``per_class`` samples (so every
+    anchor has a positive for metric learning); covers each sample about once per epoch."""
+    by: dict[int, list[int]] = defaultdict(list)
+    for i, c in enumerate(classes):
+        by[int(c)].append(i)
+    n_cls = max(1, min(batch_size // per_class, len(by)))
+    batches = []
+    for _ in range(max(1, len(classes) // (n_cls * per_class))):
+        chosen = rng.choice(sorted(by), size=n_cls, replace=False)
+        batch = []
+        for c in chosen:
+            pool = by[int(c)]
+            batch += [
+                int(x) for x in rng.choice(pool, size=per_class, replace=len(pool) < per_class)
+            ]
+        batches.append(batch)
+    return batches

@@ -1,0 +1,194 @@
+"""Training on tiny generated remeshed datasets: 2-step smoke run per task through the CLI,
+checkpoint contents, resume, export round trip, label transfer and augmentation."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from model_export.data import (
+    Augment,
+    augmented_features,
+    balanced_batches,
+    parse_remeshed_name,
+    remeshed_face_labels,
+    resolve_label_names,
+)
+from model_export.synthetic import sphere_levels
+from remesh.features import hierarchy_features
+from remesh.hierarchy import MeshHierarchy, build_hierarchy
+from remesh.io import save_obj
+from remesh.manifest import Manifest, sha256_file
+from subdivnet.cli import main
+
+CLASSES = ["round", "flat"]  # deliberately not alphabetical: the given order must be kept
+
+
+def _make_dataset(root: Path, depth: int) -> dict[str, Path]:
+    """4 shapes (2 per class) x 2 remeshings, raw meshes (OBJ) and face labels (1 = z<0, 2)."""
+    data, raw, lab = root / "data", root / "raw", root / "labels"
+    for d in (data, raw, lab):
+        d.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for i in range(4):
+        cls = CLASSES[i % 2]
+        stem = f"shape{i}"
+        v, levels = sphere_levels(12, depth)
+        v = v / np.linalg.norm(v, axis=1, keepdims=True)
+        v = v * (np.array([1.0, 1.0, 0.4]) if cls == "flat" else 1.0)
+        raw_v, raw_levels = sphere_levels(20, 1)
+        raw_v = raw_v / np.linalg.norm(raw_v, axis=1, keepdims=True) * v.max(0)
+        raw_f = raw_levels[1]
+        save_obj(raw / f"{stem}.obj", raw_v, raw_f)
+        labels = np.where(raw_v[raw_f].mean(1)[:, 2] < 0, 1, 2)
+        np.savetxt(lab / f"{stem}.txt", labels, fmt="%d")
+        for seed in range(2):
+            jitter = np.random.default_rng(seed + 10 * i).normal(0, 0.01, v.shape)
+            h = build_hierarchy(v + jitter, levels, raw_v, raw_f)
+            h.save(data / f"{stem}_s{seed}.npz")
+        rows.append((stem, cls))
+    with open(root / "classes.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["id", "class"])
+        w.writerows(rows)
+    (root / "split.json").write_text(
+        json.dumps({"train": ["shape0", "shape1", "shape2"], "val": ["shape3", "shape0"]})
+    )
+    return {"data": data, "raw": raw, "labels": lab, "csv": root / "classes.csv"}
+
+
+@pytest.fixture(scope="module")
+def ds2(tmp_path_factory):
+    return _make_dataset(tmp_path_factory.mktemp("d2"), depth=2)
+
+
+@pytest.fixture(scope="module")
+def ds3(tmp_path_factory):
+    return _make_dataset(tmp_path_factory.mktemp("d3"), depth=3)
+
+
+def _run(ds, task, out, *extra):
+    labels = ds["labels"] if task == "segment" else ds["csv"]
+    argv = ["train", "--task", task, "--data", str(ds["data"]), "--labels", str(labels)]
+    argv += ["--raw", str(ds["raw"]), "--out", str(out), "--epochs", "1", "--max-steps", "2"]
+    argv += ["--batch-size", "4", *extra]
+    assert main(argv) == 0
+    return torch.load(out / "best.pt", weights_only=False)
+
+
+def _check_outputs(out: Path) -> list[dict]:
+    for f in ("best.pt", "last.pt", "log.csv", "curves.png"):
+        assert (out / f).stat().st_size > 0, f
+    with open(out / "log.csv") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_smoke_classify_then_export(ds2, tmp_path) -> None:
+    out = tmp_path / "cls"
+    ck = _run(ds2, "classify", out, "--label-names", ",".join(CLASSES))
+    rows = _check_outputs(out)
+    assert len(rows) == 1 and rows[0]["step"] == "2" and "val_vote_acc" in rows[0]
+    assert ck["labels"] == CLASSES and ck["architecture"] == "vgg"
+    assert ck["config"]["task"] == "classify" and ck["config"]["max_steps"] == 2
+    assert ck["remesh"] == {"base_faces": 12, "depth": 2}
+    assert main(["export", str(out / "best.pt"), str(tmp_path / "onnx")]) == 0
+    m = Manifest.load(tmp_path / "onnx" / "manifest.json")
+    assert m.task == "classify" and m.labels == CLASSES and m.depth == 2
+    assert m.metrics["parity"]["max_abs_diff"] <= 1e-4
+    assert m.metrics["val_vote_acc"] == ck["metrics"]["val_vote_acc"]
+    assert m.sha256 == sha256_file(tmp_path / "onnx" / "model.onnx")
+    assert [t.name for t in m.inputs] == ["feats", "mask", "nbr0", "nbr1", "nbr2"]
+    assert m.base_faces == 12 and m.outputs[0].shape == ["B", 2]
+    # the exported model reproduces the checkpoint's torch model on a remeshed file
+    from model_export.data import collate
+    from model_export.export import load_checkpoint_model, make_session, run_onnx
+
+    net, _ = load_checkpoint_model(out / "best.pt")
+    h = MeshHierarchy.load(ds2["data"] / "shape1_s0.npz")
+    item = {"h": h, "feats": hierarchy_features(h), "target": 0, "shape": "shape1", "seed": 0}
+    args, _, _ = collate([item], net.input_names, "classify")
+    with torch.no_grad():
+        ref = net(*args).numpy()
+    got = run_onnx(
+        make_session(tmp_path / "onnx" / "model.onnx"),
+        {n: a.numpy() for n, a in zip(net.input_names, args, strict=True)},
+    )
+    np.testing.assert_allclose(got, ref, atol=1e-4)
+
+
+def test_smoke_segment(ds3, tmp_path) -> None:
+    out = tmp_path / "seg"
+    ck = _run(ds3, "segment", out, "--split", str(ds3["data"].parent / "split.json"))
+    rows = _check_outputs(out)
+    assert ck["label_ids"] == [1, 2] and ck["labels"] == ["1", "2"]
+    assert ck["architecture"] == "deeplabv3plus"
+    assert 0.0 <= float(rows[0]["val_acc"]) <= 1.0
+    assert 0.0 <= float(rows[0]["val_raw_vote_acc"]) <= 1.0
+
+
+@pytest.mark.parametrize("loss", ["supcon", "triplet"])
+def test_smoke_embed(ds2, tmp_path, loss) -> None:
+    out = tmp_path / loss
+    ck = _run(ds2, "embed", out, "--loss", loss, "--embedding-dim", "16")
+    rows = _check_outputs(out)
+    assert ck["labels"] == sorted(CLASSES)  # default order: sorted class names
+    assert "val_map" in rows[0] and ck["model_kwargs"]["embedding_dim"] == 16
+
+
+def test_resume_continues_history(ds2, tmp_path) -> None:
+    out = tmp_path / "res"
+    _run(ds2, "classify", out)
+    argv = ["train", "--task", "classify", "--data", str(ds2["data"]), "--labels", str(ds2["csv"])]
+    argv += ["--out", str(out), "--epochs", "2", "--max-steps", "4", "--batch-size", "4"]
+    argv += ["--resume"]
+    assert main([*argv, str(out / "last.pt")]) == 0
+    last = torch.load(out / "last.pt", weights_only=False)
+    assert [r["epoch"] for r in last["history"]] == [1, 2]
+    assert last["step"] == 4
+    assert len(_check_outputs(out)) == 2
+
+
+def test_remeshed_face_labels_on_itself() -> None:
+    """Raw mesh == finest level: every remeshed face gets its own label."""
+    v, levels = sphere_levels(20, 1)
+    h = build_hierarchy(v, levels)
+    lab = np.arange(len(levels[1])) % 5
+    np.testing.assert_array_equal(remeshed_face_labels(h, v, levels[1], lab), lab)
+    with pytest.raises(ValueError):
+        remeshed_face_labels(h, v, levels[1], lab[:-1])
+
+
+def test_augmentation(ds2) -> None:
+    h = MeshHierarchy.load(next(Path(ds2["data"]).glob("*.npz")))
+    np.testing.assert_allclose(augmented_features(h, None, None), hierarchy_features(h), atol=1e-6)
+    rng = np.random.default_rng(0)
+    a = augmented_features(h, rng, Augment(0.1, rotate=True))
+    assert a.shape == (13, len(h.faces[-1])) and np.isfinite(a).all()
+    # the interior angles (rows 1..3) survive rotations; scaling changes the face areas
+    b = augmented_features(h, np.random.default_rng(1), Augment(0.0, rotate=True))
+    np.testing.assert_allclose(
+        np.sort(b[1:4], 0), np.sort(hierarchy_features(h)[1:4], 0), atol=1e-5
+    )
+    assert not np.allclose(a[0], hierarchy_features(h)[0])
+
+
+def test_label_order_and_names() -> None:
+    assert resolve_label_names(["b", "a", "b"]) == ["a", "b"]
+    assert resolve_label_names(["b", "a"], ["b", "a"]) == ["b", "a"]
+    with pytest.raises(ValueError):
+        resolve_label_names(["c"], ["a", "b"])
+    assert parse_remeshed_name("x/foo_bar_s12.npz") == ("foo_bar", 12)
+    with pytest.raises(ValueError):
+        parse_remeshed_name("foo.npz")
+
+
+def test_balanced_batches_have_positives() -> None:
+    classes = [0] * 5 + [1] * 5 + [2] * 5
+    for batch in balanced_batches(classes, 6, np.random.default_rng(0)):
+        got = [classes[i] for i in batch]
+        assert len(batch) == 6 and all(got.count(c) >= 2 for c in set(got))
