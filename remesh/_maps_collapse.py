@@ -130,18 +130,23 @@ def try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, 
     L = np.sqrt((pi[0] - pj[0]) ** 2 + (pi[1] - pj[1]) ** 2 + (pi[2] - pj[2]) ** 2)
     if L <= 0.0:
         return 3
-    ok, uv = _lscm_patch(P, lv, lf, n, m, L)
     code, q3, quv, sb = 3, 1.0, 1.0, 1.0
     eps = fp[5] * L * L
-    if ok:
-        code, q3, quv, sb = _chart_stats(P, lv, lf, m, uv, eps)
-    if code and ip[4]:  # fallback: Tutte embedding on a circle (always valid in exact arithmetic)
-        ok, uv = tutte_patch(P, lv, lf, is_del, n, m)
-        eps = fp[5]
+    if ip[2]:  # charts are recorded: flatten and check them
+        ok, uv = _lscm_patch(P, lv, lf, n, m, L)
         if ok:
             code, q3, quv, sb = _chart_stats(P, lv, lf, m, uv, eps)
-    if code:
-        return code
+        if code and ip[4]:  # fallback: Tutte embedding on a circle (valid in exact arithmetic)
+            ok, uv = tutte_patch(P, lv, lf, is_del, n, m)
+            eps = fp[5]
+            if ok:
+                code, q3, quv, sb = _chart_stats(P, lv, lf, m, uv, eps)
+        if code:
+            return code
+    else:  # topology-preserving decimation only: 3D checks
+        uv = np.zeros((n, 2))
+        for t in range(m):
+            q3 = min(q3, tri_quality(P[lv[lf[t, 0]]], P[lv[lf[t, 1]]], P[lv[lf[t, 2]]]))
     _, x, y, z = best_point(Q[vi] + Q[vj], pi, pj, fp[0])
     pn = np.array([x, y, z])
     thr3 = min(fp[2], fp[3] * q3)
@@ -161,15 +166,17 @@ def try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, 
             return 6  # large normal change
         if tri_quality(Pn[t, 0], Pn[t, 1], Pn[t, 2]) < thr3:
             return 7
-    ok, un, vn = _new_uv(Pn, lf, is_del, m, uv)
-    uvn = np.array([un, vn])
-    smax = max(fp[6], fp[7] * sb)
-    code = _after_check(Pn, lf, is_del, m, uv, uvn, eps, thruv, smax) if ok else 8
-    if code and ip[4]:  # fallback: the mean of the ring (inside a convex ring)
-        uvn[0], uvn[1] = uv[2:n, 0].mean(), uv[2:n, 1].mean()
-        code = _after_check(Pn, lf, is_del, m, uv, uvn, eps, thruv, smax)
-    if code:
-        return code
+    uvn = np.zeros(2)
+    if ip[2]:
+        ok, un, vn = _new_uv(Pn, lf, is_del, m, uv)
+        uvn[0], uvn[1] = un, vn
+        smax = max(fp[6], fp[7] * sb)
+        code = _after_check(Pn, lf, is_del, m, uv, uvn, eps, thruv, smax) if ok else 8
+        if code and ip[4]:  # fallback: the mean of the ring (inside a convex ring)
+            uvn[0], uvn[1] = uv[2:n, 0].mean(), uv[2:n, 1].mean()
+            code = _after_check(Pn, lf, is_del, m, uv, uvn, eps, thruv, smax)
+        if code:
+            return code
     # --- commit -------------------------------------------------------------------------------
     c = st[2]
     if ip[2]:
