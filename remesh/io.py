@@ -102,8 +102,40 @@ def _floats(rows: list[list[str]], what: str) -> np.ndarray:
         raise MeshParseError(f"malformed {what} coordinates: {e}") from e
 
 
+#: a line the fast OBJ path does not handle (anything but v/vt/vn/f/o/g/s/usemtl/mtllib/#/blank)
+_OBJ_OTHER = re.compile(
+    r"^(?![ \t]*(?:v|vt|vn|f|o|g|s|usemtl|mtllib)[ \t]|[ \t]*#|[ \t]*\r?$)", re.M
+)
+_OBJ_V = re.compile(r"^[ \t]*v[ \t]+([^\n]*)", re.M)
+_OBJ_F = re.compile(r"^[ \t]*f[ \t]+([^\n]*)", re.M)
+
+
+def _parse_obj_triangles(text: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """Fast path: only common statements, ``v x y z`` and triangles with positive indices."""
+    if _OBJ_OTHER.search(text):
+        return None
+    v_rows, f_rows = _OBJ_V.findall(text), _OBJ_F.findall(text)
+    if not v_rows or not f_rows:
+        return None
+    v_tok, f_text = " ".join(v_rows).split(), " ".join(f_rows)
+    if len(v_tok) != 3 * len(v_rows) or "-" in f_text:
+        return None
+    f_tok = re.sub(r"/\S*", "", f_text).split()
+    if len(f_tok) != 3 * len(f_rows) or any(len(r.split()) != 3 for r in f_rows):
+        return None
+    try:
+        vertices = np.array(v_tok, dtype=np.float64).reshape(-1, 3)
+        faces = np.array(f_tok, dtype=np.int64).reshape(-1, 3) - 1
+    except ValueError:
+        return None
+    return vertices, faces
+
+
 def _parse_obj(data: bytes) -> tuple[np.ndarray, np.ndarray]:
     text = _decode(data).replace("\\\r\n", " ").replace("\\\n", " ")
+    fast = _parse_obj_triangles(text)
+    if fast is not None:
+        return fast
     verts: list[list[str]] = []
     corners: list[str] = []
     counts: list[int] = []

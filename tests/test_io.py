@@ -99,6 +99,17 @@ def test_off_and_ply_polygons_in_place() -> None:
     assert load(quads.encode(), "ply")[1].tolist() == [[0, 1, 2], [0, 2, 3], [1, 2, 3], [1, 3, 4]]
 
 
+def test_obj_fast_path_matches_line_parser() -> None:
+    v, f = meshgen.torus(10, 5)
+    body = "".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in v.tolist())
+    body += "vt 0.5 0.5\nvn 0 0 1\ns off\n"
+    body += "".join(f"f {a + 1}/1/1 {b + 1}/1/1 {c + 1}/1/1\r\n" for a, b, c in f.tolist())
+    fast = load(("o torus\n" + body).encode(), "obj")
+    slow = load(("l 1 2\n" + body).encode(), "obj")  # a polyline: line-by-line parser
+    assert np.array_equal(fast[0], slow[0]) and np.array_equal(fast[1], slow[1])
+    assert np.array_equal(fast[0], v) and np.array_equal(fast[1], f)
+
+
 def test_off_fast_path_matches_line_parser() -> None:
     v, f = meshgen.torus(10, 5)
     text = _encode(v, f, "off").decode()
