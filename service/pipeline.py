@@ -252,7 +252,7 @@ def _run_job(job: Job) -> dict[str, Any]:
         answer = _classify(m, outputs[out_names[0]], job.top_k)
     elif job.task == "segment":
         t3 = time.perf_counter()
-        answer = _segment(job, outputs[out_names[0]], hierarchies[0], vertices, faces)
+        answer = _segment(job, outputs[out_names[0]], hierarchies, vertices, faces)
         timings["export"] = time.perf_counter() - t3
     else:
         answer = _embed(outputs[job.embedding_output or out_names[0]])
@@ -277,8 +277,9 @@ def _classify(m: Manifest, logits: np.ndarray, top_k: int) -> dict[str, Any]:
     }
 
 
-def _per_face_probs(logits: np.ndarray, n_classes: int, base_faces: int) -> np.ndarray:
-    """The first mesh's per-face probabilities ``[F_D, K]`` from ``[B,K,F]`` or ``[B,F,K]``
+def _per_face_probs(logits: np.ndarray, n_classes: int, base_faces: list[int]
+                    ) -> list[np.ndarray]:
+    """Each mesh's per-face probabilities ``[F_D(b), K]`` from ``[B,K,F]`` or ``[B,F,K]``
     (batch padding at the base level removed with ``remesh.batching.unpad_faces``)."""
     from remesh.batching import unpad_faces
 
@@ -287,8 +288,7 @@ def _per_face_probs(logits: np.ndarray, n_classes: int, base_faces: int) -> np.n
         raise ValueError(f"segment output must be [B, K, F] or [B, F, K], got {x.shape}")
     if x.shape[2] == n_classes and x.shape[1] != n_classes:
         x = x.transpose(0, 2, 1)  # [B, K, F]
-    own = unpad_faces(x[:1], [base_faces])[0]  # [K, F_D]
-    return softmax(own.T, axis=1)
+    return [softmax(own.T, axis=1) for own in unpad_faces(x, base_faces)]
 
 
 def part_colors(n: int) -> np.ndarray:
@@ -310,14 +310,17 @@ def part_colors(n: int) -> np.ndarray:
     return out
 
 
-def _segment(job: Job, logits: np.ndarray, hierarchy: Any, vertices: np.ndarray,
+def _segment(job: Job, logits: np.ndarray, hierarchies: list[Any], vertices: np.ndarray,
              faces: np.ndarray) -> dict[str, Any]:
-    """Per-face labels on the UPLOADED faces, through ``hierarchy.input_to_remeshed [F_in]``."""
+    """Per-face labels on the UPLOADED faces, through each remeshing's
+    ``input_to_remeshed [F_in]``; with several seeds (votes) the probabilities are averaged."""
     m = job.manifest
     k = len(m.labels)
-    probs = _per_face_probs(logits, k, int(hierarchy.base_faces))  # [F_D, K]
-    to_remeshed = np.asarray(hierarchy.input_to_remeshed, dtype=np.int64)  # [F_in]
-    face_probs = probs[to_remeshed]  # [F_in, K]
+    per_mesh = _per_face_probs(logits, k, [int(h.base_faces) for h in hierarchies])
+    face_probs = np.zeros((len(faces), k))  # [F_in, K]
+    for h, probs in zip(hierarchies, per_mesh, strict=True):  # probs [F_D, K]
+        face_probs += probs[np.asarray(h.input_to_remeshed, dtype=np.int64)]
+    face_probs /= len(hierarchies)
     channel = face_probs.argmax(axis=1)  # [F_in]
     ids = np.asarray(m.label_ids if m.label_ids else range(k), dtype=np.int64)
     answer: dict[str, Any] = {

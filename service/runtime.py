@@ -128,18 +128,22 @@ class Runtime:
 
     async def classify(self, data: bytes, file_type: str, model: str | None, votes: int = 1,
                        top_k: int = 5) -> dict[str, Any]:
-        if not 1 <= votes <= self.settings.max_votes:
-            raise BadParameterError(f"votes must be in [1, {self.settings.max_votes}], got {votes}")
+        self._check_votes(votes)
         top_k = max(1, min(top_k, self.settings.max_top_k))
         entry = self.registry.resolve("classify", model)
         return await self._run("classify", entry, data, file_type,
                                seeds=tuple(range(votes)), top_k=top_k)
 
+    def _check_votes(self, votes: int) -> None:
+        if not 1 <= votes <= self.settings.max_votes:
+            raise BadParameterError(f"votes must be in [1, {self.settings.max_votes}], got {votes}")
+
     async def segment(self, data: bytes, file_type: str, model: str | None, fmt: str = "json",
-                      probabilities: bool = False) -> dict[str, Any]:
+                      probabilities: bool = False, votes: int = 1) -> dict[str, Any]:
+        self._check_votes(votes)
         entry = self.registry.resolve("segment", model)
         return await self._run("segment", entry, data, file_type, fmt=fmt,
-                               probabilities=probabilities)
+                               probabilities=probabilities, seeds=tuple(range(votes)))
 
     async def embed(self, data: bytes, file_type: str, model: str | None) -> dict[str, Any]:
         entry = self.registry.resolve("embed", model)

@@ -155,6 +155,17 @@ def test_segment_json_one_label_per_uploaded_face(client):
     np.testing.assert_array_equal(np.asarray(PART_IDS)[p.argmax(axis=1)], body["labels"])
 
 
+def test_segment_votes_average_remeshings(client):
+    data = mesh_bytes("ply", "torus")
+    r = client.post("/v1/segment?votes=2&probabilities=true", files=_up(data, "t.ply"))
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["report"]["seeds"] == [0, 1]
+    p = np.asarray(body["probabilities"])
+    assert p.shape == (len(load(data, "ply")[1]), len(PARTS))
+    np.testing.assert_allclose(p.sum(axis=1), 1.0, atol=1e-3)
+
+
 def test_segment_quads_are_fan_triangulated(client):
     r = client.post("/v1/segment", files=_up(quad_obj(6), "quads.obj"))
     assert r.status_code == 200, r.text

@@ -49,11 +49,12 @@ async def segment(
     model: str | None = _MODEL,
     format: Literal["json", "ply", "glb"] = Query("json", description="answer format"),
     probabilities: bool = Query(False, description="include [F_in, K] per-face probabilities"),
+    votes: int = Query(1, ge=1, description="remeshings with different seeds, averaged"),
 ) -> dict | Response:
     """A part label for every face of the uploaded mesh, in its face order (polygons
     fan-triangulated in place); or that mesh coloured by part (PLY per-face, GLB crisp)."""
     data, ft = await read_upload(request, file, file_type)
-    out = await runtime(request).segment(data, ft, model, format, probabilities)
+    out = await runtime(request).segment(data, ft, model, format, probabilities, votes)
     if format != "json":
         return Response(out["mesh"], media_type=_MESH_TYPES[format], headers={
             "Content-Disposition": f'attachment; filename="segmentation.{format}"',
