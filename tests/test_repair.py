@@ -193,6 +193,30 @@ def test_large_opening_reconstructed() -> None:
     assert np.all(np.abs(np.linalg.norm(r.vertices, axis=1) - 1.0) < 0.1)
 
 
+def test_random_damage_gives_closed_manifold_or_mesh_error() -> None:
+    rng = np.random.default_rng(7)
+    bases = [meshgen.icosphere(2), meshgen.torus(16, 8), meshgen.cube()]
+    for trial in range(40):
+        v, f = bases[trial % len(bases)]
+        f = f.copy()
+        flip = rng.random(len(f)) < rng.uniform(0, 0.5)
+        f[flip] = f[flip][:, ::-1]
+        if rng.random() < 0.5:  # unweld into a soup
+            v, f = v[f].reshape(-1, 3), np.arange(f.size).reshape(-1, 3)
+        if rng.random() < 0.5:  # remove a few faces
+            f = np.delete(f, rng.choice(len(f), int(rng.integers(1, 4)), replace=False), axis=0)
+        if rng.random() < 0.5:  # duplicate some faces
+            f = np.concatenate([f, f[rng.choice(len(f), 3)]])
+        if rng.random() < 0.3:  # weld two random vertices (pinch or fold)
+            a, b = rng.choice(np.unique(f), 2, replace=False)
+            f = np.where(f == b, a, f)
+        try:
+            r = repair(v, f, NO_RECON)
+        except MeshError:
+            continue
+        _assert_closed(r)
+
+
 def test_typed_errors() -> None:
     v, f = meshgen.tetrahedron()
     with pytest.raises(EmptyMeshError):
