@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import time
+import uuid
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -31,8 +32,9 @@ _FRAMING = 64 * 1024
 
 
 class _Edge:
-    """Pure ASGI middleware: refuses oversize bodies by Content-Length (413 before any parsing),
-    counts requests and latencies per route, logs one line per request."""
+    """Pure ASGI middleware: refuses oversize bodies by Content-Length (413 before any parsing)
+    or while streaming, counts requests and latencies per route, logs one line per request
+    and echoes (or makes) an ``X-Request-ID``."""
 
     def __init__(self, app: Any, settings: Settings, metrics: ServiceMetrics) -> None:
         self.app = app
@@ -45,13 +47,18 @@ class _Edge:
             return
         t0 = time.perf_counter()
         status = {"code": 500}
+        headers = dict(scope.get("headers") or [])
+        rid = headers.get(b"x-request-id", b"")[:64] or uuid.uuid4().hex.encode()
+        if not rid.isascii() or not rid.replace(b"-", b"").isalnum():
+            rid = uuid.uuid4().hex.encode()
 
         async def _send(message: dict) -> None:
             if message["type"] == "http.response.start":
                 status["code"] = message["status"]
+                message["headers"] = [*message.get("headers", []), (b"x-request-id", rid)]
             await send(message)
 
-        length = dict(scope.get("headers") or []).get(b"content-length")
+        length = headers.get(b"content-length")
         if length is not None and length.isdigit() and int(length) > self.max_body:
             await self._too_large(scope, _send, int(length))
         else:
@@ -61,8 +68,8 @@ class _Edge:
         endpoint = getattr(route, "path", None) or "unmatched"
         self.metrics.requests.labels(endpoint, scope["method"], str(status["code"])).inc()
         self.metrics.latency.labels(endpoint).observe(dt)
-        log.info("method=%s path=%s status=%d ms=%.1f", scope["method"], scope["path"],
-                 status["code"], 1000 * dt)
+        log.info("request_id=%s method=%s path=%s status=%d ms=%.1f", rid.decode(),
+                 scope["method"], scope["path"], status["code"], 1000 * dt)
 
     def _counting(self, receive: Any) -> Any:
         """``receive`` that refuses a body (e.g. chunked, no Content-Length) past the limit."""

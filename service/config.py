@@ -69,6 +69,8 @@ class Settings(BaseSettings):
     #: a Qdrant server (``http://host:6333``); empty: qdrant local mode in ``gallery_dir`` (qdrant/)
     qdrant_url: str = ""
     qdrant_api_key: str = ""
+    #: exact search on Qdrant (False: its approximate HNSW index)
+    qdrant_exact: bool = True
     #: guards gallery writes (``X-API-Key`` header); empty: writes are open (development)
     api_key: str = ""
 

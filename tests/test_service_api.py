@@ -71,7 +71,10 @@ def _problem(r, status: int, code: str) -> dict:
 
 # --- meta -----------------------------------------------------------------------------------
 def test_healthz_readyz(client):
-    assert client.get("/healthz").json() == {"status": "ok"}
+    r = client.get("/healthz")
+    assert r.json() == {"status": "ok"} and len(r.headers["x-request-id"]) == 32
+    assert client.get("/healthz", headers={"X-Request-ID": "abc-123"}).headers[
+        "x-request-id"] == "abc-123"
     r = client.get("/readyz")
     assert r.status_code == 200 and r.json()["models"] == [
         "tiny_classify", "tiny_embed", "tiny_segment"]

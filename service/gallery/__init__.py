@@ -21,5 +21,5 @@ def open_store(settings: Settings) -> GalleryStore:
         from .qdrant import QdrantGalleryStore
 
         return QdrantGalleryStore(path=settings.gallery_dir / "qdrant", url=settings.qdrant_url,
-                                  api_key=settings.qdrant_api_key)
+                                  api_key=settings.qdrant_api_key, exact=settings.qdrant_exact)
     return SQLiteGalleryStore(settings.gallery_dir / "gallery.sqlite3")

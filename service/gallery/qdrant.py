@@ -3,7 +3,8 @@
 One Qdrant collection per gallery (``subdivnet_g_<name>``, cosine distance) and one small
 collection ``subdivnet_galleries`` holding each gallery's description. Point ids are UUIDv5 of
 the shape id (Qdrant ids must be integers or UUIDs); the shape id and its metadata travel in the
-payload (``sid``, ``metadata``). Writes use ``wait=True``: acknowledged means applied.
+payload (``sid``, ``metadata``). Writes use ``wait=True``: acknowledged means applied. Search is
+exact by default (``exact=False``: Qdrant's HNSW index, faster on large galleries, recall < 1).
 """
 
 from __future__ import annotations
@@ -34,10 +35,13 @@ def _pid(text: str) -> str:
 class QdrantGalleryStore:
     """:class:`GalleryStore` on Qdrant: ``url`` for a server, else local mode at ``path``."""
 
-    def __init__(self, path: str | Path | None = None, url: str = "", api_key: str = "") -> None:
+    def __init__(self, path: str | Path | None = None, url: str = "", api_key: str = "",
+                 exact: bool = True) -> None:
         from qdrant_client import QdrantClient, models
 
         self._m = models
+        #: exact (brute-force) search by default; HNSW approximate search as an option
+        self._params = models.SearchParams(exact=exact)
         if url:
             self._client = QdrantClient(url=url, api_key=api_key or None)
         else:
@@ -147,7 +151,8 @@ class QdrantGalleryStore:
         if k <= 0:
             return []
         res = self._client.query_points(_collection(gallery), query=q.tolist(), limit=int(k),
-                                        query_filter=self._filter(flt), with_payload=True)
+                                        query_filter=self._filter(flt), with_payload=True,
+                                        search_params=self._params)
         return [Hit(str((p.payload or {})["sid"]), float(p.score),
                     dict((p.payload or {}).get("metadata", {}))) for p in res.points]
 
