@@ -370,8 +370,8 @@ def _gltf_node_names(data: bytes, file_type: str) -> list[str]:
 
 
 def _scene_order(scene: trimesh.Scene, data: bytes, file_type: str) -> list[str]:
-    """Geometry nodes sorted by their position in the file's node list, then by mesh order
-    (trimesh's own ``nodes_geometry`` order is not the file's)."""
+    """Geometry nodes sorted by their (named) node's position in the file's node list, then by
+    mesh / primitive order (trimesh's own ``nodes_geometry`` order is not the file's)."""
     nodes = list(scene.graph.nodes_geometry)
     rank = {}
     if file_type in ("glb", "gltf"):
@@ -379,8 +379,13 @@ def _scene_order(scene: trimesh.Scene, data: bytes, file_type: str) -> list[str]
             rank.setdefault(name, i)
     mesh_rank = {name: i for i, name in enumerate(scene.geometry)}
     big = len(rank) + 1
+
+    def node_rank(n: str) -> int:
+        # trimesh puts the primitives of a multi-primitive node on child frames "<node>_<uid>"
+        return rank.get(n, rank.get(str(n).rsplit("_", 1)[0], big))
+
     return sorted(
-        nodes, key=lambda n: (rank.get(n, big), mesh_rank.get(scene.graph[n][1], big), str(n))
+        nodes, key=lambda n: (node_rank(n), mesh_rank.get(scene.graph[n][1], big), str(n))
     )
 
 

@@ -4,6 +4,7 @@ and untrusted bytes only ever raise MeshError subclasses."""
 from __future__ import annotations
 
 import io
+import json
 import struct
 from pathlib import Path
 
@@ -164,6 +165,24 @@ def test_glb_scene_concatenated_with_transforms() -> None:
     assert f.shape == (len(fa) + len(fb), 3)
     np.testing.assert_allclose(v[f[: len(fa)]], va[fa], atol=1e-6)
     np.testing.assert_allclose(v[f[len(fa) :]], vb[fb] + [10.0, 0.0, 0.0], atol=1e-6)
+
+
+def test_gltf_node_order_and_multi_primitive_mesh() -> None:
+    """Nodes in file order (not trimesh's graph order); a node whose mesh has two primitives
+    contributes them in primitive order."""
+    va, fa = meshgen.tetrahedron()
+    vb, fb = meshgen.cube()
+    scene = trimesh.Scene()
+    for name, (v, f) in {"z": (vb + 5, fb), "a": (va, fa), "b": (vb + 9, fb)}.items():
+        scene.add_geometry(trimesh.Trimesh(v, f, process=False), node_name=name, geom_name=name)
+    doc = json.loads(trimesh.exchange.gltf.export_gltf(scene, embed_buffers=True)["model.gltf"])
+    mesh_of = {n["name"]: n["mesh"] for n in doc["nodes"]}
+    doc["meshes"][mesh_of["a"]]["primitives"] += doc["meshes"][mesh_of["b"]]["primitives"]
+    doc["nodes"] = [n for n in doc["nodes"] if n["name"] != "b"]
+    doc["scenes"][0]["nodes"] = list(range(len(doc["nodes"])))
+    v, f = load(json.dumps(doc).encode(), "gltf")
+    expected = np.concatenate([(vb + 5)[fb], va[fa], (vb + 9)[fb]])
+    np.testing.assert_allclose(v[f], expected, atol=1e-6)
 
 
 def test_gltf_external_buffer_is_refused(tmp_path: Path) -> None:
