@@ -59,6 +59,11 @@ _STRETCH = 2.0
 _STRETCH_REL = 1.1
 #: Tutte-embedding fallback chart when LSCM folds (valid by construction, more distortion)
 _FALLBACK = False
+#: when the strict checks stall between the target and ``max_faces``: one more pass with
+#: these settings (same layout as a ``_RELAX`` step), or None to accept the stall. Measured on
+#: psb (QEM to 4k, base 96): (2.0, 1.0, 0.9, 0.2, True) reaches the target on 3 of 4 stalled
+#: meshes but doubles the worst Hausdorff distance and quadruples the worst fold rate.
+_SOFT_STEP: tuple | None = None
 #: when the collapses run out above ``max_faces`` (the base would be rejected), the checks are
 #: relaxed step by step until the base is under ``max_faces``; each step: (stretch floor,
 #: quality floor factor, relative quality factor, normal dot floor, fallback chart). Link
@@ -244,7 +249,7 @@ def _collapse_loop(k: dict, target: int, max_faces: int, deadline: float | None)
     """
     st, fp, ip, _ = k["ctl"]
     strict_fp, strict_ip = fp.copy(), ip.copy()
-    relax, relaxed = 0, False
+    relax, relaxed, soft = 0, False, False
     while True:
         if deadline is not None and time.monotonic() > deadline:
             raise RemeshTimeoutError(
@@ -262,10 +267,21 @@ def _collapse_loop(k: dict, target: int, max_faces: int, deadline: float | None)
             continue
         if relaxed and st[1] <= max_faces:  # unblocked: back to the strict checks
             fp[:], ip[:] = strict_fp, strict_ip
-            relaxed = False
+            relaxed, soft = False, False
             st[3], st[4] = 1, 0
             continue
-        if st[1] <= target or st[1] <= max_faces or relax == len(_RELAX):
+        if st[1] <= target:
+            return relax
+        if st[1] <= max_faces:
+            if _SOFT_STEP is None or soft:
+                return relax
+            # stalled above the target but acceptable: try the fallback chart, strict otherwise
+            stretch, q_factor, fp[3], fp[4], fallback = _SOFT_STEP
+            fp[6], fp[2], ip[4] = stretch, tol.quality * q_factor, int(fallback)
+            soft = True
+            st[3], st[4] = 1, 0
+            continue
+        if relax == len(_RELAX):
             return relax
         stretch, q_factor, fp[3], fp[4], fallback = _RELAX[relax]
         fp[6], fp[2], ip[4], ip[0] = stretch, tol.quality * q_factor, int(fallback), max_faces
