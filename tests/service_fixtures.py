@@ -28,8 +28,21 @@ PART_IDS = [1, 2, 5]
 EMBED_DIM = 16
 
 
-def build_model(task: str, path: Path, n_out: int, depth: int = DEPTH, seed: int = 0) -> None:
-    """Write ``path`` (model.onnx) for ``task`` with ``n_out`` classes / embedding size."""
+def _extra_spec(name: str, depth: int) -> list[str | int]:
+    from remesh.manifest import parse_index_name
+
+    if name == "mask":
+        return ["B", "F_0"]
+    spec = parse_index_name(name)
+    assert spec is not None, name
+    return ["B", f"F_{spec.level}", spec.width]
+
+
+def build_model(task: str, path: Path, n_out: int, depth: int = DEPTH, seed: int = 0,
+                extra_inputs: tuple[str, ...] = ()) -> None:
+    """Write ``path`` (model.onnx) for ``task`` with ``n_out`` classes / embedding size.
+    ``extra_inputs`` (``mask``, ``ring1``, ``dil2_0`` ...) are declared graph inputs the graph
+    does not read: they exercise the batching of every input kind."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
@@ -60,7 +73,11 @@ def build_model(task: str, path: Path, n_out: int, depth: int = DEPTH, seed: int
     graph = helper.make_graph(
         nodes, f"tiny_{task}",
         [helper.make_tensor_value_info("feats", TensorProto.FLOAT, ["B", 13, "F"]),
-         helper.make_tensor_value_info(nbr, TensorProto.INT64, ["B", "F", 3])],
+         helper.make_tensor_value_info(nbr, TensorProto.INT64, ["B", "F", 3])]
+        + [helper.make_tensor_value_info(
+            n, TensorProto.FLOAT if n == "mask" else TensorProto.INT64,
+            [str(x) for x in _extra_spec(n, depth)[:2]] + _extra_spec(n, depth)[2:])
+           for n in extra_inputs],
         [out], initializer=[w, two],
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
@@ -71,7 +88,8 @@ def build_model(task: str, path: Path, n_out: int, depth: int = DEPTH, seed: int
 
 
 def build_models_dir(root: Path, feature_version: int | None = None, base_faces: int = BASE_FACES,
-                     depth: int = DEPTH) -> Path:
+                     depth: int = DEPTH, extra_inputs: tuple[str, ...] = (),
+                     tasks: tuple[str, ...] = ("classify", "segment", "embed")) -> Path:
     """``root/{tiny_classify, tiny_segment, tiny_embed}/{model.onnx, manifest.json}``, with the
     remeshing policy ``base_faces`` (up to 2x) and ``depth``."""
     from remesh.manifest import Manifest, TensorSpec, sha256_file
@@ -84,14 +102,18 @@ def build_models_dir(root: Path, feature_version: int | None = None, base_faces:
         "embed": (CLASSES, [], EMBED_DIM, ["B", EMBED_DIM]),
     }
     for task, (labels, ids, n_out, oshape) in specs.items():
+        if task not in tasks:
+            continue
         d = root / f"tiny_{task}"
-        build_model(task, d / "model.onnx", n_out, depth=depth)
+        build_model(task, d / "model.onnx", n_out, depth=depth, extra_inputs=extra_inputs)
         Manifest(
             name=f"tiny_{task}", task=task, labels=labels, label_ids=ids,
             feature_version=int(feature_version), depth=depth, base_faces=base_faces,
             base_faces_min=base_faces, base_faces_max=2 * base_faces,
             inputs=[TensorSpec("feats", "float32", ["B", 13, f"F_{depth}"]),
-                    TensorSpec(f"nbr{depth}", "int64", ["B", f"F_{depth}", 3])],
+                    TensorSpec(f"nbr{depth}", "int64", ["B", f"F_{depth}", 3])]
+            + [TensorSpec(n, "float32" if n == "mask" else "int64", _extra_spec(n, depth))
+               for n in extra_inputs],
             outputs=[TensorSpec("logits" if task != "embed" else "embedding", "float32", oshape)],
             opset=17, sha256=sha256_file(d / "model.onnx"),
             remesh={"work_faces": 2000 if base_faces < 96 else 4000},

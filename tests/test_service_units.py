@@ -252,3 +252,26 @@ def test_header_counts_goldens():
     with pytest.raises(me.TooManyFacesError):
         check_limits(mesh_bytes("ply"), "ply", max_faces=10**6, max_vertices=600)
     check_limits(mesh_bytes("obj"), "obj", max_faces=1280, max_vertices=642)
+
+
+# --- every input kind, votes padded across base sizes ----------------------------------------
+def test_run_job_every_input_kind_and_votes(tmp_path):
+    from service_fixtures import build_models_dir, mesh_bytes
+
+    from service.pipeline import Job, run_job
+
+    root = build_models_dir(tmp_path, extra_inputs=("mask", "nbr0", "ring1", "dil2_0", "ring2"),
+                            tasks=("classify", "segment"))
+    reg = ModelRegistry.load(root)
+    e = reg.resolve("classify")
+    assert [t.name for t in e.manifest.inputs][2:] == ["mask", "nbr0", "ring1", "dil2_0", "ring2"]
+    out = run_job(Job(task="classify", model=e.name, onnx_path=str(e.path), manifest=e.manifest,
+                      data=mesh_bytes("obj", "torus"), file_type="obj", seeds=(0, 1, 2)))
+    assert sum(out["votes"].values()) == 3 and len(out["report"]["base_faces"]) == 3
+    s = reg.resolve("segment")
+    data = mesh_bytes("ply", "torus")
+    out = run_job(Job(task="segment", model=s.name, onnx_path=str(s.path), manifest=s.manifest,
+                      data=data, file_type="ply", seeds=(0, 1)))
+    from remesh.io import load
+
+    assert len(out["labels"]) == len(load(data, "ply")[1]) == 1600
