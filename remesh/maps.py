@@ -149,6 +149,8 @@ def _validate(vertices: np.ndarray, faces: np.ndarray, target_faces: int) -> Non
         raise ValueError(f"expected [V,3] and [F,3], got {vertices.shape} and {faces.shape}")
     if target_faces < 4:
         raise ValueError(f"target_faces must be >= 4, got {target_faces}")
+    if not np.all(np.isfinite(vertices)):
+        raise RemeshFailedError("vertex coordinates must be finite (found NaN or inf)")
     if len(faces) == 0 or faces.min() < 0 or faces.max() >= len(vertices):
         raise NonManifoldError(f"faces must index [0, {len(vertices)}) and be non-empty")
     if not is_closed_manifold(faces):

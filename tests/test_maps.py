@@ -249,6 +249,13 @@ def test_open_mesh_rejected() -> None:
         decimate(v, f[1:], 40)
 
 
+def test_non_finite_vertices_rejected() -> None:
+    v, f = _icosphere(2)
+    v[3, 1] = np.nan
+    with pytest.raises(RemeshFailedError):
+        decimate(v, f, 40)
+
+
 def test_locate_validates_input(sphere_param: SelfParameterization) -> None:
     with pytest.raises(ValueError):
         sphere_param.locate(np.array([96]), np.array([[1.0, 0.0, 0.0]]))
@@ -273,3 +280,20 @@ def test_human_seg_meshes_decimate_to_256() -> None:
         p = decimate(v, f, 256, seed=1)
         assert len(p.base_faces) == 256 and is_closed_manifold(p.base_faces)
         assert euler_characteristic(p.base_faces) == euler_characteristic(f)
+
+
+@pytest.mark.data
+@pytest.mark.slow
+def test_every_manifold_human_seg_mesh_decimates() -> None:
+    """Dataset-wide: every closed-manifold human_seg mesh reaches base 256 with its genus."""
+    files = sorted(glob.glob(str(DATA / "human_seg" / "meshes" / "*.obj")))
+    if not files:
+        pytest.skip(f"no human_seg meshes under {DATA} (shared data folder absent)")
+    for fn in files:
+        m = trimesh.load(fn, process=False, force="mesh")
+        v, f = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+        if not is_closed_manifold(f):
+            continue  # the SCAPE pinch vertex: repair's job
+        p = decimate(v, f, 256, seed=0)
+        assert len(p.base_faces) == 256, fn
+        assert euler_characteristic(p.base_faces) == euler_characteristic(f), fn

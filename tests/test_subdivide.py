@@ -209,3 +209,24 @@ def test_fold_repair_untangles_a_pushed_vertex() -> None:
     assert before > 0 and len(folds) == 0
     assert np.allclose(fixed[:, 2], 0.0)
     assert np.linalg.norm(fixed[u, :2] - [3.0, 3.0]) < 0.6
+
+
+@pytest.mark.data
+@pytest.mark.slow
+def test_every_manifold_human_seg_mesh_remeshes_depth3() -> None:
+    """Dataset-wide: base 256, depth 3, closed manifold, folds under 1% after the repair."""
+    files = sorted(glob.glob(str(DATA / "human_seg" / "meshes" / "*.obj")))
+    if not files:
+        pytest.skip(f"no human_seg meshes under {DATA} (shared data folder absent)")
+    warmup()
+    folds = []
+    for fn in files:
+        m = trimesh.load(fn, process=False, force="mesh")
+        v, f = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+        if not is_closed_manifold(f):
+            continue
+        report: dict = {}
+        _, levels = remesh_surface(decimate(v, f, 256, seed=0), 3, report=report)
+        assert levels[-1].shape == (256 * 64, 3) and is_closed_manifold(levels[-1]), fn
+        folds.append(report["flipped"] / len(levels[-1]))
+    assert np.median(folds) < 0.005 and max(folds) < 0.01
