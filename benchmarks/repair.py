@@ -86,6 +86,25 @@ def bench_psb(repeats: int, per_bin: int, all_psb: bool, target: int) -> None:
         )
 
 
+def bench_reconstruction(repeats: int) -> None:
+    """Open meshes: psb meshes with the top 30% of their faces (by centroid z) removed."""
+    print(f"\n## reconstruction of open meshes: median seconds over {repeats} runs\n")
+    print("| mesh | open faces | repair (reconstruct) | faces out | genus | steps |")
+    print("|---|---:|---:|---:|---:|---:|")
+    paths = sorted((DATA / "psb" / "meshes").glob("*.off"))
+    sizes = {p: _face_count(p) for p in paths}
+    for want in (5_000, 20_000, 28_000, 50_000):
+        p = min(paths, key=lambda q: abs(0.7 * sizes[q] - want))
+        v, f = load(p.read_bytes(), "off")
+        z = v[f].mean(axis=1)[:, 2]
+        f = f[z < np.quantile(z, 0.7)]
+        t, rep = _median_time(lambda v=v, f=f: repair(v, f, RemeshConfig()), repeats)
+        print(
+            f"| {p.stem} | {len(f)} | {t:.2f} ({'yes' if rep.reconstructed else 'no'}) | "
+            f"{len(rep.faces)} | {genus(rep.faces)} | {len(rep.steps)} |"
+        )
+
+
 def bench_test_meshes(target: int) -> None:
     print("\n## test_meshes: outcome of repair (one run each)\n")
     print("| mesh | faces in | outcome | seconds | faces out | genus | simplify | steps |")
@@ -131,6 +150,7 @@ def main() -> None:
     decimate(wv, wf, 2000, record=False)
     simplify(wv, wf, 2000)
     bench_psb(args.repeats, args.per_bin, args.all_psb, args.target)
+    bench_reconstruction(max(1, args.repeats // 2))
     bench_test_meshes(args.target)
 
 

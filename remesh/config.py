@@ -26,9 +26,10 @@ class RemeshConfig:
     #: run the watertight reconstruction when repair leaves an open / non-manifold mesh
     allow_reconstruction: bool = True
     #: resolution of the watertight reconstruction (Huang et al. 2018): octree leaf count. The
-    #: output size moves in octree-depth steps; 5000 gave 15k-32k faces in 0.2-0.7 s on the open
-    #: test meshes (8000: up to 124k faces, 3.4 s; 20000: ~155k faces, 2-3 s)
-    reconstruction_resolution: int = 5_000
+    #: output size moves in octree-depth steps. Measured on open meshes (psb with 30% cut off,
+    #: open test_meshes): 3000 -> 8k-40k faces in 0.2-1 s; 5000 -> up to 70k faces, 2.5 s;
+    #: 20000 -> ~155k faces, 2-3 s (then simplified to work_faces anyway)
+    reconstruction_resolution: int = 3_000
 
     def __post_init__(self) -> None:
         if self.base_faces < 4 or self.base_faces % 2:
