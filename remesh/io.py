@@ -8,9 +8,10 @@ triangles ``(p0, p1, p2), (p0, p2, p3), ..., (p0, p{n-2}, p{n-1})`` at that posi
 lines, points) yield no triangle. So face ``j`` of the output comes from polygon
 ``searchsorted(cumsum(n_i - 2), j, side="right")`` of the file.
 
-trimesh 5.2.4 does *not* keep that order for polygons: its ``triangulate_quads`` stacks all first
-halves of the quads, then all second halves (``(a,b,c)`` ... then ``(c,d,a)`` ...), and puts mixed
-triangles before quads (OFF, PLY, OBJ with only quads). Therefore:
+trimesh 5.2.4 does *not* keep that order for polygons (checked): for OFF, PLY and quad-only OBJ
+its ``triangulate_quads`` emits all first halves of the quads, then all second halves
+(``(a,b,c)`` ... then ``(c,d,a)`` ...), and for mixed OFF/PLY all triangles before all quads;
+only mixed OBJ keeps the order (quads as ``(a,b,c), (c,d,a)``). Therefore:
 
 - OBJ and OFF (text) are parsed here directly (OBJ: ``v``/``f`` statements, ``i/j/k`` corners,
   negative relative indices, ``\\`` line continuation; all objects/groups/materials concatenated
@@ -18,8 +19,9 @@ triangles before quads (OFF, PLY, OBJ with only quads). Therefore:
 - PLY is read with trimesh's PLY element parser (binary files whose face lists vary in length,
   which trimesh cannot read, with a small reader here) and triangulated here;
 - STL (only triangles), GLB and GLTF go through ``trimesh.load(..., process=False)``. Scenes with
-  several meshes are concatenated in the order of the file's ``nodes`` array (instances of one
-  mesh by several nodes each count), each with its node's world transform applied.
+  several meshes are concatenated in the order of the file's ``nodes`` array (named nodes; a mesh
+  instanced by several nodes counts each time; a mesh's primitives in their order; unnamed nodes
+  last, in mesh order), each with its node's world transform applied.
 
 Nothing ever resolves an external resource: GLTF must be self-contained (embedded buffers,
 ``data:`` URIs); any other URI raises :class:`MeshParseError`.
