@@ -17,7 +17,15 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-__all__ = ["build_model", "build_models_dir", "mesh_bytes", "quad_sphere", "quad_obj", "FORMATS"]
+__all__ = [
+    "build_model",
+    "build_models_dir",
+    "mesh_bytes",
+    "quad_sphere",
+    "quad_obj",
+    "holey_plate",
+    "FORMATS",
+]
 
 FORMATS = ("obj", "off", "ply", "stl", "glb")
 BASE_FACES = 64
@@ -121,6 +129,42 @@ def build_models_dir(root: Path, feature_version: int | None = None, base_faces:
             architecture="tiny", embedding_dim=EMBED_DIM if task == "embed" else 0,
         ).save(d / "manifest.json")
     return root
+
+
+def holey_plate(nx: int = 6, ny: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """A closed voxel plate with ``nx * ny`` square holes: genus ``nx * ny``, outward faces.
+
+    A closed genus-g triangle mesh has ``F = 2V + 4g - 4`` faces, so genus 30 needs more than
+    ``116 + 2V`` faces: no base of at most 128 faces exists (a guaranteed
+    ``base-size-unreachable``)."""
+    occ = np.zeros((4 * nx + 3, 4 * ny + 3, 5), bool)
+    occ[1:-1, 1:-1, 1:-1] = True
+    for i in range(nx):
+        for j in range(ny):
+            occ[3 + 4 * i:5 + 4 * i, 3 + 4 * j:5 + 4 * j, :] = False
+    tris = []
+    for idx in np.argwhere(occ):
+        for ax in range(3):
+            for sg in (1, -1):
+                nb = idx.copy()
+                nb[ax] += sg
+                if occ[tuple(nb)]:
+                    continue
+                u, v = (a for a in range(3) if a != ax)
+                c = idx.astype(float)
+                c[ax] += sg > 0
+                quad = []
+                for du, dv in ((0, 0), (1, 0), (1, 1), (0, 1)):
+                    q = c.copy()
+                    q[u] += du
+                    q[v] += dv
+                    quad.append(q)
+                if np.cross(quad[1] - quad[0], quad[2] - quad[0])[ax] * sg < 0:
+                    quad = quad[::-1]
+                tris += [[quad[0], quad[1], quad[2]], [quad[0], quad[2], quad[3]]]
+    corners = np.asarray(tris).reshape(-1, 3)
+    vertices, inv = np.unique(corners, axis=0, return_inverse=True)
+    return vertices, inv.reshape(-1, 3).astype(np.int64)
 
 
 def quad_sphere(n: int = 6) -> tuple[np.ndarray, list[list[int]]]:

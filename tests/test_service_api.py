@@ -15,6 +15,7 @@ from service_fixtures import (
     FORMATS,
     PART_IDS,
     PARTS,
+    holey_plate,
     mesh_bytes,
     quad_obj,
 )
@@ -217,6 +218,16 @@ def test_400_unparsable(client):
 def test_422_empty(client):
     _problem(client.post("/v1/segment", files=_up(b"v 0 0 0\nv 1 0 0\n", "m.obj")), 422,
              "empty-mesh")
+
+
+def test_422_base_size_unreachable(client):
+    """Genus 30 cannot have a base of <= 128 faces (the tiny models' policy)."""
+    import trimesh
+
+    v, f = holey_plate()
+    data = trimesh.Trimesh(v, f, process=False).export(file_type="ply")
+    _problem(client.post("/v1/classify", files=_up(data, "plate.ply")), 422,
+             "base-size-unreachable")
 
 
 def test_422_cannot_remesh(client):
