@@ -19,9 +19,9 @@ only mixed OBJ keeps the order (quads as ``(a,b,c), (c,d,a)``). Therefore:
 - PLY is read with trimesh's PLY element parser (binary files whose face lists vary in length,
   which trimesh cannot read, with a small reader here) and triangulated here;
 - STL (only triangles), GLB and GLTF go through ``trimesh.load(..., process=False)``. Scenes with
-  several meshes are concatenated in the order of the file's ``nodes`` array (named nodes; a mesh
-  instanced by several nodes counts each time; a mesh's primitives in their order; unnamed nodes
-  last, in mesh order), each with its node's world transform applied.
+  several meshes are concatenated in the order of the file's ``nodes`` array (a mesh instanced by
+  several nodes counts each time; a mesh's primitives in their order), each with its node's
+  world transform applied.
 
 Nothing ever resolves an external resource: GLTF must be self-contained (embedded buffers,
 ``data:`` URIs); any other URI raises :class:`MeshParseError`.
@@ -366,7 +366,8 @@ def _gltf_node_names(data: bytes, file_type: str) -> list[str]:
             doc = json.loads(data[20 : 20 + n])
         else:
             doc = json.loads(data)
-        return [str(node.get("name", "")) for node in doc.get("nodes", [])]
+        # trimesh names an unnamed node by its index
+        return [str(node.get("name", i)) for i, node in enumerate(doc.get("nodes", []))]
     except (ValueError, TypeError, AttributeError, UnicodeDecodeError):
         return []
 

@@ -183,6 +183,12 @@ def test_gltf_node_order_and_multi_primitive_mesh() -> None:
     v, f = load(json.dumps(doc).encode(), "gltf")
     expected = np.concatenate([(vb + 5)[fb], va[fa], (vb + 9)[fb]])
     np.testing.assert_allclose(v[f], expected, atol=1e-6)
+    for node in doc["nodes"]:  # unnamed nodes, listed in reverse mesh order
+        node.pop("name")
+    doc["nodes"] = doc["nodes"][::-1]
+    v, f = load(json.dumps(doc).encode(), "gltf")
+    expected = np.concatenate([va[fa], (vb + 9)[fb], (vb + 5)[fb]])
+    np.testing.assert_allclose(v[f], expected, atol=1e-6)
 
 
 def test_gltf_external_buffer_is_refused(tmp_path: Path) -> None:
