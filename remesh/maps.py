@@ -163,30 +163,8 @@ def _grow(a: np.ndarray) -> np.ndarray:
     return out
 
 
-def decimate(
-    vertices: np.ndarray,
-    faces: np.ndarray,
-    target_faces: int,
-    *,
-    seed: int = 0,
-    max_faces: int | None = None,
-    deadline: float | None = None,
-    record: bool = True,
-) -> SelfParameterization:
-    """Decimate a closed 2-manifold to ``target_faces`` faces, recording a bijective map.
-
-    ``vertices [V, 3] f64``, ``faces [F, 3] i64`` (closed, consistently oriented). When the
-    collapses run out early, the base reached is accepted if it has ``<= max_faces`` faces
-    (default ``2.5 * target_faces``), else :class:`BaseSizeUnreachableError`. Past ``deadline``
-    (a ``time.monotonic()`` value) :class:`RemeshTimeoutError`. ``record=False`` skips the
-    charts (only ``base_vertices`` / ``base_faces`` are meaningful; ``locate`` raises).
-    The genus (Euler characteristic) never changes.
-    """
-    t0 = time.monotonic()
-    V = np.ascontiguousarray(vertices, dtype=np.float64)
-    F = np.ascontiguousarray(faces, dtype=np.int64)
-    _validate(V, F, target_faces)
-    max_faces = int(2.5 * target_faces) if max_faces is None else int(max_faces)
+def _init_state(V: np.ndarray, F: np.ndarray, target_faces: int, seed: int, record: bool) -> dict:
+    """Kernel state (layout in ``remesh._maps_kernels``): mesh, heap, control, chart buffers."""
     n_v, n_f = len(V), len(F)
     P = V.copy()
     Fc = F.copy()
@@ -222,7 +200,36 @@ def decimate(
                    np.empty((cap, 6)), np.zeros(max_coll + 1, dtype=np.int64),
                    np.empty(cap, dtype=np.int64), np.empty((cap, 6))],
     }  # fmt: skip
+    return k
+
+
+def decimate(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    target_faces: int,
+    *,
+    seed: int = 0,
+    max_faces: int | None = None,
+    deadline: float | None = None,
+    record: bool = True,
+) -> SelfParameterization:
+    """Decimate a closed 2-manifold to ``target_faces`` faces, recording a bijective map.
+
+    ``vertices [V, 3] f64``, ``faces [F, 3] i64`` (closed, consistently oriented). When the
+    collapses run out early, the base reached is accepted if it has ``<= max_faces`` faces
+    (default ``2.5 * target_faces``), else :class:`BaseSizeUnreachableError`. Past ``deadline``
+    (a ``time.monotonic()`` value) :class:`RemeshTimeoutError`. ``record=False`` skips the
+    charts (only ``base_vertices`` / ``base_faces`` are meaningful; ``locate`` raises).
+    The genus (Euler characteristic) never changes.
+    """
+    t0 = time.monotonic()
+    V = np.ascontiguousarray(vertices, dtype=np.float64)
+    F = np.ascontiguousarray(faces, dtype=np.int64)
+    _validate(V, F, target_faces)
+    max_faces = int(2.5 * target_faces) if max_faces is None else int(max_faces)
+    k = _init_state(V, F, target_faces, seed, record)
     relax = _collapse_loop(k, target_faces, max_faces, deadline)
+    st = k["ctl"][0]
     reached = int(st[1])
     rejected = dict(zip(_mc.REJECT_REASONS, st[8:18].tolist(), strict=True))
     log.debug("decimate: rejections %s", rejected)
@@ -231,10 +238,10 @@ def decimate(
             f"decimation stalled at {reached} faces: requested {target_faces}, "
             f"at most {max_faces} accepted"
         )
-    param = _assemble(V, F, P, Fc, falive, st, seed, target_faces, record, k["charts"])
+    param = _assemble(V, F, k, seed, target_faces, record)
     log.info(
         "decimate: %d -> %d faces (target %d, seed %d), %d collapses, relax %d, %.3f s",
-        n_f, reached, target_faces, seed, int(st[2]), relax, time.monotonic() - t0,
+        len(F), reached, target_faces, seed, int(st[2]), relax, time.monotonic() - t0,
     )  # fmt: skip
     return param
 
@@ -292,9 +299,11 @@ def _collapse_loop(k: dict, target: int, max_faces: int, deadline: float | None)
         log.debug("decimate: stalled at %d faces, relaxing checks (step %d)", st[1], relax)
 
 
-def _assemble(V, F, P, Fc, falive, st, seed, target_faces, record, charts) -> SelfParameterization:
+def _assemble(V, F, k: dict, seed, target_faces, record) -> SelfParameterization:
     """Compact the base mesh and freeze the charts."""
-    b_ptr, b_face, b_uv, a_ptr, a_face, a_uv = charts
+    P, Fc, falive = k["mesh"][:3]
+    st = k["ctl"][0]
+    b_ptr, b_face, b_uv, a_ptr, a_face, a_uv = k["charts"]
     n_coll = int(st[2])
     slots = np.flatnonzero(falive).astype(np.int64)
     used = np.unique(Fc[slots].reshape(-1))
