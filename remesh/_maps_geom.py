@@ -2,6 +2,10 @@
 
 Quadrics are stored as 10 floats ``[a2, ab, ac, ad, b2, bc, bd, c2, cd, d2]`` of the symmetric
 4x4 matrix ``sum w * [n; d][n; d]^T`` of the planes ``n . x + d = 0``.
+
+Numba caches each jitted entry point (``_maps_collapse.run``, ``_maps_query.locate``, ...) by its
+own file only; the helpers it calls are compiled into that cache. After editing this file, also
+touch ``_maps_collapse.py`` and ``_maps_query.py`` (or clear ``remesh/__pycache__``).
 """
 
 from __future__ import annotations
@@ -141,8 +145,10 @@ def best_point(q: np.ndarray, pa: np.ndarray, pb: np.ndarray, lam: float) -> tup
     if c < best:
         best, bx, by, bz = c, pb[0], pb[1], pb[2]
     a00, a01, a02, a11, a12, a22 = q[0], q[1], q[2], q[4], q[5], q[7]
-    det = a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a12 * a02) + a02 * (
-        a01 * a12 - a11 * a02
+    det = (
+        a00 * (a11 * a22 - a12 * a12)
+        - a01 * (a01 * a22 - a12 * a02)
+        + a02 * (a01 * a12 - a11 * a02)
     )
     tr = (a00 + a11 + a22) / 3.0
     if tr > 0.0 and abs(det) > 1e-6 * tr * tr * tr:

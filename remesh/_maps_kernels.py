@@ -11,6 +11,10 @@ quality factor, normal dot floor, zero, stretch floor, relative stretch factor.
 ``ip [5] int64``: target faces, valence cap, record (0/1), max refill rounds, fallback chart
 (0/1). ``rng [1] uint64``: xorshift state (seeded by the caller).
 Heap entries: ``hc [cap]`` cost, ``hv [cap, 4]`` = (a, b, stamp of a, stamp of b).
+
+Numba caches each jitted entry point (``_maps_collapse.run``, ``_maps_query.locate``, ...) by its
+own file only; the helpers it calls are compiled into that cache. After editing this file, also
+touch ``_maps_collapse.py`` and ``_maps_query.py`` (or clear ``remesh/__pycache__``).
 """
 
 from __future__ import annotations
