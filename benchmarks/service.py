@@ -60,9 +60,46 @@ def _mesh(path: str | None) -> tuple[str, bytes, int]:
     return "icosphere5.ply", data, len(m.faces)
 
 
-def _models_dir(arg: str | None, tmp: Path) -> Path:
+def _untrained_models(root: Path, base: int = 96, depth: int = 3) -> Path:
+    """Real architectures (VGG classifier, U-Net, VGG embedder) with random weights, exported
+    by ``model_export`` (torch in this benchmark process only; the server never imports it):
+    realistic inference cost before trained models are bundled."""
+    import torch
+
+    from model_export.export import export_onnx, tensor_specs
+    from model_export.networks import build_network
+    from remesh.features import FEATURE_VERSION
+    from remesh.manifest import Manifest, sha256_file
+
+    torch.manual_seed(0)
+    nets = {
+        "vgg_classify": (build_network("vgg", n_classes=18, depth=depth),
+                         [f"class{i}" for i in range(18)], []),
+        "unet_segment": (build_network("unet", n_classes=8, depth=depth),
+                         [f"part{i}" for i in range(1, 9)], list(range(1, 9))),
+        "vgg_embed": (build_network("vgg-embed", embedding_dim=128, depth=depth), [], []),
+    }
+    for name, (net, labels, ids) in nets.items():
+        net.eval()
+        d = root / name
+        onnx_path = export_onnx(net, d / "model.onnx")
+        n_out = 128 if net.task == "embed" else len(labels)
+        ins, outs = tensor_specs(net, n_out)
+        Manifest(name=name, task=net.task, labels=labels, feature_version=FEATURE_VERSION,
+                 depth=depth, base_faces=base, base_faces_min=4, base_faces_max=int(2.5 * base),
+                 inputs=ins, outputs=outs, opset=20, sha256=sha256_file(onnx_path),
+                 label_ids=ids, architecture=net.architecture,
+                 embedding_dim=128 if net.task == "embed" else 0,
+                 metrics={"note": "untrained, for timing"}).save(d / "manifest.json")
+    return root
+
+
+def _models_dir(arg: str | None, tmp: Path, untrained: bool = False) -> Path:
     if arg:
         return Path(arg)
+    if untrained:
+        print("# models: real architectures, random weights (benchmark only)")
+        return _untrained_models(tmp / "models")
     bundled = ROOT / "models"
     if any(bundled.glob("*/manifest.json")):
         return bundled
@@ -187,6 +224,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mesh", default=None, help="upload file (default: psb 109.off, ~20k faces)")
     ap.add_argument("--models", default=None)
+    ap.add_argument("--untrained", action="store_true",
+                    help="export untrained real architectures (needs torch) instead of models/")
     ap.add_argument("--clients", type=int, nargs="+", default=[1, 2, 4])
     ap.add_argument("--endpoints", nargs="+", default=["classify", "segment", "embed"])
     ap.add_argument("--requests", type=int, default=24, help="per endpoint and client count")
@@ -199,7 +238,7 @@ def main() -> None:
     args = ap.parse_args()
 
     tmp = Path(tempfile.mkdtemp(prefix="svcbench"))
-    models = _models_dir(args.models, tmp)
+    models = _models_dir(args.models, tmp, args.untrained)
     name, data, n_faces = _mesh(args.mesh)
     print(f"# machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}; workers={args.workers}; models={models}; "
