@@ -148,7 +148,10 @@ class MeshConv(nn.Module):
         s1 = _chain_sum(e)
         s2 = _chain_sum([(e[(j + 1) % n] - e[j]).abs() for j in range(n)])
         s3 = _chain_sum([(centre - e[j]).abs() for j in range(n)])
-        return self.linear(torch.cat([centre, s1, s2, s3], dim=-1))
+        stacked = torch.cat([centre, s1, s2, s3], dim=-1)  # [B, G, 4C]
+        b, g = stacked.shape[0], stacked.shape[1]
+        # 2-D rows: exported as one Gemm with the bias (and a following ReLU) fused
+        return self.linear(stacked.reshape(b * g, 4 * self.c_in)).view(b, g, self.c_out)
 
     def extra_repr(self) -> str:
         return (

@@ -79,7 +79,11 @@ class ConvBNReLU(nn.Module):
         self.relu = relu
 
     def forward(self, x: Tensor, idx: Tensor | None, mask: Tensor | None) -> Tensor:
-        y = self.conv(x) if self.kernel_size == 1 else self.conv(x, idx)
+        if self.kernel_size == 1:
+            lead = x.shape[:-1]
+            y = self.conv(x.reshape(-1, x.shape[-1])).view(*lead, -1)  # 2-D: one Gemm
+        else:
+            y = self.conv(x, idx)
         y = self.bn(y, mask)
         return F.relu(y) if self.relu else y
 
