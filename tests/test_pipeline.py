@@ -13,10 +13,12 @@ from remesh.quality import remesh_quality
 from remesh.topology import euler_characteristic, is_closed_manifold
 
 
-def _bumpy_sphere(subdivisions: int = 4, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def _bumpy_sphere(subdivisions: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """A smooth, lumpy, anisotropic sphere (no per-vertex noise: that no remeshing can keep)."""
     m = trimesh.creation.icosphere(subdivisions)
-    rng = np.random.default_rng(seed)
-    v = m.vertices * (1 + 0.05 * rng.standard_normal((len(m.vertices), 1)))
+    x, y, z = m.vertices.T
+    r = 1 + 0.15 * np.sin(3 * x) * np.cos(2 * y) + 0.1 * np.sin(4 * z)
+    v = m.vertices * r[:, None] * np.array([1.4, 1.0, 0.8])
     return v, np.asarray(m.faces, dtype=np.int64)
 
 
