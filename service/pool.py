@@ -61,6 +61,8 @@ class WorkerPool:
         self._executor: ProcessPoolExecutor | None = None
         self._generation = 0
         self.in_flight = 0
+        self.running = 0
+        self._slots: asyncio.Semaphore | None = None
         self.restarts = 0
         self.ready = False
         self.on_restart: Callable[[str], None] | None = None
@@ -115,7 +117,7 @@ class WorkerPool:
     @property
     def queue_depth(self) -> int:
         """Admitted jobs waiting for a worker."""
-        return max(0, self.in_flight - self.workers)
+        return max(0, self.in_flight - self.running)
 
     def admit(self) -> None:
         """Raise :class:`OverloadedError` when ``capacity`` jobs are already admitted."""
@@ -127,11 +129,22 @@ class WorkerPool:
             )
 
     async def run(self, fn: Callable[..., Any], *args: Any, timeout_s: float | None = None) -> Any:
-        """Run ``fn(*args)`` in a worker; admission, hard timeout and crash handling as above."""
+        """Run ``fn(*args)`` in a worker; admission, hard timeout and crash handling as above.
+
+        Admitted jobs wait here (the bounded queue) until one of ``workers`` slots is free, so
+        the hard timeout measures running time only: a long queue never kills a worker.
+        """
         self.admit()
         self.in_flight += 1
+        if self._slots is None:
+            self._slots = asyncio.Semaphore(self.workers)
         try:
-            return await self._run(fn, args, timeout_s or self.timeout_s)
+            async with self._slots:
+                self.running += 1
+                try:
+                    return await self._run(fn, args, timeout_s or self.timeout_s)
+                finally:
+                    self.running -= 1
         finally:
             self.in_flight -= 1
 

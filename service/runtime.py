@@ -191,20 +191,25 @@ class Runtime:
 
     async def search(self, gallery: str, k: int, shape_id: str | None, data: bytes | None,
                      file_type: str | None, flt: dict[str, Any] | None) -> dict[str, Any]:
-        info = await self._store("get_gallery", gallery)
+        """Top-k by an uploaded mesh (embedded with the gallery's model) or a stored id; a
+        search by id is one store call (one thread hop)."""
         k = max(0, min(k, self.settings.max_top_k))
+        query: list[float] | None = None
         if data is not None and file_type is not None:
+            info = await self._store("get_gallery", gallery)
             query = (await self.embed(data, file_type, info.model or None))["embedding"]
-        elif shape_id:
-            query = (await self._store("get", gallery, shape_id)).embedding
-        else:
+        elif not shape_id:
             raise BadParameterError("search needs an uploaded `file` or a stored shape `id`")
-        def timed() -> tuple[list, float]:  # the search alone, without the thread hop
-            t0 = time.perf_counter()
-            found = self.store.search(gallery, query, k, flt)
-            return found, time.perf_counter() - t0
 
-        hits, dt = await asyncio.get_running_loop().run_in_executor(self._store_threads, timed)
+        def one_call() -> tuple[Any, list, float]:
+            g = self.store.get_gallery(gallery)
+            q = query if query is not None else self.store.get(gallery, str(shape_id)).embedding
+            t0 = time.perf_counter()  # the search alone
+            found = self.store.search(gallery, q, k, flt)
+            return g, found, time.perf_counter() - t0
+
+        loop = asyncio.get_running_loop()
+        info, hits, dt = await loop.run_in_executor(self._store_threads, one_call)
         self.metrics.search.observe(dt)
         return {"hits": [asdict(h) for h in hits], "model": info.model,
                 "search_ms": 1000.0 * dt}

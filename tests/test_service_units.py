@@ -181,6 +181,25 @@ def test_pool_runs_admits_and_refuses():
     asyncio.run(main())
 
 
+def test_pool_timeout_counts_running_time_not_queueing():
+    """Two 1.2 s jobs on one worker with a 2 s limit: the second waits, then runs, no kill."""
+    async def main():
+        pool = _pool(max_queue=1, timeout_s=2.0)
+        pool.start()
+        try:
+            await pool.run(abs, 0)
+            a = asyncio.create_task(pool.run(time.sleep, 1.2))
+            b = asyncio.create_task(pool.run(time.sleep, 1.2))
+            await asyncio.sleep(0.1)
+            assert (pool.in_flight, pool.running, pool.queue_depth) == (2, 1, 1)
+            await asyncio.gather(a, b)
+            assert pool.restarts == 0
+        finally:
+            pool.close()
+
+    asyncio.run(main())
+
+
 def test_pool_kills_hung_worker_and_recovers():
     async def main():
         pool = _pool(max_queue=1)
