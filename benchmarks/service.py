@@ -227,7 +227,7 @@ def main() -> None:
     ap.add_argument("--untrained", action="store_true",
                     help="export untrained real architectures (needs torch) instead of models/")
     ap.add_argument("--clients", type=int, nargs="+", default=[1, 2, 4])
-    ap.add_argument("--endpoints", nargs="+", default=["classify", "segment", "embed"])
+    ap.add_argument("--endpoints", nargs="*", default=["classify", "segment", "embed"])
     ap.add_argument("--requests", type=int, default=24, help="per endpoint and client count")
     ap.add_argument("--max-seconds", type=float, default=90.0, help="per endpoint and clients")
     ap.add_argument("--gallery", type=int, default=100_000, help="shapes in the search gallery")
