@@ -249,11 +249,12 @@ class UNet(MeshNetwork):
         self,
         n_classes: int,
         depth: int = 3,
-        channels: tuple[int, ...] = (32, 64, 128, 256),
+        channels: tuple[int, ...] | None = None,
         upsample: str = "bilinear",
         in_channels: int = 13,
     ) -> None:
         super().__init__(depth, in_channels)
+        channels = channels or (32, 64, 128, 256)[: min(depth + 1, 4)]
         if len(channels) > depth + 1:
             raise ValueError(f"at most {depth + 1} levels at depth {depth}, got {channels}")
         if upsample not in ("nearest", "bilinear"):

@@ -192,3 +192,35 @@ def test_balanced_batches_have_positives() -> None:
     for batch in balanced_batches(classes, 6, np.random.default_rng(0)):
         got = [classes[i] for i in batch]
         assert len(batch) == 6 and all(got.count(c) >= 2 for c in set(got))
+
+
+HUMAN_SEG = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "human_seg"
+
+
+@pytest.mark.data
+@pytest.mark.skipif(not HUMAN_SEG.is_dir(), reason=f"{HUMAN_SEG} not present")
+def test_human_seg_labels_and_two_steps(tmp_path) -> None:
+    """Two real human_seg meshes: remesh (base 64, depth 2), transfer the face labels to the
+    remeshed faces and back (>= 85% agree), and train a U-Net for 2 steps on them."""
+    from remesh.config import RemeshConfig
+    from remesh.io import load_path
+    from remesh.pipeline import remesh_mesh
+
+    names = sorted(p.stem for p in (HUMAN_SEG / "meshes").glob("*.obj"))[:2]
+    data = tmp_path / "data"
+    data.mkdir()
+    for n in names:
+        v, f = load_path(HUMAN_SEG / "meshes" / f"{n}.obj")
+        lab = np.loadtxt(HUMAN_SEG / "face_labels" / f"{n}.txt", dtype=np.int64)
+        h = remesh_mesh(v, f, RemeshConfig(base_faces=64, depth=2, seed=0)).hierarchy
+        back = remeshed_face_labels(h, v, f, lab)[h.input_to_remeshed]
+        assert (back == lab).mean() >= 0.85
+        h.save(data / f"{n}_s0.npz")
+    out = tmp_path / "run"
+    argv = ["train", "--task", "segment", "--arch", "unet", "--data", str(data)]
+    argv += ["--labels", str(HUMAN_SEG / "face_labels"), "--raw", str(HUMAN_SEG / "meshes")]
+    argv += ["--out", str(out), "--epochs", "1", "--max-steps", "2", "--batch-size", "1"]
+    assert main(argv) == 0
+    ck = torch.load(out / "best.pt", weights_only=False)
+    assert ck["label_ids"] == list(range(1, 9)) or set(ck["label_ids"]) <= set(range(1, 9))
+    assert "val_raw_vote_acc" in ck["history"][-1]
