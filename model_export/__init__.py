@@ -1,4 +1,4 @@
-"""SubdivNet in PyTorch: layers, networks, datasets, training and ONNX export (torch lives here only).
+"""SubdivNet in PyTorch: layers, networks, datasets, training, ONNX export (torch lives here only).
 
 - ``layers``: MeshConv (order-invariant, kernel 3/5, dilation, stride 2), pooling, nearest /
   bilinear upsampling, feature propagation, masked BatchNorm and global pooling; ``reference``:
