@@ -7,17 +7,21 @@ counts: classifier / embedder at depth 4 (base 12, 48, 64), segmenters at depth 
 192, 256). Networks use their default (full-size) widths and random weights, BatchNorm folded
 for ONNX. onnxruntime: one intra-op thread, ``allow_spinning=0`` (DESIGN.md). torch eager is
 timed with 1 thread (same resources as one onnxruntime worker) and with the default threads.
-Calls of the three backends are interleaved so machine load affects them alike. Peak memory:
-rise of the process high-water mark (VmHWM, reset first) over the RSS before the first (cold)
-forward at that size, in MiB (onnxruntime's arena grows then and is reused afterwards).
+Each (network, size) is measured in fresh processes: timing (warm-up, then calls of the three
+backends interleaved so machine load affects them alike) and, separately per backend, peak
+memory = rise of the process high-water mark (VmHWM) over the RSS just before the first forward
+(model and inputs loaded, onnxruntime session created), in MiB.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -26,7 +30,7 @@ import numpy as np
 import torch
 
 from model_export.export import export_onnx, make_session, run_onnx
-from model_export.networks import DeepLabV3Plus, Embedder, MeshNetwork, UNet, VGGClassifier
+from model_export.networks import DeepLabV3Plus, Embedder, UNet, VGGClassifier
 from model_export.synthetic import synthetic_inputs
 
 NETS = {
@@ -72,7 +76,10 @@ def _interleaved(fns: dict[str, object], repeats: int) -> dict[str, float]:
     return {k: statistics.median(v) for k, v in ts.items()}
 
 
-def _bench_size(name: str, net: MeshNetwork, sess: object, n_faces: int, repeats: int) -> dict:
+def _child(name: str, n_faces: int, onnx_path: str, state: str, mode: str, repeats: int) -> dict:
+    """One measurement in a fresh process: ``mode`` = ``mem-torch`` | ``mem-ort`` | ``time``."""
+    net = NETS[name]().eval()
+    net.load_state_dict(torch.load(state, weights_only=True))
     base = n_faces // 4**net.depth
     ex = synthetic_inputs([base], net.depth, net.input_names, seed=0)
     args = [torch.from_numpy(ex[n]) for n in net.input_names]
@@ -80,6 +87,13 @@ def _bench_size(name: str, net: MeshNetwork, sess: object, n_faces: int, repeats
     def fwd_torch() -> None:
         with torch.inference_mode():
             net(*args)
+
+    torch.set_num_threads(1)
+    if mode == "mem-torch":
+        return {"torch1_mib": _peak(fwd_torch)}
+    sess = make_session(onnx_path, threads=1)
+    if mode == "mem-ort":
+        return {"ort_mib": _peak(lambda: run_onnx(sess, ex))}
 
     def fwd_torch1() -> None:
         torch.set_num_threads(1)
@@ -92,25 +106,37 @@ def _bench_size(name: str, net: MeshNetwork, sess: object, n_faces: int, repeats
     def fwd_ort() -> None:
         run_onnx(sess, ex)
 
-    row = {"net": name, "faces": n_faces, "base": base, "depth": net.depth}
-    torch.set_num_threads(1)
-    row["torch1_mib"] = _peak(fwd_torch)
-    row["ort_mib"] = _peak(fwd_ort)
+    row: dict = {"net": name, "faces": n_faces, "base": base, "depth": net.depth}
     t = _interleaved({"torch1": fwd_torch1, "torchN": fwd_torchn, "ort": fwd_ort}, repeats)
     row.update({f"{k}_ms": v for k, v in t.items()})
+    torch.set_num_threads(1)
     with torch.inference_mode():
         ref = net(*args).numpy()
     row["max_diff"] = float(np.abs(run_onnx(sess, ex) - ref).max())
     return row
 
 
-def bench(name: str, net: MeshNetwork, sizes: list[int], repeats: int, tmp: Path) -> list[dict]:
-    net.eval()
-    sess = make_session(export_onnx(net, tmp / name / "model.onnx"), threads=1)
+def _spawn(*argv: str) -> dict:
+    cmd = [sys.executable, "-m", "benchmarks.inference", "--child", *argv]
+    res = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def bench(name: str, sizes: list[int], repeats: int, tmp: Path) -> list[dict]:
+    """Export once, then measure each size in fresh processes (memory) and one timing process."""
+    torch.manual_seed(0)
+    net = NETS[name]().eval()
+    onnx_path = export_onnx(net, tmp / name / "model.onnx")
+    state = tmp / name / "state.pt"
+    torch.save(net.state_dict(), state)
     rows = []
     for n_faces in sizes:
-        rows.append(_bench_size(name, net, sess, n_faces, repeats))
-        print(_fmt(rows[-1]), flush=True)
+        common = (name, str(n_faces), str(onnx_path), str(state))
+        row = _spawn(*common, "time", str(repeats))
+        row.update(_spawn(*common, "mem-torch", "0"))
+        row.update(_spawn(*common, "mem-ort", "0"))
+        rows.append(row)
+        print(_fmt(row), flush=True)
     return rows
 
 
@@ -133,8 +159,12 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--sizes", type=int, nargs="+", default=[3072, 12288, 16384])
     ap.add_argument("--nets", nargs="+", default=list(NETS), choices=list(NETS))
+    ap.add_argument("--child", nargs=6, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    torch.manual_seed(0)
+    if args.child:
+        name, faces, onnx_path, state, mode, repeats = args.child
+        print(json.dumps(_child(name, int(faces), onnx_path, state, mode, int(repeats))))
+        return
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"torch {torch.__version__}, onnxruntime {__import__('onnxruntime').__version__}; "
@@ -143,7 +173,7 @@ def main() -> None:
     print(HEADER, flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.nets:
-            bench(name, NETS[name](), args.sizes, args.repeats, Path(tmp))
+            bench(name, args.sizes, args.repeats, Path(tmp))
 
 
 if __name__ == "__main__":
