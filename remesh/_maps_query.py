@@ -48,11 +48,13 @@ def _bary2(u, v, t) -> tuple:
 
 @njit(cache=True)
 def locate(slot, bary, f_ptr, f_rec, a_coll, a_uv, b_ptr, b_face, b_uv, n_coll) -> tuple:
-    """``slot [N]``, ``bary [N, 3]`` at the end of decimation -> fine face ``[N]`` and
-    barycentric ``[N, 3]`` (non-negative, summing to 1) at the start."""
+    """``slot [N]``, ``bary [N, 3]`` at the end of decimation -> fine face ``[N]``,
+    barycentric ``[N, 3]`` (non-negative, summing to 1) at the start, and the most negative
+    barycentric weight snapped on the way (0 when every point fell inside a chart triangle)."""
     n = slot.shape[0]
     out_f = np.empty(n, dtype=np.int64)
     out_b = np.empty((n, 3))
+    worst = 0.0
     for i in range(n):
         f = slot[i]
         b0, b1, b2 = bary[i, 0], bary[i, 1], bary[i, 2]
@@ -79,6 +81,7 @@ def locate(slot, bary, f_ptr, f_rec, a_coll, a_uv, b_ptr, b_face, b_uv, n_coll) 
                 s = min(l0, min(l1, l2))
                 if s > best:
                     best, bf, c0, c1, c2 = s, rr, l0, l1, l2
+            worst = min(worst, best)
             c0, c1, c2 = max(c0, 0.0), max(c1, 0.0), max(c2, 0.0)
             tot = c0 + c1 + c2
             if tot <= 0.0:
@@ -88,4 +91,4 @@ def locate(slot, bary, f_ptr, f_rec, a_coll, a_uv, b_ptr, b_face, b_uv, n_coll) 
             t_max = c
         out_f[i] = f
         out_b[i, 0], out_b[i, 1], out_b[i, 2] = b0, b1, b2
-    return out_f, out_b
+    return out_f, out_b, worst

@@ -133,10 +133,13 @@ class SelfParameterization:
             raise ValueError(f"base_face [{len(bf)}] and bary [{len(b)}, 3] differ in length")
         if len(bf) and (bf.min() < 0 or bf.max() >= self.n_base_faces):
             raise ValueError(f"base_face ids must lie in [0, {self.n_base_faces})")
-        return _mq.locate(
+        face, out, worst = _mq.locate(
             self.base_slot[bf], b, self.face_ptr, self.face_rec, self.after_coll,
             self.after_uv, self.before_ptr, self.before_face, self.before_uv, self.n_collapses,
         )  # fmt: skip
+        if worst < -tol.bary:
+            log.warning("locate: a point fell outside its chart by %.2e (snapped)", -worst)
+        return face, out
 
     def points(self, base_face: np.ndarray, bary: np.ndarray) -> np.ndarray:
         """``[N, 3]`` fine-surface positions of base points ``(base_face [N], bary [N, 3])``."""

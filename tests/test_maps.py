@@ -121,7 +121,9 @@ def test_seeds_differ_and_repeat() -> None:
     assert np.array_equal(a.base_vertices, c.base_vertices)
 
 
-def test_locate_lands_on_fine_surface(sphere_param: SelfParameterization) -> None:
+def test_locate_lands_on_fine_surface(
+    sphere_param: SelfParameterization, caplog: pytest.LogCaptureFixture
+) -> None:
     p = sphere_param
     rng = np.random.default_rng(0)
     bf = np.repeat(np.arange(p.n_base_faces), 20)
@@ -131,6 +133,7 @@ def test_locate_lands_on_fine_surface(sphere_param: SelfParameterization) -> Non
     assert np.all(b >= 0) and np.allclose(b.sum(axis=1), 1.0)
     pts = p.points(bf, bary)
     assert _distance_to(p.vertices, p.faces, pts).max() < 1e-9
+    assert "fell outside its chart" not in caplog.text  # only snaps within tol.bary
 
 
 def test_locate_consistent_across_base_edges_and_vertices(
