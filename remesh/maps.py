@@ -20,6 +20,13 @@ solve with the ring fixed. Before- and after-charts are recorded per collapse::
 A point ``(face slot, barycentric)`` of the base mesh walks back over the collapses that touched
 its face: UV in the after-chart -> barycentric in the before-chart -> an older face, until it
 lands in a face of the fine (input) mesh.
+
+Beyond the paper: a collapse is also rejected when a new face's UV -> 3D map is too anisotropic
+(``_STRETCH``; this bounds the distortion that later shows as folded output faces). When the
+strict checks stall above ``max_faces`` the decimation would fail, so the checks are relaxed
+step by step (``_RELAX``: a Tutte-embedding fallback chart, then lower quality / normal floors)
+only until the base is under ``max_faces``, then the strict checks resume. The link condition
+and UV validity are never relaxed, so every step stays bijective and topology-preserving.
 """
 
 from __future__ import annotations
