@@ -115,6 +115,37 @@ def _after_check(Pn, lf, is_del, m, uv, uvn, eps, thruv, smax) -> int:
 
 
 @njit(cache=True)
+def _place(P, lv, lf, is_del, n, m, uv, pn, thr3, thruv, smax, eps, fp, ip) -> tuple:
+    """3D and after-chart checks with the merged vertex at ``pn``: ``(code, Pn [m, 3, 3],
+    uvn [2])``; code 0 when every check passes (6 normal, 7 quality, 8/9/10 after-chart)."""
+    Pn = np.empty((m, 3, 3))
+    uvn = np.zeros(2)
+    for t in range(m):
+        if is_del[t]:
+            continue
+        for k in range(3):
+            if lf[t, k] < 2:
+                Pn[t, k] = pn
+            else:
+                Pn[t, k] = P[lv[lf[t, k]]]
+        n_old = _unit(tri_normal(P[lv[lf[t, 0]]], P[lv[lf[t, 1]]], P[lv[lf[t, 2]]]))
+        n_new = _unit(tri_normal(Pn[t, 0], Pn[t, 1], Pn[t, 2]))
+        if n_old[0] * n_new[0] + n_old[1] * n_new[1] + n_old[2] * n_new[2] < fp[4]:
+            return 6, Pn, uvn  # large normal change
+        if tri_quality(Pn[t, 0], Pn[t, 1], Pn[t, 2]) < thr3:
+            return 7, Pn, uvn
+    if not ip[2]:
+        return 0, Pn, uvn
+    ok, un, vn = _new_uv(Pn, lf, is_del, m, uv)
+    uvn[0], uvn[1] = un, vn
+    code = _after_check(Pn, lf, is_del, m, uv, uvn, eps, thruv, smax) if ok else 8
+    if code and ip[4]:  # fallback: the mean of the ring (inside a convex ring)
+        uvn[0], uvn[1] = uv[2:n, 0].mean(), uv[2:n, 1].mean()
+        code = _after_check(Pn, lf, is_del, m, uv, uvn, eps, thruv, smax)
+    return code, Pn, uvn
+
+
+@njit(cache=True)
 def try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, rng,
                  b_ptr, b_face, b_uv, a_ptr, a_face, a_uv, vi, vj) -> int:  # fmt: skip
     """Check and (when every test passes) perform the collapse of edge ``vi -> vj`` into vi.
@@ -148,35 +179,23 @@ def try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, 
         for t in range(m):
             q3 = min(q3, tri_quality(P[lv[lf[t, 0]]], P[lv[lf[t, 1]]], P[lv[lf[t, 2]]]))
     _, x, y, z = best_point(Q[vi] + Q[vj], pi, pj, fp[0])
-    pn = np.array([x, y, z])
     thr3 = min(fp[2], fp[3] * q3)
     thruv = min(fp[2], fp[3] * quv)
-    Pn = np.empty((m, 3, 3))
-    for t in range(m):
-        if is_del[t]:
-            continue
-        for k in range(3):
-            if lf[t, k] < 2:
-                Pn[t, k] = pn
-            else:
-                Pn[t, k] = P[lv[lf[t, k]]]
-        n_old = _unit(tri_normal(P[lv[lf[t, 0]]], P[lv[lf[t, 1]]], P[lv[lf[t, 2]]]))
-        n_new = _unit(tri_normal(Pn[t, 0], Pn[t, 1], Pn[t, 2]))
-        if n_old[0] * n_new[0] + n_old[1] * n_new[1] + n_old[2] * n_new[2] < fp[4]:
-            return 6  # large normal change
-        if tri_quality(Pn[t, 0], Pn[t, 1], Pn[t, 2]) < thr3:
-            return 7
-    uvn = np.zeros(2)
-    if ip[2]:
-        ok, un, vn = _new_uv(Pn, lf, is_del, m, uv)
-        uvn[0], uvn[1] = un, vn
-        smax = max(fp[6], fp[7] * sb)
-        code = _after_check(Pn, lf, is_del, m, uv, uvn, eps, thruv, smax) if ok else 8
-        if code and ip[4]:  # fallback: the mean of the ring (inside a convex ring)
-            uvn[0], uvn[1] = uv[2:n, 0].mean(), uv[2:n, 1].mean()
-            code = _after_check(Pn, lf, is_del, m, uv, uvn, eps, thruv, smax)
-        if code:
-            return code
+    smax = max(fp[6], fp[7] * sb)
+    cand = np.empty((4, 3))  # QEM choice first, then the midpoint and both end points
+    cand[0, 0], cand[0, 1], cand[0, 2] = x, y, z
+    cand[1] = 0.5 * (pi + pj)
+    cand[2] = pi
+    cand[3] = pj
+    n_try = ip[5] if ip[5] > 0 else 1
+    pn, code, Pn, uvn = cand[0].copy(), 0, np.empty((m, 3, 3)), np.zeros(2)
+    for ci in range(min(n_try, 4)):
+        pn = cand[ci].copy()
+        code, Pn, uvn = _place(P, lv, lf, is_del, n, m, uv, pn, thr3, thruv, smax, eps, fp, ip)
+        if code == 0:
+            break
+    if code:
+        return code
     # --- commit -------------------------------------------------------------------------------
     c = st[2]
     if ip[2]:

@@ -82,6 +82,9 @@ _RELAX = (
     (np.inf, 0.1, 0.5, -0.5, True),
     (np.inf, 0.0, 0.0, -1.0, True),
 )
+#: merged-vertex positions tried per collapse (QEM choice, midpoint, end points) before rejecting;
+#: 2 measured best on psb (QEM to 4k, base 96): fewer grown bases, lower worst Hausdorff
+_POSITIONS = 2
 #: heap pops per kernel call between two deadline checks
 _CHUNK = 256
 
@@ -196,8 +199,8 @@ def _init_state(V: np.ndarray, F: np.ndarray, target_faces: int, seed: int, reco
     st[1], st[3] = n_f, 1
     fp = np.array([_LENGTH_WEIGHT, _ORDER_NOISE, tol.quality, tol.quality_rel, tol.normal_dot,
                    tol.zero, _STRETCH, _STRETCH_REL])  # fmt: skip
-    ip = np.array([target_faces, _VALENCE_CAP, int(record), _MAX_ROUNDS, int(_FALLBACK)],
-                  dtype=np.int64)  # fmt: skip
+    ip = np.array([target_faces, _VALENCE_CAP, int(record), _MAX_ROUNDS, int(_FALLBACK),
+                   _POSITIONS], dtype=np.int64)  # fmt: skip
     rng = np.array([(int(seed) * 0x9E3779B97F4A7C15 + 0x632BE59BD9B4E019) % 2**64 or 1],
                    dtype=np.uint64)  # fmt: skip
     max_coll = max(n_f - target_faces, 0) // 2 + 2
