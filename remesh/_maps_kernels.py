@@ -9,7 +9,8 @@ rejections by reason (``remesh._maps_collapse.REJECT_REASONS``).
 ``fp [8] f64``: lam (edge-length term), sigma (order perturbation), quality floor, relative
 quality factor, normal dot floor, zero, stretch floor, relative stretch factor.
 ``ip [6] int64``: target faces, valence cap, record (0/1), max refill rounds, fallback chart
-(0/1), merged-vertex positions to try (1..4). ``rng [1] uint64``: xorshift state (seeded by the caller).
+(0/1), merged-vertex positions to try (1..4).
+``rng [1] uint64``: xorshift state (seeded by the caller).
 Heap entries: ``hc [cap]`` cost, ``hv [cap, 4]`` = (a, b, stamp of a, stamp of b).
 
 Numba caches each jitted entry point (``_maps_collapse.run``, ``_maps_query.locate``, ...) by its
