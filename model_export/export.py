@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from remesh.errors import IndexRangeError
+from remesh.batching import validate_inputs
 from remesh.manifest import Manifest, TensorSpec, parse_index_name, sha256_file
 
 from .layers import MaskedBatchNorm, MeshConv
@@ -169,29 +169,10 @@ def make_session(path: str | Path, threads: int = 1) -> Any:
 
 
 def check_index_inputs(inputs: dict[str, np.ndarray]) -> None:
-    """Raise :class:`IndexRangeError` when an index tensor is not int64 or holds an id outside
-    ``[0, F_d)`` of its level (``remesh.batching.validate_inputs`` when available)."""
-    try:
-        from remesh.batching import validate_inputs
-    except ImportError:
-        validate_inputs = None
-    if validate_inputs is not None:
-        validate_inputs(inputs)
-        return
-    f0 = inputs["mask"].shape[1] if "mask" in inputs else None
-    for name, a in inputs.items():
-        spec = parse_index_name(name)
-        if spec is None:
-            continue
-        if a.dtype != np.int64 or a.ndim != 3 or a.shape[2] != spec.width:
-            raise IndexRangeError(
-                f"{name}: expected int64 [B, F, {spec.width}], got {a.dtype} {a.shape}"
-            )
-        n = a.shape[1]
-        if f0 is not None and n != f0 * 4**spec.level:
-            raise IndexRangeError(f"{name}: expected {f0 * 4**spec.level} faces, got {n}")
-        if a.size and (a.min() < 0 or a.max() >= n):
-            raise IndexRangeError(f"{name}: ids must lie in [0, {n}), found [{a.min()}, {a.max()}]")
+    """Raise :class:`remesh.errors.IndexRangeError` when an input has the wrong dtype or shape or
+    an index outside ``[0, F_d)`` of its level (``remesh.batching.validate_inputs``, the same
+    check the service runs)."""
+    validate_inputs(inputs)
 
 
 def run_onnx(session: Any, inputs: dict[str, np.ndarray]) -> np.ndarray:
