@@ -4,6 +4,7 @@ Writes ``OUT/<stem>_s<seed>.npz`` (a :class:`MeshHierarchy`), with ``--save-mesh
 level as ``OUT/<stem>_s<seed>.obj`` (faces in hierarchy order, vertices as built), and
 ``OUT/report.json``: one entry per (input, seed) with ``input, seed, status, error, seconds,
 base_faces, faces, steps``.
+``OUT/remesh_config.json`` records the :class:`RemeshConfig` used (without the seed).
 Resumable: work whose ``.npz`` exists and whose report entry says "ok" is skipped.
 """
 
@@ -129,6 +130,9 @@ def remesh_dataset(
     from tqdm import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
+    # the settings every file of this folder was made with (training records them in its model)
+    settings = {**asdict(config), "seeds": seeds}
+    (out / "remesh_config.json").write_text(json.dumps(settings, indent=1))
     report_path = out / "report.json"
     entries = _load_report(report_path)
     todo = []

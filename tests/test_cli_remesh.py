@@ -30,6 +30,8 @@ def test_remesh_cli_writes_npz_obj_and_report(tmp_path):
     assert rc == 1  # junk.stl failed, and the exit code says so
     rows = json.loads((out / "report.json").read_text())
     assert len(rows) == 6
+    cfg = json.loads((out / "remesh_config.json").read_text())
+    assert cfg["base_faces"] == 32 and cfg["depth"] == 2 and cfg["seeds"] == 2
     keys = {"input", "seed", "status", "error", "seconds", "base_faces", "faces", "steps"}
     for r in rows:
         assert keys <= set(r)
