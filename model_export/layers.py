@@ -25,7 +25,6 @@ from torch import Tensor, nn
 
 __all__ = [
     "gather_faces",
-    "gather_ring",
     "gather_positions",
     "level_mask",
     "MeshConv",
@@ -46,17 +45,6 @@ def gather_faces(x: Tensor, idx: Tensor) -> Tensor:
     offsets = torch.arange(b, device=idx.device, dtype=idx.dtype).view(b, 1, 1) * f
     flat = (idx + offsets).reshape(-1)
     return x.reshape(b * f, c).index_select(0, flat).view(b, g, k, c)
-
-
-def gather_ring(x: Tensor, idx: Tensor) -> Tensor:
-    """Ring-major row gather: ``x: [B, F, C]``, ``idx: [B, G, n]`` -> ``[n, B, G, C]`` with
-    ``out[j, b, g] = x[b, idx[b, g, j]]`` (ring position first, so per-position slices are
-    contiguous blocks and sums over the ring are plain adds)."""
-    b, f, c = x.shape
-    g, n = idx.shape[1], idx.shape[2]
-    offsets = torch.arange(b, device=idx.device, dtype=idx.dtype).view(1, b, 1) * f
-    flat = (idx.permute(2, 0, 1) + offsets).reshape(-1)
-    return x.reshape(b * f, c).index_select(0, flat).view(n, b, g, c)
 
 
 def gather_positions(x: Tensor, idx: Tensor) -> list[Tensor]:
