@@ -31,7 +31,7 @@ COPY models /app/models
 WORKDIR /app
 USER subdivnet
 # compile (and cache) the numba kernels now, and prove the image never imports torch
-RUN python -c "import sys; from remesh.maps import warmup; warmup(); \
+RUN python -c "import sys; from remesh.pipeline import warmup; warmup(); \
 import service.app, service.pipeline; assert 'torch' not in sys.modules"
 VOLUME ["/data"]
 EXPOSE 8000

@@ -27,7 +27,7 @@ from .repair import repair
 from .simplify import simplify
 from .subdivide import remesh_surface
 
-__all__ = ["RemeshResult", "remesh_mesh", "remesh_bytes", "STAGES"]
+__all__ = ["RemeshResult", "remesh_mesh", "remesh_bytes", "warmup", "STAGES"]
 
 log = logging.getLogger(__name__)
 
@@ -149,3 +149,12 @@ def remesh_bytes(data: bytes, file_type: str, config: RemeshConfig | None = None
 def with_seed(config: RemeshConfig, seed: int) -> RemeshConfig:
     """The same configuration with another decimation seed."""
     return replace(config, seed=seed)
+
+
+def warmup() -> None:
+    """Compile (or load from the numba cache) every JIT kernel of the pipeline: the decimator,
+    the chart walk and the closest-face search. Call once per process before timing matters."""
+    from . import closest, maps
+
+    maps.warmup()
+    closest.warmup()

@@ -85,12 +85,9 @@ def init_worker(threads: int = 1, models: dict[str, str] | None = None, warm: bo
 def warm_worker(models: dict[str, str], jobs: tuple[Job, ...] = ()) -> int:
     """Compile / load the numba kernels, open a session per model and run ``jobs`` (failures are
     logged, never raised); returns the worker's pid."""
-    try:
-        from remesh.maps import warmup
-    except ImportError:  # remesher not built yet
-        log.warning("remesh.maps.warmup is unavailable: numba not warmed")
-    else:
-        warmup()
+    from remesh.pipeline import warmup
+
+    warmup()
     for path in models.values():
         _session(path)
     for job in jobs:
