@@ -9,6 +9,7 @@ their fixed order, metrics and the training history; ``OUT/log.csv`` and ``OUT/c
 from __future__ import annotations
 
 import csv
+import json
 import logging
 import time
 from dataclasses import asdict
@@ -91,7 +92,14 @@ def _build_datasets(cfg: TrainConfig) -> tuple[MeshDataset, MeshDataset, dict[st
     tr = MeshDataset(samples(train_stems), cfg.task, aug, cfg.seed, raw, info["label_ids"])
     va = MeshDataset(samples(val_stems), cfg.task, None, cfg.seed, raw, info["label_ids"])
     first = tr[0]["h"] if len(tr) else va[0]["h"]
-    info.update(depth=first.depth, base_faces=first.base_faces)
+    remesh_cfg = {"base_faces": first.base_faces, "depth": first.depth}
+    settings = Path(cfg.data) / "remesh_config.json"  # written by `subdivnet remesh`
+    if settings.is_file():
+        remesh_cfg = {**json.loads(settings.read_text()), "depth": first.depth}
+    info.update(
+        depth=first.depth, base_faces=int(remesh_cfg.get("base_faces", 0)) or first.base_faces
+    )
+    info["remesh"] = remesh_cfg
     return tr, va, info
 
 
@@ -222,7 +230,7 @@ def _checkpoint(net, opt, cfg, info, epoch, step, metrics, best, history) -> dic
         "metrics": metrics,
         "best": best,
         "history": history,
-        "remesh": {"base_faces": info["base_faces"], "depth": info["depth"]},
+        "remesh": info["remesh"],
         "feature_version": FEATURE_VERSION,
         "name": cfg.name or f"{cfg.task}-{net.architecture}",
         "torch_rng": torch.get_rng_state(),

@@ -95,7 +95,7 @@ def test_smoke_classify_then_export(ds2, tmp_path) -> None:
     assert len(rows) == 1 and rows[0]["step"] == "2" and "val_vote_acc" in rows[0]
     assert ck["labels"] == CLASSES and ck["architecture"] == "vgg"
     assert ck["config"]["task"] == "classify" and ck["config"]["max_steps"] == 2
-    assert ck["remesh"] == {"base_faces": 12, "depth": 2}
+    assert ck["remesh"] == {"base_faces": 12, "depth": 2}  # no remesh_config.json in the folder
     assert main(["export", str(out / "best.pt"), str(tmp_path / "onnx")]) == 0
     m = Manifest.load(tmp_path / "onnx" / "manifest.json")
     assert m.task == "classify" and m.labels == CLASSES and m.depth == 2
@@ -123,7 +123,10 @@ def test_smoke_classify_then_export(ds2, tmp_path) -> None:
 
 def test_smoke_segment(ds3, tmp_path) -> None:
     out = tmp_path / "seg"
+    settings = {"base_faces": 12, "work_faces": 500, "max_base_growth": 2.0}
+    (ds3["data"] / "remesh_config.json").write_text(json.dumps(settings))
     ck = _run(ds3, "segment", out, "--split", str(ds3["data"].parent / "split.json"))
+    assert ck["remesh"] == {**settings, "depth": 3}  # the remesher's settings, kept for serving
     rows = _check_outputs(out)
     assert ck["label_ids"] == [1, 2] and ck["labels"] == ["1", "2"]
     assert ck["architecture"] == "deeplabv3plus"
