@@ -15,7 +15,7 @@ import json
 import logging
 import os
 import time
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict
 from pathlib import Path
@@ -153,7 +153,7 @@ def remesh_dataset(
                     pool.submit(remesh_one, p, s, config, str(out), save_mesh): (p, s)
                     for p, s in todo
                 }
-                for fut in _as_completed(futures):
+                for fut in as_completed(futures):
                     key = futures[fut]
                     entry = fut.result()
                     entries[key] = entry
@@ -178,12 +178,6 @@ def remesh_dataset(
     bar.close()
     _write_report(report_path, entries)
     return sorted(entries.values(), key=lambda e: (e["input"], e["seed"]))
-
-
-def _as_completed(futures: dict[Future, Any]):
-    from concurrent.futures import as_completed
-
-    return as_completed(list(futures))
 
 
 def _main(args: argparse.Namespace) -> int:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 import numpy as np
@@ -144,11 +144,6 @@ def remesh_bytes(data: bytes, file_type: str, config: RemeshConfig | None = None
     clock = _Clock(config.timeout_s)
     vertices, faces = clock.run("load", lambda: load(data, file_type))
     return remesh_mesh(vertices, faces, config, _clock=clock)
-
-
-def with_seed(config: RemeshConfig, seed: int) -> RemeshConfig:
-    """The same configuration with another decimation seed."""
-    return replace(config, seed=seed)
 
 
 def warmup() -> None:
