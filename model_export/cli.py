@@ -23,6 +23,10 @@ _HELP = {
     "label_names": "comma-separated label names in output order (default: sorted)",
     "max_steps": "stop after this many optimiser steps (0: no limit)",
     "resume": "continue from this last.pt",
+    "init": "start from the weights of this checkpoint that match by name and shape "
+    "(e.g. the embedder from a classifier's trunk)",
+    "schedule": "learning rate: constant | cosine (decays to 0 at the last epoch)",
+    "weight_decay": "decoupled weight decay (AdamW)",
 }
 
 

@@ -27,7 +27,10 @@ class TrainConfig:
     epochs: int = 30
     batch_size: int = 8
     lr: float = 1e-3
-    weight_decay: float = 0.0
+    weight_decay: float = 0.0  # decoupled (AdamW)
+    schedule: str = "constant"  # constant | cosine (per step, to 0 at the last epoch)
+    warmup_epochs: int = 0  # linear learning-rate warm-up over this many epochs
+    label_smoothing: float = 0.0  # classify / segment cross-entropy
     seed: int = 0
     scale_std: float = 0.1
     rotate: bool = False
@@ -37,6 +40,7 @@ class TrainConfig:
     embedding_dim: int = 128
     max_steps: int = 0  # stop after this many optimiser steps in all (0: no limit)
     resume: str = ""  # a last.pt to continue from
+    init: str = ""  # a checkpoint whose matching weights (same name and shape) start this run
     name: str = ""
 
     def __post_init__(self) -> None:
@@ -44,6 +48,8 @@ class TrainConfig:
             raise ValueError(f"task must be one of {sorted(DEFAULT_ARCH)}, got {self.task!r}")
         if self.loss not in ("supcon", "triplet"):
             raise ValueError(f"loss must be supcon or triplet, got {self.loss!r}")
+        if self.schedule not in ("constant", "cosine"):
+            raise ValueError(f"schedule must be constant or cosine, got {self.schedule!r}")
         self.arch = self.arch or DEFAULT_ARCH[self.task]
 
 

@@ -1,9 +1,10 @@
 """Training: ``subdivnet train --task classify|segment|embed --data DIR --labels ... --out DIR``.
 
-Adam, seeded; tqdm progress; validation every epoch with test-time majority voting over the
-remeshings of each shape; ``OUT/best.pt`` (best validation metric) and ``OUT/last.pt`` (for
-``--resume``) hold the resolved config, the architecture and its kwargs, the label names in
-their fixed order, metrics and the training history; ``OUT/log.csv`` and ``OUT/curves.png``.
+AdamW (optionally a cosine schedule with warm-up), seeded; tqdm progress; validation every
+epoch with test-time majority voting over the remeshings of each shape; ``OUT/best.pt`` (best
+validation metric) and ``OUT/last.pt`` (for ``--resume``) hold the resolved config, the
+architecture and its kwargs, the label names in their fixed order, metrics and the training
+history; ``OUT/log.csv`` and ``OUT/curves.png``.
 """
 
 from __future__ import annotations
@@ -114,7 +115,34 @@ def _loss(cfg: TrainConfig, out: torch.Tensor, target: torch.Tensor) -> torch.Te
         if cfg.loss == "triplet":
             return triplet_loss(out, target, cfg.margin)
         return supcon_loss(out, target, cfg.temperature)
-    return F.cross_entropy(out, target, ignore_index=IGNORE)
+    return F.cross_entropy(out, target, ignore_index=IGNORE, label_smoothing=cfg.label_smoothing)
+
+
+def learning_rate(cfg: TrainConfig, step: int, steps_per_epoch: int) -> float:
+    """Learning rate for optimiser step ``step`` (0-based): linear warm-up over
+    ``warmup_epochs``, then constant or a cosine decay reaching 0 after ``epochs`` epochs.
+    A function of the step alone, so ``--resume`` continues the same schedule."""
+    total = max(1, cfg.epochs * steps_per_epoch)
+    warm = cfg.warmup_epochs * steps_per_epoch
+    lr = cfg.lr * min(1.0, (step + 1) / warm) if warm else cfg.lr
+    if cfg.schedule == "cosine" and step >= warm:
+        progress = min(1.0, (step - warm) / max(1, total - warm))
+        lr = cfg.lr * 0.5 * (1.0 + np.cos(np.pi * progress))
+    return float(lr)
+
+
+def load_matching_weights(net: torch.nn.Module, path: str) -> list[str]:
+    """Copy every tensor of checkpoint ``path`` whose name and shape match one of ``net``'s;
+    returns the names copied. ``ValueError`` when nothing matches (a wrong checkpoint)."""
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    src = ck.get("state_dict", ck)
+    own = net.state_dict()
+    copied = [k for k, v in src.items() if k in own and own[k].shape == v.shape]
+    if not copied:
+        raise ValueError(f"{path}: no weights match {net.architecture}")
+    own.update({k: src[k] for k in copied})
+    net.load_state_dict(own)
+    return copied
 
 
 def _batches(cfg: TrainConfig, ds: MeshDataset, rng: np.random.Generator) -> list[list[int]]:
@@ -244,7 +272,11 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     torch.manual_seed(cfg.seed)
     tr, va, info = _build_datasets(cfg)
     net = build_network(cfg.arch, **_model_kwargs(cfg, info))
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    if cfg.init and not cfg.resume:
+        copied = load_matching_weights(net, cfg.init)
+        n_all = len(net.state_dict())
+        log.info("initialised %d of %d tensors from %s", len(copied), n_all, cfg.init)
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     start, step, best, history = 0, 0, -np.inf, []
     best_metrics: dict[str, Any] = {}
     if cfg.resume:
@@ -263,6 +295,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         batches = _batches(cfg, tr, rng)
         bar = tqdm(batches, desc=f"epoch {epoch + 1}/{cfg.epochs}", leave=False)
         for idx in bar:
+            for group in opt.param_groups:
+                group["lr"] = learning_rate(cfg, step, len(batches))
             args, target, _ = collate([tr[i] for i in idx], net.input_names, cfg.task)
             outp = net(*args)
             loss = _loss(cfg, outp, target)
@@ -270,7 +304,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
             loss.backward()
             opt.step()
             step += 1
-            losses.append(float(loss))
+            losses.append(float(loss.detach()))
             if cfg.task != "embed":
                 ok = target != IGNORE
                 hits += int((outp.argmax(1)[ok] == target[ok]).sum())
@@ -282,6 +316,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
             "epoch": epoch + 1,
             "step": step,
             "train_loss": float(np.mean(losses)),
+            "lr": opt.param_groups[0]["lr"],
         }
         if seen:
             row["train_acc"] = hits / seen

@@ -227,3 +227,49 @@ def test_human_seg_labels_and_two_steps(tmp_path) -> None:
     ck = torch.load(out / "best.pt", weights_only=False)
     assert ck["label_ids"] == list(range(1, 9)) or set(ck["label_ids"]) <= set(range(1, 9))
     assert "val_raw_vote_acc" in ck["history"][-1]
+
+
+def test_learning_rate_schedule_golden_values() -> None:
+    from model_export.config import TrainConfig
+    from model_export.train import learning_rate
+
+    cos = TrainConfig(lr=1e-3, epochs=4, schedule="cosine", warmup_epochs=1)
+    got = [learning_rate(cos, s, 10) for s in (0, 4, 9, 10, 25, 39, 40)]
+    # warm-up 1e-4 .. 1e-3 over epoch 1, then half a cosine over the 30 remaining steps
+    want = [1e-4, 5e-4, 1e-3, 1e-3, 0.5e-3 * (1 + np.cos(np.pi * 0.5)), 0.0, 0.0]
+    want[5] = 0.5e-3 * (1 + np.cos(np.pi * 29 / 30))
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+    const = TrainConfig(lr=2e-3, epochs=3)
+    assert {learning_rate(const, s, 7) for s in range(21)} == {2e-3}
+    with pytest.raises(ValueError, match="schedule"):
+        TrainConfig(schedule="linear")
+
+
+def test_cosine_run_logs_decaying_lr(ds2, tmp_path) -> None:
+    out = tmp_path / "cos"
+    argv = ["train", "--task", "classify", "--data", str(ds2["data"]), "--labels", str(ds2["csv"])]
+    argv += ["--out", str(out), "--epochs", "2", "--batch-size", "4", "--schedule", "cosine"]
+    argv += ["--label-smoothing", "0.1", "--weight-decay", "0.01"]
+    assert main(argv) == 0
+    rows = _check_outputs(out)
+    lrs = [float(r["lr"]) for r in rows]
+    assert lrs[0] > lrs[1] > 0.0  # the last step of epoch 2 sits just before the end of the cosine
+
+
+def test_init_embedder_from_classifier_trunk(ds2, tmp_path) -> None:
+    from model_export.networks import build_network
+    from model_export.train import load_matching_weights
+
+    ck = _run(ds2, "classify", tmp_path / "cls")
+    emb = build_network("vgg-embed", embedding_dim=16, depth=ck["model_kwargs"]["depth"])
+    copied = load_matching_weights(emb, str(tmp_path / "cls" / "best.pt"))
+    assert copied and all(k.startswith(("trunk.", "fc.")) for k in copied)
+    assert not any(k.startswith("head.") for k in copied)  # 2-class head vs 16-d head
+    for k in copied:
+        torch.testing.assert_close(emb.state_dict()[k], ck["state_dict"][k])
+    seg = build_network("unet", n_classes=3, depth=2)  # no name with the same shape
+    with pytest.raises(ValueError, match="no weights match"):
+        load_matching_weights(seg, str(tmp_path / "cls" / "best.pt"))
+    # through the CLI: the embedder run starts from the classifier's trunk
+    run = _run(ds2, "embed", tmp_path / "emb", "--init", str(tmp_path / "cls" / "best.pt"))
+    assert run["config"]["init"].endswith("best.pt")
