@@ -169,9 +169,9 @@ def make_session(path: str | Path, threads: int = 1) -> Any:
 
 
 def check_index_inputs(inputs: dict[str, np.ndarray]) -> None:
-    """Raise :class:`remesh.errors.IndexRangeError` when an input has the wrong dtype or shape or
-    an index outside ``[0, F_d)`` of its level (``remesh.batching.validate_inputs``, the same
-    check the service runs)."""
+    """Raise :class:`remesh.errors.ModelInputError` when an input has the wrong dtype or shape,
+    its subclass :class:`remesh.errors.IndexRangeError` for an index outside ``[0, F_d)`` of its
+    level (``remesh.batching.validate_inputs``, the same check the service runs)."""
     validate_inputs(inputs)
 
 

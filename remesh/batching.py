@@ -23,7 +23,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from .errors import IndexRangeError
+from .errors import IndexRangeError, ModelInputError
 from .hierarchy import MeshHierarchy
 from .manifest import IndexSpec, TensorSpec, parse_index_name
 
@@ -118,14 +118,16 @@ def _expected(name: str) -> tuple[str, int | None, int | None]:
         return "float32", 0, None
     spec = parse_index_name(name)
     if spec is None:
-        raise IndexRangeError(f"unknown model input {name!r}")
+        raise ModelInputError(f"unknown model input {name!r}")
     return "int64", spec.level, spec.width
 
 
 def validate_inputs(
     inputs: Mapping[str, np.ndarray], input_specs: Sequence[TensorSpec] | None = None
 ) -> None:
-    """Check dtypes, shapes and index ranges before inference; raise :class:`IndexRangeError`.
+    """Check dtypes, shapes and index ranges before inference; raise :class:`ModelInputError`
+    (missing input, wrong dtype or shape) or its subclass :class:`IndexRangeError` (an index
+    out of range).
 
     ``input_specs`` (a manifest's ``inputs``) adds: every spec is present with its dtype, and
     its symbolic shape (``"B"``, ``"F_d"``, ints) resolves consistently. Without it the rules
@@ -138,25 +140,25 @@ def validate_inputs(
     for name, a in inputs.items():
         dtype, level, width = _expected(name)
         if str(a.dtype) != dtype:
-            raise IndexRangeError(f"input {name!r} must be {dtype}, got {a.dtype}")
+            raise ModelInputError(f"input {name!r} must be {dtype}, got {a.dtype}")
         want_ndim = 2 if name == "mask" else 3
         channels = a.shape[1] if name == "feats" and a.ndim == 3 else a.shape[-1]
         if a.ndim != want_ndim or (width is not None and channels != width):
-            raise IndexRangeError(f"input {name!r} has shape {a.shape}, expected width {width}")
+            raise ModelInputError(f"input {name!r} has shape {a.shape}, expected width {width}")
         if batch is None:
             batch = a.shape[0]
         if a.shape[0] != batch:
-            raise IndexRangeError(f"input {name!r} has batch {a.shape[0]}, others {batch}")
+            raise ModelInputError(f"input {name!r} has batch {a.shape[0]}, others {batch}")
         n_f = a.shape[1] if name != "feats" else a.shape[2]
         if level is None:
             depth_of_feats = n_f
             continue
         if n_f % 4**level:
-            raise IndexRangeError(f"input {name!r}: {n_f} faces is not F_0 * 4**{level}")
+            raise ModelInputError(f"input {name!r}: {n_f} faces is not F_0 * 4**{level}")
         if f0 is None:
             f0 = n_f // 4**level
         if n_f != f0 * 4**level:
-            raise IndexRangeError(f"input {name!r}: {n_f} faces, expected {f0} * 4**{level}")
+            raise ModelInputError(f"input {name!r}: {n_f} faces, expected {f0} * 4**{level}")
         if dtype == "int64" and a.size and (a.min() < 0 or a.max() >= n_f):
             raise IndexRangeError(
                 f"input {name!r} holds indices in [{a.min()}, {a.max()}], allowed [0, {n_f})"
@@ -164,27 +166,27 @@ def validate_inputs(
     if depth_of_feats is not None and f0 is not None:
         ratio = depth_of_feats // f0
         if depth_of_feats % f0 or ratio & (ratio - 1) or (ratio.bit_length() - 1) % 2:
-            raise IndexRangeError(f"feats has {depth_of_feats} faces, not F_0 * 4**D, F_0 = {f0}")
+            raise ModelInputError(f"feats has {depth_of_feats} faces, not F_0 * 4**D, F_0 = {f0}")
 
 
 def _check_specs(inputs: Mapping[str, np.ndarray], specs: Sequence[TensorSpec]) -> None:
     symbols: dict[str, int] = {}
     for spec in specs:
         if spec.name not in inputs:
-            raise IndexRangeError(f"missing model input {spec.name!r}")
+            raise ModelInputError(f"missing model input {spec.name!r}")
         a = inputs[spec.name]
         if str(a.dtype) != spec.dtype:
-            raise IndexRangeError(f"input {spec.name!r} must be {spec.dtype}, got {a.dtype}")
+            raise ModelInputError(f"input {spec.name!r} must be {spec.dtype}, got {a.dtype}")
         if a.ndim != len(spec.shape):
-            raise IndexRangeError(
+            raise ModelInputError(
                 f"input {spec.name!r} must have shape {spec.shape}, got {a.shape}"
             )
         for dim, want in zip(a.shape, spec.shape, strict=True):
             if isinstance(want, int):
                 if dim != want:
-                    raise IndexRangeError(f"input {spec.name!r}: shape {a.shape} != {spec.shape}")
+                    raise ModelInputError(f"input {spec.name!r}: shape {a.shape} != {spec.shape}")
             elif symbols.setdefault(want, dim) != dim:
-                raise IndexRangeError(
+                raise ModelInputError(
                     f"input {spec.name!r}: {want} = {dim}, other inputs say {symbols[want]}"
                 )
 

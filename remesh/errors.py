@@ -17,6 +17,7 @@ __all__ = [
     "RemeshFailedError",
     "BaseSizeUnreachableError",
     "RemeshTimeoutError",
+    "ModelInputError",
     "IndexRangeError",
 ]
 
@@ -91,7 +92,14 @@ class RemeshTimeoutError(MeshError):
     http_status = 504
 
 
-class IndexRangeError(MeshError):
+class ModelInputError(MeshError):
+    """A model input tensor is missing or has the wrong dtype or shape for the model."""
+
+    code = "invalid-model-input"
+    http_status = 422
+
+
+class IndexRangeError(ModelInputError):
     """A neighbour-index tensor holds an index outside ``[0, F)`` (ONNX Gather would wrap it)."""
 
     code = "index-out-of-range"

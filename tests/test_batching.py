@@ -7,7 +7,7 @@ import pytest
 from meshes import subdivide_levels, subdivided_icosahedron, subdivided_octahedron, torus
 
 from remesh.batching import model_inputs, pad_face_ids, unpad_faces, validate_inputs
-from remesh.errors import IndexRangeError, MeshError
+from remesh.errors import IndexRangeError, MeshError, ModelInputError
 from remesh.features import hierarchy_features
 from remesh.hierarchy import MeshHierarchy, build_hierarchy
 from remesh.manifest import TensorSpec, parse_index_name
@@ -171,16 +171,18 @@ def test_validate_inputs(batch: list[MeshHierarchy]) -> None:
         "width": broken("ring0", good["ring0"][:, :, :3]),
         "feats size": broken("feats", good["feats"][:, :, :-32]),
     }
+    index_cases = {"negative", "too large"}  # the others are dtype / shape problems
     for what, inputs in cases.items():
-        with pytest.raises(IndexRangeError):
-            validate_inputs(inputs)
-        with pytest.raises(IndexRangeError):
-            validate_inputs(inputs, _specs())
-        assert issubclass(IndexRangeError, MeshError), what
+        want = IndexRangeError if what in index_cases else ModelInputError
+        for specs in (None, _specs()):
+            with pytest.raises(want) as info:
+                validate_inputs(inputs, specs)
+            assert (type(info.value) is IndexRangeError) == (what in index_cases), what
+    assert issubclass(IndexRangeError, ModelInputError) and issubclass(ModelInputError, MeshError)
     missing = dict(good)
     del missing["dil6_2"]
     validate_inputs(missing)  # fine on its own ...
-    with pytest.raises(IndexRangeError, match="missing"):
+    with pytest.raises(ModelInputError, match="missing"):
         validate_inputs(missing, _specs())  # ... but the model needs it
-    with pytest.raises(IndexRangeError, match="F_0"):
+    with pytest.raises(ModelInputError, match="F_0"):
         validate_inputs(broken("mask", good["mask"][:, :-1]), _specs())

@@ -22,7 +22,7 @@ from model_export.export import (
 )
 from model_export.networks import DeepLabV3Plus, VGGClassifier
 from model_export.synthetic import synthetic_inputs
-from remesh.errors import IndexRangeError
+from remesh.errors import IndexRangeError, ModelInputError
 
 
 def _trained_bn(net: torch.nn.Module) -> torch.nn.Module:
@@ -103,7 +103,7 @@ def test_malformed_index_rejected_before_onnxruntime(vgg, bad) -> None:
         ex["nbr2"][0, 0, 0] = ex["nbr2"].shape[1]
     else:
         ex["nbr0"] = ex["nbr0"].astype(np.int32)
-    with pytest.raises(IndexRangeError):
+    with pytest.raises(ModelInputError if bad == "dtype" else IndexRangeError):
         run_onnx(sess, ex)
 
 
