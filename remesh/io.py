@@ -13,9 +13,9 @@ its ``triangulate_quads`` emits all first halves of the quads, then all second h
 (``(a,b,c)`` ... then ``(c,d,a)`` ...), and for mixed OFF/PLY all triangles before all quads;
 only mixed OBJ keeps the order (quads as ``(a,b,c), (c,d,a)``). Therefore:
 
-- OBJ and OFF (text) are parsed directly, in :mod:`remesh.polygon_formats` (OBJ: ``v``/``f`` statements, ``i/j/k`` corners,
-  negative relative indices, ``\\`` line continuation; all objects/groups/materials concatenated
-  in file order);
+- OBJ and OFF (text) are parsed directly, in :mod:`remesh.polygon_formats` (OBJ: ``v``/``f``
+  statements, ``i/j/k`` corners, negative relative indices, ``\\`` line continuation; all
+  objects/groups/materials concatenated in file order);
 - PLY is read with trimesh's PLY element parser (binary files whose face lists vary in length,
   which trimesh cannot read, with a small reader of ours) and triangulated there too;
 - STL (only triangles), GLB and GLTF go through ``trimesh.load(..., process=False)``. Scenes with
