@@ -44,6 +44,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("checkpoint", help="a best.pt written by subdivnet train")
     e.add_argument("outdir", help="output folder")
     e.add_argument("--name", default=None, help="model name in the manifest")
+    e.add_argument(
+        "--rotations",
+        type=int,
+        default=1,
+        help="test-time voting over this many of the 24 cube rotations (models trained with "
+        "--rotate; 1: none)",
+    )
     e.set_defaults(handler=_export)
 
 
@@ -59,6 +66,6 @@ def _train(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from .export import export_checkpoint
 
-    m = export_checkpoint(args.checkpoint, args.outdir, name=args.name)
+    m = export_checkpoint(args.checkpoint, args.outdir, name=args.name, rotations=args.rotations)
     log.info("wrote %s/model.onnx (sha256 %s) and manifest.json", args.outdir, m.sha256[:12])
     return 0

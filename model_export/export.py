@@ -216,13 +216,18 @@ def load_checkpoint_model(path: str | Path) -> tuple[MeshNetwork, dict[str, Any]
 
 
 def export_checkpoint(
-    checkpoint: str | Path, out_dir: str | Path, name: str | None = None
+    checkpoint: str | Path, out_dir: str | Path, name: str | None = None, rotations: int = 1
 ) -> Manifest:
-    """``subdivnet export``: ``OUT/model.onnx`` + ``OUT/manifest.json`` from a checkpoint."""
+    """``subdivnet export``: ``OUT/model.onnx`` + ``OUT/manifest.json`` from a checkpoint.
+
+    ``rotations > 1`` (test-time voting over cube rotations, see ``Manifest.rotations``) is only
+    meaningful for a model trained with ``--rotate``, and is refused otherwise."""
     from remesh.config import RemeshConfig
     from remesh.features import FEATURE_VERSION
 
     net, ckpt = load_checkpoint_model(checkpoint)
+    if rotations > 1 and not (ckpt.get("config") or {}).get("rotate"):
+        raise ValueError(f"rotations={rotations} needs a model trained with --rotate")
     out = Path(out_dir)
     onnx_path = export_onnx(net, out / "model.onnx")
     parity = parity_check(net, make_session(onnx_path))
@@ -251,6 +256,7 @@ def export_checkpoint(
         metrics={**dict(ckpt.get("metrics") or {}), "parity": parity},
         architecture=net.architecture,
         embedding_dim=int(getattr(net, "embedding_dim", 0) or 0),
+        rotations=int(rotations),
     )
     manifest.save(out / "manifest.json")
     return manifest

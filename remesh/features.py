@@ -28,10 +28,34 @@ __all__ = [
     "normalize_unit_cube",
     "face_features",
     "hierarchy_features",
+    "CUBE_ROTATIONS",
 ]
 
 FEATURE_VERSION = 1
 N_FEATURES = 13
+
+
+def _cube_rotations() -> np.ndarray:
+    """The 24 rotations of the cube (signed permutation matrices with determinant +1), identity
+    first, then ordered by rotation angle (90, 120, 180 degrees) and lexicographically."""
+    import itertools
+
+    mats = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            m = np.zeros((3, 3))
+            m[np.arange(3), perm] = signs
+            if np.linalg.det(m) > 0:
+                mats.append(m)
+    angle = [np.arccos(np.clip((np.trace(m) - 1) / 2, -1, 1)) for m in mats]
+    order = sorted(range(len(mats)), key=lambda i: (round(angle[i], 6), mats[i].ravel().tolist()))
+    return np.stack([mats[i] for i in order])
+
+
+#: ``[24, 3, 3]``: the rotations by multiples of 90 degrees about the axes (the training-time
+#: rotation augmentation); ``CUBE_ROTATIONS[0]`` is the identity. A manifest's ``rotations = R``
+#: runs every remeshing in the first R of them and averages the outputs (test-time voting).
+CUBE_ROTATIONS = _cube_rotations()
 
 
 def normalize_unit_cube(vertices: np.ndarray) -> np.ndarray:
@@ -83,13 +107,19 @@ def face_features(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(out.T, dtype=np.float32)
 
 
-def hierarchy_features(h: MeshHierarchy, scale: np.ndarray | None = None) -> np.ndarray:
+def hierarchy_features(
+    h: MeshHierarchy, scale: np.ndarray | None = None, rotation: np.ndarray | None = None
+) -> np.ndarray:
     """``[13, F_D] float32`` features of the finest level of ``h``.
 
-    Vertices are first normalised to the unit cube (:func:`normalize_unit_cube`), then multiplied
-    by ``scale: [3]`` when given (random anisotropic scaling for training augmentation).
+    Vertices are first rotated by ``rotation: [3, 3]`` when given (``v @ rotation.T``), then
+    normalised to the unit cube (:func:`normalize_unit_cube`), then multiplied by ``scale: [3]``
+    when given (random anisotropic scaling for training augmentation).
     """
-    v = normalize_unit_cube(h.vertices)
+    v = np.asarray(h.vertices, dtype=np.float64)
+    if rotation is not None:
+        v = v @ np.asarray(rotation, dtype=np.float64).reshape(3, 3).T
+    v = normalize_unit_cube(v)
     if scale is not None:
         s = np.asarray(scale, dtype=np.float64).reshape(3)
         v = v * s[None, :]

@@ -108,6 +108,9 @@ class Manifest:
     metrics: dict[str, Any] = field(default_factory=dict)
     architecture: str = ""
     embedding_dim: int = 0
+    #: test-time rotations: every remeshing is run in the first ``rotations`` of the 24
+    #: ``remesh.features.CUBE_ROTATIONS`` and the outputs are averaged (1: as uploaded only)
+    rotations: int = 1
     schema_version: int = MANIFEST_SCHEMA_VERSION
 
     def __post_init__(self) -> None:
@@ -122,6 +125,8 @@ class Manifest:
             spec = parse_index_name(n)
             if spec is not None and spec.level > self.depth:
                 raise ManifestError(f"input {n!r} needs level {spec.level} > depth {self.depth}")
+        if not 1 <= int(self.rotations) <= 24:
+            raise ManifestError(f"rotations must be in 1..24, got {self.rotations}")
         if self.task == "segment" and self.label_ids and len(self.label_ids) != len(self.labels):
             raise ManifestError("label_ids and labels differ in length")
 

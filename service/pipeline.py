@@ -210,33 +210,34 @@ def _run_job(job: Job) -> dict[str, Any]:
     vertices, faces = load_mesh(job.data, job.file_type, job.max_faces, job.max_vertices)
     timings["load"] = time.perf_counter() - t0
 
-    from remesh.batching import model_inputs, validate_inputs
-    from remesh.features import hierarchy_features
+    from remesh.features import CUBE_ROTATIONS, hierarchy_features
     from remesh.pipeline import remesh_mesh
 
     m = job.manifest
-    hierarchies, feats, reports = [], [], []
+    hierarchies, reports = [], []
     for seed in job.seeds:
         cfg = remesh_config(m, seed=seed, timeout_s=job.remesh_timeout_s,
                             max_input_faces=job.max_faces)
         res = remesh_mesh(vertices, faces, cfg)
         for k, v in res.report.get("timings", {}).items():
             timings[k] = timings.get(k, 0.0) + float(v)
-        t1 = time.perf_counter()
-        feats.append(hierarchy_features(res.hierarchy))
-        timings["features"] = timings.get("features", 0.0) + time.perf_counter() - t1
         hierarchies.append(res.hierarchy)
         reports.append(res.report)
     timings["remesh"] = sum(timings.get(s, 0.0) for s in REMESH_STAGES)
 
+    t1 = time.perf_counter()
+    rotations = CUBE_ROTATIONS[: max(1, int(m.rotations))]
+    # one model input per (remeshing, rotation), remeshing-major: [seed0 r0, seed0 r1, ...]
+    feats = [
+        hierarchy_features(h, rotation=None if i == 0 else r)
+        for h in hierarchies
+        for i, r in enumerate(rotations)
+    ]
+    timings["features"] = time.perf_counter() - t1
     t2 = time.perf_counter()
-    names = [t.name for t in m.inputs]
-    inputs = model_inputs(hierarchies, feats, names)
-    validate_inputs(inputs, m.inputs)
-    session = _session(job.onnx_path)
-    out_names = [o.name for o in m.outputs]
-    outputs = dict(zip(out_names, session.run(out_names, inputs), strict=True))
+    outputs = _infer(job, [h for h in hierarchies for _ in rotations], feats, len(rotations))
     timings["inference"] = time.perf_counter() - t2
+    out_names = [o.name for o in m.outputs]
 
     report = {
         "input_faces": int(len(faces)),
@@ -244,12 +245,14 @@ def _run_job(job: Job) -> dict[str, Any]:
         "base_faces": [int(r.get("base_faces", 0)) for r in reports],
         "steps": reports[0].get("steps", []) if reports else [],
         "seeds": list(job.seeds),
+        "rotations": len(rotations),
     }
     if job.task == "classify":
-        answer = _classify(m, outputs[out_names[0]], job.top_k)
+        answer = _classify(m, outputs[out_names[0]], job.top_k, len(rotations))
     elif job.task == "segment":
         t3 = time.perf_counter()
-        answer = _segment(job, outputs[out_names[0]], hierarchies, vertices, faces)
+        rotated = [h for h in hierarchies for _ in rotations]
+        answer = _segment(job, outputs[out_names[0]], rotated, vertices, faces)
         timings["export"] = time.perf_counter() - t3
     else:
         answer = _embed(outputs[job.embedding_output or out_names[0]])
@@ -258,9 +261,37 @@ def _run_job(job: Job) -> dict[str, Any]:
     return answer
 
 
-def _classify(m: Manifest, logits: np.ndarray, top_k: int) -> dict[str, Any]:
-    """``logits [B, K]`` (B = votes) -> label by majority vote (ties: mean probability)."""
-    probs = softmax(np.asarray(logits).reshape(len(logits), -1), axis=1)  # [B, K]
+#: most (remeshing, rotation) inputs in one onnxruntime call (bounds activation memory)
+MAX_BATCH = 8
+
+
+def _infer(job: Job, hierarchies: list[Any], feats: list[np.ndarray], group: int
+           ) -> dict[str, np.ndarray]:
+    """Run the model on every (hierarchy, feats) pair, in chunks of whole groups of ``group``
+    inputs (the rotations of one remeshing) of at most ``MAX_BATCH`` (or one group), all padded
+    to the same base size; the outputs concatenated in input order, by output name."""
+    from remesh.batching import model_inputs, validate_inputs
+
+    m = job.manifest
+    names = [t.name for t in m.inputs]
+    out_names = [o.name for o in m.outputs]
+    session = _session(job.onnx_path)
+    pad_to = max(int(h.base_faces) for h in hierarchies)
+    step = max(group, MAX_BATCH // group * group)
+    chunks: list[list[np.ndarray]] = []
+    for i in range(0, len(hierarchies), step):
+        inputs = model_inputs(hierarchies[i : i + step], feats[i : i + step], names, pad_to=pad_to)
+        validate_inputs(inputs, m.inputs)
+        chunks.append(session.run(out_names, inputs))
+    return {n: np.concatenate([c[k] for c in chunks]) for k, n in enumerate(out_names)}
+
+
+def _classify(m: Manifest, logits: np.ndarray, top_k: int, rotations: int = 1) -> dict[str, Any]:
+    """``logits [B * R, K]`` (B = votes, R = rotations of each, remeshing-major) -> probabilities
+    averaged over each remeshing's rotations, then label by majority vote over the B remeshings
+    (ties: mean probability)."""
+    probs = softmax(np.asarray(logits).reshape(len(logits), -1), axis=1)  # [B * R, K]
+    probs = probs.reshape(-1, rotations, probs.shape[1]).mean(axis=1)  # [B, K]
     mean = probs.mean(axis=0)  # [K]
     counts = np.bincount(probs.argmax(axis=1), minlength=probs.shape[1])
     best = int(np.lexsort((mean, counts))[-1])  # most votes, then highest mean probability
@@ -310,7 +341,8 @@ def part_colors(n: int) -> np.ndarray:
 def _segment(job: Job, logits: np.ndarray, hierarchies: list[Any], vertices: np.ndarray,
              faces: np.ndarray) -> dict[str, Any]:
     """Per-face labels on the UPLOADED faces, through each remeshing's
-    ``input_to_remeshed [F_in]``; with several seeds (votes) the probabilities are averaged."""
+    ``input_to_remeshed [F_in]``; with several seeds (votes) or rotations (one entry of
+    ``hierarchies`` per model input) the probabilities are averaged."""
     m = job.manifest
     k = len(m.labels)
     per_mesh = _per_face_probs(logits, k, [int(h.base_faces) for h in hierarchies])

@@ -7,6 +7,7 @@ import pytest
 from meshes import subdivided_icosahedron, tetrahedron
 
 from remesh.features import (
+    CUBE_ROTATIONS,
     FEATURE_VERSION,
     N_FEATURES,
     face_features,
@@ -103,3 +104,31 @@ def test_hierarchy_features(scale: list[float] | None) -> None:
     np.testing.assert_allclose(x, face_features(want_v, lv[2]), atol=1e-6)
     centre_extent = x[7:10].max(axis=1) - x[7:10].min(axis=1)
     assert centre_extent.max() <= (1.0 if scale is None else 1.1) + 1e-6
+
+
+def test_cube_rotations_form_the_rotation_group_of_the_cube() -> None:
+    r = CUBE_ROTATIONS
+    assert r.shape == (24, 3, 3)
+    np.testing.assert_array_equal(r[0], np.eye(3))
+    np.testing.assert_allclose(np.einsum("nij,nkj->nik", r, r), np.broadcast_to(np.eye(3), r.shape))
+    np.testing.assert_allclose(np.linalg.det(r), 1.0)
+    assert set(np.unique(r)) <= {-1.0, 0.0, 1.0}
+    keys = {m.tobytes() for m in r}
+    assert len(keys) == 24
+    assert all((a @ b).tobytes() in keys for a in r for b in r)  # closed under composition
+
+
+def test_rotated_hierarchy_features_rotate_only_the_pose_channels() -> None:
+    """A cube rotation maps the bounding box onto a bounding box, so unit-cube normalisation
+    commutes with it: shape channels 0-6 stay, centres and normals rotate."""
+    v, lv = subdivided_icosahedron(2)
+    v = v * [1.0, 0.6, 0.3] + [0.2, -1.0, 4.0]  # no symmetry of the cube
+    h = build_hierarchy(v, lv)
+    x = hierarchy_features(h)
+    for rot in CUBE_ROTATIONS[1:]:
+        y = hierarchy_features(h, rotation=rot)
+        np.testing.assert_allclose(y[:7], x[:7], atol=1e-5)
+        np.testing.assert_allclose(y[7:10], rot @ x[7:10], atol=1e-6)
+        np.testing.assert_allclose(y[10:13], rot @ x[10:13], atol=1e-6)
+        assert not np.allclose(y[7:13], x[7:13])
+    np.testing.assert_array_equal(hierarchy_features(h, rotation=np.eye(3)), x)

@@ -294,3 +294,79 @@ def test_run_job_every_input_kind_and_votes(tmp_path):
     from remesh.io import load
 
     assert len(out["labels"]) == len(load(data, "ply")[1]) == 1600
+
+
+# --- test-time rotations (Manifest.rotations) ------------------------------------------------
+@pytest.mark.parametrize("task", ["classify", "segment", "embed"])
+def test_run_job_rotations_average_each_remeshing(tmp_path, task):
+    """``rotations = R``: each remeshing runs in the first R cube rotations; classify averages
+    the probabilities over a remeshing's rotations, then votes over remeshings. Checked against a
+    by-hand run of the same session, with 3 seeds x 4 rotations split over two chunks."""
+    import dataclasses
+
+    import numpy as np
+    from service_fixtures import build_models_dir, mesh_bytes
+
+    from remesh.batching import model_inputs
+    from remesh.features import CUBE_ROTATIONS, hierarchy_features
+    from remesh.io import load
+    from remesh.pipeline import remesh_mesh
+    from service import pipeline
+    from service.pipeline import Job, run_job, softmax
+
+    e = ModelRegistry.load(build_models_dir(tmp_path, tasks=(task,))).resolve(task)
+    m = dataclasses.replace(e.manifest, rotations=4)
+    data, seeds = mesh_bytes("obj", "torus"), (0, 1, 2)
+    job = Job(task=task, model=e.name, onnx_path=str(e.path), manifest=m, data=data,
+              file_type="obj", seeds=seeds)
+    out = run_job(job)
+    assert out["report"]["rotations"] == 4
+    v, f = load(data, "obj")
+    hs = [remesh_mesh(v, f, remesh_config(m, seed=s)).hierarchy for s in seeds]
+    sess = pipeline._session(str(e.path))
+    names = [t.name for t in m.inputs]
+    per = []  # [seed][rotation] -> model output for one input
+    for h in hs:
+        feats = [hierarchy_features(h, rotation=r) for r in CUBE_ROTATIONS[:4]]
+        per.append(sess.run(None, model_inputs([h] * 4, feats, names))[0])
+    if task == "classify":
+        probs = np.stack([softmax(p, axis=1).mean(0) for p in per])  # [3, K]
+        assert sum(out["votes"].values()) == 3
+        want = probs.mean(0)
+        got = {s["label"]: s["score"] for s in out["scores"]}
+        for i, name in enumerate(m.labels):
+            assert got[name] == pytest.approx(want[i], abs=1e-5)
+    elif task == "embed":
+        want = np.concatenate(per).mean(0)
+        np.testing.assert_allclose(out["embedding"], want / np.linalg.norm(want), atol=1e-5)
+    else:
+        acc = np.zeros((len(f), len(m.labels)))
+        for h, p in zip(hs, per, strict=True):  # p [4, K, F]
+            face = np.asarray(h.input_to_remeshed)
+            acc += sum(softmax(p[r].T, axis=1)[face] for r in range(4))
+        ids = np.asarray(m.label_ids)
+        assert out["labels"] == ids[acc.argmax(1)].tolist()
+    unrotated = run_job(dataclasses.replace(job, manifest=e.manifest))
+    assert unrotated["report"]["rotations"] == 1
+    if task != "segment":
+        key = "scores" if task == "classify" else "embedding"
+        assert unrotated[key] != out[key]  # the rotations did change the answer
+
+
+def test_manifest_rotations_validated(tmp_path):
+    import dataclasses
+
+    from service_fixtures import build_models_dir
+
+    from remesh.manifest import Manifest
+
+    path = build_models_dir(tmp_path, tasks=("classify",)) / "tiny_classify" / "manifest.json"
+    d = json.loads(path.read_text())
+    del d["rotations"]  # a manifest written before the field existed loads with the default
+    m = Manifest.from_dict(d)
+    assert m.rotations == 1
+    for bad in (0, 25):
+        with pytest.raises(ManifestError, match="rotations"):
+            dataclasses.replace(m, rotations=bad)
+    d["rotations"] = 24
+    assert Manifest.from_dict(d).rotations == 24

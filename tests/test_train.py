@@ -273,3 +273,16 @@ def test_init_embedder_from_classifier_trunk(ds2, tmp_path) -> None:
     # through the CLI: the embedder run starts from the classifier's trunk
     run = _run(ds2, "embed", tmp_path / "emb", "--init", str(tmp_path / "cls" / "best.pt"))
     assert run["config"]["init"].endswith("best.pt")
+
+
+def test_export_rotations_needs_rotation_training(ds2, tmp_path) -> None:
+    plain = tmp_path / "plain"
+    _run(ds2, "classify", plain)
+    with pytest.raises(ValueError, match="--rotate"):
+        main(["export", str(plain / "best.pt"), str(tmp_path / "x"), "--rotations", "4"])
+    rot = tmp_path / "rot"
+    _run(ds2, "classify", rot, "--rotate")
+    assert main(["export", str(rot / "best.pt"), str(tmp_path / "y"), "--rotations", "4"]) == 0
+    assert Manifest.load(tmp_path / "y" / "manifest.json").rotations == 4
+    assert main(["export", str(rot / "best.pt"), str(tmp_path / "z")]) == 0
+    assert Manifest.load(tmp_path / "z" / "manifest.json").rotations == 1
