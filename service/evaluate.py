@@ -54,6 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--subset", default="val", help="key of the split to evaluate (train|val)")
     p.add_argument("--limit", type=int, default=None, help="evaluate at most N shapes")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--rotations", type=int, default=None,
+                   help="test-time rotations per remeshing (default: the manifest's)")
     p.add_argument("--out", type=Path, default=None, help="write results JSON (+ PNG) here")
     p.set_defaults(handler=_main)
 
@@ -197,8 +199,12 @@ def _confusion_png(cm: list[list[int]], labels: list[str], path: Path, title: st
 
 
 def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[str] | None = None,
-             limit: int | None = None, workers: int = 2, progress: bool = True) -> dict[str, Any]:
-    """Run the model on the folder; returns the figures (see the module docstring)."""
+             limit: int | None = None, workers: int = 2, progress: bool = True,
+             rotations: int | None = None) -> dict[str, Any]:
+    """Run the model on the folder; returns the figures (see the module docstring).
+    ``rotations`` overrides the manifest's test-time rotations (``Manifest.rotations``)."""
+    import dataclasses
+
     from tqdm import tqdm
 
     from .models import ModelRegistry
@@ -207,6 +213,9 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     entry = ModelRegistry.load(model_dir.parent).resolve(
         _task_of(model_dir), name=model_dir.name
     )
+    manifest = entry.manifest
+    if rotations is not None:
+        manifest = dataclasses.replace(manifest, rotations=rotations)  # validated there
     kind, samples = read_dataset(data_dir)
     task = entry.task
     if task == "segment" and kind != "faces":
@@ -220,7 +229,7 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     ctx = get_context("spawn")
     with ProcessPoolExecutor(max(1, workers), mp_context=ctx, initializer=init_worker,
                              initargs=(1, {entry.name: str(entry.path)}, True)) as pool:
-        futs = [pool.submit(_predict, str(entry.path), entry.manifest, task, s, votes)
+        futs = [pool.submit(_predict, str(entry.path), manifest, task, s, votes)
                 for s in todo]
         for fut in tqdm(as_completed(futs), total=len(futs), desc=f"evaluate {entry.name}",
                         disable=not progress):
@@ -228,7 +237,8 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
             r["label_ids"] = list(entry.manifest.label_ids)
             results[r["id"]] = r
     out: dict[str, Any] = {"model": entry.name, "task": task, "data": str(data_dir),
-                           "votes": votes, "shapes": len(queries)}
+                           "votes": votes, "rotations": manifest.rotations,
+                           "shapes": len(queries)}
     if task == "classify":
         out.update(_classification(queries, results, entry.manifest.labels))
     elif task == "segment":
@@ -251,7 +261,8 @@ def _main(args: argparse.Namespace) -> int:
     subset = None
     if args.split is not None:
         subset = {str(i) for i in json.loads(args.split.read_text())[args.subset]}
-    res = evaluate(args.model, args.data, args.votes, subset, args.limit, args.workers)
+    res = evaluate(args.model, args.data, args.votes, subset, args.limit, args.workers,
+                   rotations=args.rotations)
     summary = {k: v for k, v in res.items()
                if k not in ("confusion_matrix", "per_mesh_accuracy_voted")}
     print(json.dumps(summary, indent=1))  # noqa: T201 - the command's output

@@ -80,3 +80,18 @@ def test_retrieval_cli_writes_json(service_models_dir, psb_folder, tmp_path):
     assert res["queries"] == 4 and res["database"] == 6
     for key in ("nn", "first_tier", "second_tier", "dcg", "map"):
         assert 0.0 <= res["voted"][key] <= 1.0
+
+
+def test_rotations_override(service_models_dir, psb_folder):
+    """``rotations`` runs the service path with that many test-time rotations (the manifest's
+    by default) and is reported; an impossible count is refused before any work."""
+    res = evaluate(service_models_dir / "tiny_classify", psb_folder, votes=1, workers=1,
+                   progress=False, limit=2, rotations=3)
+    assert res["rotations"] == 3 and res["evaluated"] == 2
+    plain = evaluate(service_models_dir / "tiny_classify", psb_folder, votes=1, workers=1,
+                     progress=False, limit=2)
+    assert plain["rotations"] == 1
+    from remesh.manifest import ManifestError
+
+    with pytest.raises(ManifestError, match="rotations"):
+        evaluate(service_models_dir / "tiny_classify", psb_folder, rotations=0, progress=False)
