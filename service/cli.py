@@ -70,21 +70,25 @@ def index_folder(folder: Path, gallery: str, model: str | None = None,
     from tqdm import tqdm
 
     from .config import FORMATS, Settings
-    from .errors import NotFoundError
+    from .errors import GalleryNotFoundError
     from .gallery import open_store
+    from .gallery.base import check_model
     from .models import ModelRegistry
     from .pipeline import Job, init_worker, run_job
 
     settings = Settings()
     registry = ModelRegistry.load(settings.models_dir)
-    entry = registry.resolve("embed", model)
     store = open_store(settings)
     metadata = metadata or {}
     try:
         try:
-            store.get_gallery(gallery)
-        except NotFoundError:
-            store.create_gallery(gallery, entry.embedding_dim, entry.name)
+            info = store.get_gallery(gallery)
+        except GalleryNotFoundError:
+            entry = registry.resolve("embed", model)
+            store.create_gallery(gallery, entry.embedding_dim, entry.name, entry.manifest.sha256)
+        else:  # an existing gallery is filled only by its own model and version
+            entry = registry.resolve("embed", model or info.model or None)
+            check_model(info, entry.name, entry.manifest.sha256)
         files = sorted(p for p in folder.rglob("*")
                        if p.is_file() and p.suffix.lower().lstrip(".") in FORMATS)
         counts = {"added": 0, "failed": 0}
@@ -129,7 +133,13 @@ def index_folder(folder: Path, gallery: str, model: str | None = None,
 
 
 def _gallery_add(args: argparse.Namespace) -> int:
-    counts = index_folder(args.dir, args.gallery, args.model, _read_metadata(args.metadata),
-                          args.workers)
+    from .errors import ServiceError
+
+    try:
+        counts = index_folder(args.dir, args.gallery, args.model, _read_metadata(args.metadata),
+                              args.workers)
+    except ServiceError as e:  # unknown model, a gallery of another model version, ...
+        log.error("gallery %s: %s (%s)", args.gallery, e, e.code)
+        return 2
     log.info("gallery %s: %s", args.gallery, json.dumps(counts))
     return 0 if counts["added"] or not counts["failed"] else 1

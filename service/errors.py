@@ -5,7 +5,7 @@ Three families reach a client, each class carrying a stable ``code`` slug and an
 * :class:`remesh.errors.MeshError` — the upload (400 unparsable, 413 too large, 415 format,
   422 empty / non-manifold / base size unreachable, 504 remesh timeout);
 * :class:`ServiceError` — the service (401 API key, 404 model / gallery / shape, 409 exists,
-  422 bad parameter, 503 overloaded, 504 request timeout);
+  409 gallery of another model version, 422 bad parameter, 503 overloaded, 504 request timeout);
 * request validation by FastAPI (422) and routing (404 / 405).
 
 This module imports no web framework at import time: the pipeline and the gallery stores raise
@@ -31,6 +31,7 @@ __all__ = [
     "GalleryNotFoundError",
     "ShapeNotFoundError",
     "ConflictError",
+    "GalleryModelMismatchError",
     "BadParameterError",
     "OverloadedError",
     "RequestTimeoutError",
@@ -81,6 +82,13 @@ class ShapeNotFoundError(NotFoundError):
 class ConflictError(ServiceError):
     code = "conflict"
     http_status = 409
+
+
+class GalleryModelMismatchError(ConflictError):
+    """The gallery holds embeddings of another model (or another version of it): embeddings of
+    the served model would not be comparable with them."""
+
+    code = "gallery-model-mismatch"
 
 
 class BadParameterError(ServiceError):

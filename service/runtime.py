@@ -159,7 +159,17 @@ class Runtime:
         dim = entry.embedding_dim
         if not dim:
             raise BadParameterError(f"model {entry.name!r} does not state its embedding size")
-        return asdict(await self._store("create_gallery", name, dim, entry.name))
+        return asdict(await self._store("create_gallery", name, dim, entry.name,
+                                        entry.manifest.sha256))
+
+    def _gallery_model(self, info: Any) -> str:
+        """The embedding model for ``info``, refused when the gallery was filled by another
+        model or another version of it (``gallery.base.check_model``)."""
+        from .gallery.base import check_model
+
+        entry = self.registry.resolve("embed", info.model or None)
+        check_model(info, entry.name, entry.manifest.sha256)
+        return entry.name
 
     async def list_galleries(self) -> list[dict[str, Any]]:
         return [asdict(g) for g in await self._store("list_galleries")]
@@ -176,7 +186,7 @@ class Runtime:
         from .gallery.base import check_shape_id
 
         check_shape_id(shape_id)
-        emb = await self.embed(data, file_type, info.model or None)
+        emb = await self.embed(data, file_type, self._gallery_model(info))
         await self._store("add", gallery, shape_id, emb["embedding"], metadata or {})
         return {"id": shape_id, "gallery": gallery, "model": emb["model"],
                 "metadata": metadata or {}}
@@ -197,7 +207,7 @@ class Runtime:
         query: list[float] | None = None
         if data is not None and file_type is not None:
             info = await self._store("get_gallery", gallery)
-            query = (await self.embed(data, file_type, info.model or None))["embedding"]
+            query = (await self.embed(data, file_type, self._gallery_model(info)))["embedding"]
         elif not shape_id:
             raise BadParameterError("search needs an uploaded `file` or a stored shape `id`")
 

@@ -63,6 +63,8 @@ class GalleryOut(BaseModel):
     dim: int
     model: str
     count: int
+    #: sha256 of the embedding model's ONNX file ("" for galleries created before it was kept)
+    model_version: str = ""
 
 
 class GalleryList(BaseModel):

@@ -198,3 +198,57 @@ def test_sqlite_sees_other_process_writes(tmp_path):
     finally:
         a.close()
         b.close()
+
+
+def test_model_version_kept_and_checked(store):
+    from service.errors import GalleryModelMismatchError
+    from service.gallery.base import check_model
+
+    info = store.create_gallery("g", DIM, "emb", "a" * 64)
+    assert info.model_version == "a" * 64
+    store.close()
+    again = _open(store.kind, store.tmp)
+    try:
+        info = again.get_gallery("g")
+        assert (info.model, info.model_version) == ("emb", "a" * 64)
+        check_model(info, "emb", "a" * 64)  # same model, same version: fine
+        with pytest.raises(GalleryModelMismatchError, match="version aaaaaaaaaaaa"):
+            check_model(info, "emb", "b" * 64)
+        with pytest.raises(GalleryModelMismatchError, match="not 'other'"):
+            check_model(info, "other", "a" * 64)
+        assert GalleryModelMismatchError.http_status == 409
+        legacy = again.create_gallery("old", DIM, "emb")  # no version recorded: not checked
+        check_model(legacy, "emb", "b" * 64)
+    finally:
+        again.close()
+    store.close = lambda: None
+
+
+def test_sqlite_store_from_before_model_versions_migrates(tmp_path):
+    import sqlite3
+
+    path = tmp_path / "g.sqlite3"
+    db = sqlite3.connect(str(path))
+    db.executescript(
+        "CREATE TABLE galleries (name TEXT PRIMARY KEY, dim INTEGER NOT NULL, model TEXT NOT NULL,"
+        " created_at REAL NOT NULL);"
+        "CREATE TABLE shapes (gallery TEXT NOT NULL REFERENCES galleries(name) ON DELETE CASCADE,"
+        " id TEXT NOT NULL, vector BLOB NOT NULL, metadata TEXT NOT NULL,"
+        " PRIMARY KEY (gallery, id));"
+    )
+    vec = np.asarray(_basis(1), dtype=np.float32).tobytes()
+    db.execute("INSERT INTO galleries VALUES ('g', ?, 'emb', 1.0)", (DIM,))
+    db.execute("INSERT INTO shapes VALUES ('g', 'x', ?, '{\"k\": 1}')", (vec,))
+    db.commit()
+    db.close()
+    for _ in range(2):  # the second open finds the column already there
+        s = SQLiteGalleryStore(path)
+        try:
+            info = s.get_gallery("g")
+            assert (info.count, info.model, info.model_version) == (1, "emb", "")
+            assert s.search("g", _basis(1), k=1)[0].id == "x"  # nothing stored was lost
+            if not any(g.name == "new" for g in s.list_galleries()):
+                s.create_gallery("new", DIM, "emb", "c" * 64)
+            assert s.get_gallery("new").model_version == "c" * 64
+        finally:
+            s.close()

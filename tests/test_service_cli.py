@@ -69,3 +69,53 @@ def test_gallery_api_on_qdrant(service_models_dir, tmp_path, backend):
         assert c.delete("/v1/galleries/q/shapes/ball", headers=head).status_code == 204
         assert c.get("/v1/galleries/q").json()["count"] == 1
     assert (tmp_path / "qdrant").is_dir()
+
+
+def _set_gallery_version(gallery_dir, name: str, version: str) -> None:
+    """What an upgrade of the served embedding model amounts to, seen from a stored gallery."""
+    import sqlite3
+
+    db = sqlite3.connect(str(gallery_dir / "gallery.sqlite3"))
+    db.execute("UPDATE galleries SET model_version = ? WHERE name = ?", (version, name))
+    db.commit()
+    db.close()
+
+
+def test_gallery_of_another_model_version_is_refused(service_models_dir, tmp_path,
+                                                     monkeypatch):
+    """A gallery records the sha256 of the model that filled it; after the model file changes,
+    adding or searching by upload answers 409 gallery-model-mismatch (nothing stored is touched),
+    searching by a stored id still works, and the CLI refuses to mix versions too."""
+    from remesh.manifest import Manifest
+
+    sha = Manifest.load(service_models_dir / "tiny_embed" / "manifest.json").sha256
+    settings = Settings(models_dir=service_models_dir, gallery_dir=tmp_path, workers=1,
+                        warm_workers=False)
+    ball = {"file": ("ball.obj", mesh_bytes("obj"))}
+    with TestClient(create_app(settings)) as c:
+        assert c.post("/v1/galleries", json={"name": "g"}).status_code == 201
+        assert c.get("/v1/galleries/g").json()["model_version"] == sha
+        assert c.post("/v1/galleries/g/shapes", files=ball, data={"id": "ball"}).status_code == 201
+        _set_gallery_version(tmp_path, "g", "0" * 64)
+        for r in (c.post("/v1/galleries/g/shapes", files=ball, data={"id": "b2"}),
+                  c.post("/v1/galleries/g/search", files=ball)):
+            assert r.status_code == 409, r.text
+            assert r.headers["content-type"].startswith("application/problem+json")
+            body = r.json()
+            assert body["code"] == "gallery-model-mismatch" and "000000000000" in body["detail"]
+        r = c.post("/v1/galleries/g/search?id=ball&k=1")
+        assert r.status_code == 200 and r.json()["hits"][0]["id"] == "ball"
+        assert c.get("/v1/galleries/g").json()["count"] == 1
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    (folder / "egg.stl").write_bytes(mesh_bytes("stl", "ellipsoid"))
+    monkeypatch.setenv("SUBDIVNET_MODELS_DIR", str(service_models_dir))
+    monkeypatch.setenv("SUBDIVNET_GALLERY_DIR", str(tmp_path))
+    assert main(["gallery", "add", str(folder), "--gallery", "g", "--workers", "1"]) == 2
+    _set_gallery_version(tmp_path, "g", sha)
+    assert main(["gallery", "add", str(folder), "--gallery", "g", "--workers", "1"]) == 0
+    store = open_store(Settings())
+    try:
+        assert store.get_gallery("g").count == 2
+    finally:
+        store.close()

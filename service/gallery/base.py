@@ -20,7 +20,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..errors import BadParameterError
+from ..errors import BadParameterError, GalleryModelMismatchError
 
 __all__ = [
     "GalleryInfo",
@@ -28,6 +28,7 @@ __all__ = [
     "Hit",
     "GalleryStore",
     "check_name",
+    "check_model",
     "check_shape_id",
     "check_filter",
     "unit_vector",
@@ -45,6 +46,9 @@ class GalleryInfo:
     model: str = ""
     count: int = 0
     created_at: float = 0.0
+    #: sha256 of the embedding model's ONNX file the gallery was filled with ("" = not recorded,
+    #: a gallery created before versions were kept)
+    model_version: str = ""
 
 
 @dataclass(frozen=True)
@@ -66,7 +70,8 @@ class GalleryStore(Protocol):
     """What the service needs from a gallery backend. Errors: ``GalleryNotFoundError``,
     ``ShapeNotFoundError``, ``ConflictError`` (gallery exists), ``BadParameterError``."""
 
-    def create_gallery(self, name: str, dim: int, model: str = "") -> GalleryInfo: ...
+    def create_gallery(self, name: str, dim: int, model: str = "", model_version: str = ""
+                       ) -> GalleryInfo: ...
 
     def list_galleries(self) -> list[GalleryInfo]: ...
 
@@ -97,6 +102,21 @@ def check_name(name: str) -> str:
             f"gallery name must match {_NAME_RE.pattern}, got {name!r}"
         )
     return name
+
+
+def check_model(info: GalleryInfo, model: str, version: str) -> None:
+    """Refuse to embed into / query ``info`` with model ``model`` at ``version`` (its sha256)
+    when the gallery was filled by another model or another version of it."""
+    if info.model and info.model != model:
+        raise GalleryModelMismatchError(
+            f"gallery {info.name!r} holds embeddings of model {info.model!r}, not {model!r}"
+        )
+    if info.model_version and version and info.model_version != version:
+        raise GalleryModelMismatchError(
+            f"gallery {info.name!r} holds embeddings of {info.model} version "
+            f"{info.model_version[:12]}, but the served {model} is version {version[:12]}: "
+            "their embeddings are not comparable. Create a new gallery and add the shapes again"
+        )
 
 
 def check_shape_id(shape_id: str) -> str:

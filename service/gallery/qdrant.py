@@ -61,9 +61,10 @@ class QdrantGalleryStore:
         p = got[0].payload or {}
         count = self._client.count(_collection(name), exact=True).count
         return GalleryInfo(name, int(p["dim"]), str(p.get("model", "")), int(count),
-                           float(p.get("created_at", 0.0)))
+                           float(p.get("created_at", 0.0)), str(p.get("model_version", "")))
 
-    def create_gallery(self, name: str, dim: int, model: str = "") -> GalleryInfo:
+    def create_gallery(self, name: str, dim: int, model: str = "", model_version: str = ""
+                       ) -> GalleryInfo:
         m = self._m
         check_name(name)
         if self._client.retrieve(_META, [_pid(name)]):
@@ -75,10 +76,11 @@ class QdrantGalleryStore:
             coll, vectors_config=m.VectorParams(size=int(dim), distance=m.Distance.COSINE)
         )
         now = time.time()
-        payload = {"name": name, "dim": int(dim), "model": model, "created_at": now}
+        payload = {"name": name, "dim": int(dim), "model": model, "created_at": now,
+                   "model_version": model_version}
         self._client.upsert(_META, [m.PointStruct(id=_pid(name), vector=[1.0], payload=payload)],
                             wait=True)
-        return GalleryInfo(name, int(dim), model, 0, now)
+        return GalleryInfo(name, int(dim), model, 0, now, model_version)
 
     def list_galleries(self) -> list[GalleryInfo]:
         points, _ = self._client.scroll(_META, limit=10_000, with_payload=True)

@@ -42,7 +42,8 @@ log = logging.getLogger(__name__)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS galleries (
-    name TEXT PRIMARY KEY, dim INTEGER NOT NULL, model TEXT NOT NULL, created_at REAL NOT NULL
+    name TEXT PRIMARY KEY, dim INTEGER NOT NULL, model TEXT NOT NULL, created_at REAL NOT NULL,
+    model_version TEXT NOT NULL DEFAULT ''
 );
 CREATE TABLE IF NOT EXISTS shapes (
     gallery TEXT NOT NULL REFERENCES galleries(name) ON DELETE CASCADE,
@@ -180,10 +181,25 @@ class SQLiteGalleryStore:
         self._db.execute("PRAGMA synchronous=FULL")
         self._db.execute("PRAGMA foreign_keys=ON")
         self._db.executescript(_SCHEMA)
+        self._migrate()
         self._info: dict[str, GalleryInfo] = {}
         self._index: dict[str, _Index] = {}
         self._version = self._data_version()
         self._rebuild()
+
+    def _migrate(self) -> None:
+        """Stores written before galleries kept their model version gain the column ('')."""
+        cols = {row[1] for row in self._db.execute("PRAGMA table_info(galleries)")}
+        if "model_version" in cols:
+            return
+        try:
+            self._db.execute(
+                "ALTER TABLE galleries ADD COLUMN model_version TEXT NOT NULL DEFAULT ''"
+            )
+            log.info("gallery store %s: added galleries.model_version", self.path)
+        except sqlite3.OperationalError as e:  # another process migrated it just now
+            if "duplicate column" not in str(e):
+                raise
 
     def _data_version(self) -> int:
         return int(self._db.execute("PRAGMA data_version").fetchone()[0])
@@ -200,8 +216,9 @@ class SQLiteGalleryStore:
         t0 = time.monotonic()
         self._info.clear()
         self._index.clear()
-        for name, dim, model, created in self._db.execute("SELECT * FROM galleries"):
-            self._info[name] = GalleryInfo(name, int(dim), model, 0, float(created))
+        rows = self._db.execute("SELECT name, dim, model, created_at, model_version FROM galleries")
+        for name, dim, model, created, version in rows:
+            self._info[name] = GalleryInfo(name, int(dim), model, 0, float(created), version)
             self._index[name] = _Index(int(dim))
         for gallery, sid, blob, meta in self._db.execute("SELECT * FROM shapes"):
             idx = self._index[gallery]
@@ -230,15 +247,17 @@ class SQLiteGalleryStore:
         cur.execute("COMMIT")
 
     # --- galleries ----------------------------------------------------------------------------
-    def create_gallery(self, name: str, dim: int, model: str = "") -> GalleryInfo:
+    def create_gallery(self, name: str, dim: int, model: str = "", model_version: str = ""
+                       ) -> GalleryInfo:
         check_name(name)
         with self._lock:
             self._sync()
             if name in self._info:
                 raise ConflictError(f"gallery {name!r} exists")
-            info = GalleryInfo(name, int(dim), model, 0, time.time())
-            self._write([("INSERT INTO galleries VALUES (?, ?, ?, ?)",
-                          [(name, int(dim), model, info.created_at)])])
+            info = GalleryInfo(name, int(dim), model, 0, time.time(), model_version)
+            self._write([("INSERT INTO galleries (name, dim, model, created_at, model_version) "
+                          "VALUES (?, ?, ?, ?, ?)",
+                          [(name, int(dim), model, info.created_at, model_version)])])
             self._info[name] = info
             self._index[name] = _Index(int(dim))
             return info
@@ -252,7 +271,7 @@ class SQLiteGalleryStore:
         with self._lock:
             idx = self._gallery(name)
             i = self._info[name]
-            return GalleryInfo(i.name, i.dim, i.model, idx.n, i.created_at)
+            return GalleryInfo(i.name, i.dim, i.model, idx.n, i.created_at, i.model_version)
 
     def delete_gallery(self, name: str) -> None:
         with self._lock:
