@@ -320,7 +320,10 @@ def test_401_writes_need_key(strict):
 def test_gallery_flow(client):
     r = client.post("/v1/galleries", json={"name": "shapes"})
     assert r.status_code == 201, r.text
-    assert r.json() == {"name": "shapes", "dim": EMBED_DIM, "model": "tiny_embed", "count": 0}
+    body = r.json()
+    version = body.pop("model_version")
+    assert body == {"name": "shapes", "dim": EMBED_DIM, "model": "tiny_embed", "count": 0}
+    assert len(version) == 64 and int(version, 16) >= 0  # the model file's sha256
     _problem(client.post("/v1/galleries", json={"name": "shapes"}), 409, "conflict")
     _problem(client.post("/v1/galleries", json={"name": "bad name"}), 422, "bad-parameter")
 
