@@ -31,6 +31,7 @@ __all__ = [
     "OPSET",
     "fold_batchnorm",
     "dynamic_shapes",
+    "checkpoint_metrics",
     "tensor_specs",
     "export_onnx",
     "make_session",
@@ -215,6 +216,16 @@ def load_checkpoint_model(path: str | Path) -> tuple[MeshNetwork, dict[str, Any]
     return net.eval(), ckpt
 
 
+def checkpoint_metrics(ckpt: dict[str, Any]) -> dict[str, Any]:
+    """The training-time figures of the epoch whose weights ``ckpt`` holds: its own row of the
+    history (a ``last.pt`` also carries the best epoch's ``metrics``, which are not its own)."""
+    epoch = ckpt.get("epoch")
+    for row in ckpt.get("history") or []:
+        if epoch is not None and row.get("epoch") == epoch + 1:
+            return {k: v for k, v in row.items() if k != "seconds"}
+    return dict(ckpt.get("metrics") or {})
+
+
 def export_checkpoint(
     checkpoint: str | Path, out_dir: str | Path, name: str | None = None, rotations: int = 1
 ) -> Manifest:
@@ -253,7 +264,7 @@ def export_checkpoint(
         sha256=sha256_file(onnx_path),
         label_ids=[int(i) for i in ckpt.get("label_ids", [])],
         remesh=remesh_cfg,
-        metrics={**dict(ckpt.get("metrics") or {}), "parity": parity},
+        metrics={**checkpoint_metrics(ckpt), "parity": parity},
         architecture=net.architecture,
         embedding_dim=int(getattr(net, "embedding_dim", 0) or 0),
         rotations=int(rotations),

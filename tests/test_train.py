@@ -286,3 +286,22 @@ def test_export_rotations_needs_rotation_training(ds2, tmp_path) -> None:
     assert Manifest.load(tmp_path / "y" / "manifest.json").rotations == 4
     assert main(["export", str(rot / "best.pt"), str(tmp_path / "z")]) == 0
     assert Manifest.load(tmp_path / "z" / "manifest.json").rotations == 1
+
+
+def test_export_of_last_checkpoint_states_its_own_epoch(ds2, tmp_path) -> None:
+    """A last.pt carries the best epoch's ``metrics``; its manifest must give its own epoch's."""
+    from model_export.export import checkpoint_metrics
+
+    out = tmp_path / "two"
+    argv = ["train", "--task", "classify", "--data", str(ds2["data"]), "--labels", str(ds2["csv"])]
+    argv += ["--out", str(out), "--epochs", "2", "--batch-size", "4"]
+    assert main(argv) == 0
+    last = torch.load(out / "last.pt", weights_only=False)
+    own = checkpoint_metrics(last)
+    assert own["epoch"] == 2 and own["step"] == last["step"] and "seconds" not in own
+    best = torch.load(out / "best.pt", weights_only=False)
+    assert checkpoint_metrics(best)["epoch"] == best["epoch"] + 1
+    assert checkpoint_metrics(best)["val_vote_acc"] == best["metrics"]["val_vote_acc"]
+    assert main(["export", str(out / "last.pt"), str(tmp_path / "onnx")]) == 0
+    m = Manifest.load(tmp_path / "onnx" / "manifest.json")
+    assert m.metrics["epoch"] == 2 and m.metrics["step"] == last["step"]
