@@ -31,7 +31,7 @@ import torch
 
 from remesh.batching import model_inputs, pad_face_ids
 from remesh.errors import MeshError
-from remesh.features import face_features, normalize_unit_cube
+from remesh.features import hierarchy_features
 from remesh.hierarchy import MeshHierarchy, map_faces_to_surface
 
 __all__ = [
@@ -164,14 +164,11 @@ def augmented_features(
     h: MeshHierarchy, rng: np.random.Generator | None, aug: Augment | None
 ) -> np.ndarray:
     """``[13, F_D] float32``: features after the optional augmentation (none when ``aug`` or
-    ``rng`` is None; then equal to ``remesh.features.hierarchy_features(h)``)."""
-    v = np.asarray(h.vertices, dtype=np.float64)
-    if aug is not None and rng is not None and aug.rotate:
-        v = v @ _rotation(rng).T
-    v = normalize_unit_cube(v)
-    if aug is not None and rng is not None and aug.scale_std > 0:
-        v = v * rng.normal(1.0, aug.scale_std, size=3)[None, :]
-    return face_features(v, h.faces[-1])
+    ``rng`` is None): rotation, then unit cube, then scale (``hierarchy_features``)."""
+    on = aug is not None and rng is not None
+    rotation = _rotation(rng) if on and aug.rotate else None  # drawn first: the RNG order
+    scale = rng.normal(1.0, aug.scale_std, size=3) if on and aug.scale_std > 0 else None
+    return hierarchy_features(h, scale=scale, rotation=rotation)
 
 
 class MeshDataset(torch.utils.data.Dataset):

@@ -228,11 +228,7 @@ def _run_job(job: Job) -> dict[str, Any]:
     t1 = time.perf_counter()
     rotations = CUBE_ROTATIONS[: max(1, int(m.rotations))]
     # one model input per (remeshing, rotation), remeshing-major: [seed0 r0, seed0 r1, ...]
-    feats = [
-        hierarchy_features(h, rotation=None if i == 0 else r)
-        for h in hierarchies
-        for i, r in enumerate(rotations)
-    ]
+    feats = [hierarchy_features(h, rotation=r) for h in hierarchies for r in rotations]
     timings["features"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     outputs = _infer(job, [h for h in hierarchies for _ in rotations], feats, len(rotations))
