@@ -166,3 +166,25 @@ def torus(
         [np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)]
     )
     return v.reshape(-1, 3), f.astype(np.int64)
+
+
+def closed_human_seg_meshes(data_dir):
+    """Dataset-wide tests: ``(path, vertices, faces)`` of every closed-manifold human_seg mesh
+    under ``data_dir`` (the SCAPE pinch vertex is repair's job, so those are left out); skips the
+    calling test when the shared data folder is absent."""
+    import glob
+    from pathlib import Path
+
+    import pytest
+    import trimesh
+
+    from remesh.topology import is_closed_manifold
+
+    files = sorted(glob.glob(str(Path(data_dir) / "human_seg" / "meshes" / "*.obj")))
+    if not files:
+        pytest.skip(f"no human_seg meshes under {data_dir} (shared data folder absent)")
+    for fn in files:
+        m = trimesh.load(fn, process=False, force="mesh")
+        v, f = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+        if is_closed_manifold(f):
+            yield fn, v, f

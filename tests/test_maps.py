@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from meshes import closed_human_seg_meshes
 
 from remesh.errors import (
     BaseSizeUnreachableError,
@@ -289,14 +290,7 @@ def test_human_seg_meshes_decimate_to_256() -> None:
 @pytest.mark.slow
 def test_every_manifold_human_seg_mesh_decimates() -> None:
     """Dataset-wide: every closed-manifold human_seg mesh reaches base 256 with its genus."""
-    files = sorted(glob.glob(str(DATA / "human_seg" / "meshes" / "*.obj")))
-    if not files:
-        pytest.skip(f"no human_seg meshes under {DATA} (shared data folder absent)")
-    for fn in files:
-        m = trimesh.load(fn, process=False, force="mesh")
-        v, f = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
-        if not is_closed_manifold(f):
-            continue  # the SCAPE pinch vertex: repair's job
+    for fn, v, f in closed_human_seg_meshes(DATA):
         p = decimate(v, f, 256, seed=0)
         assert len(p.base_faces) == 256, fn
         assert euler_characteristic(p.base_faces) == euler_characteristic(f), fn

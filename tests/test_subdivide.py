@@ -23,7 +23,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
-from meshes import icosahedron, subdivide_block, subdivide_levels, tetrahedron
+from meshes import (
+    closed_human_seg_meshes,
+    icosahedron,
+    subdivide_block,
+    subdivide_levels,
+    tetrahedron,
+)
 
 from remesh.maps import SelfParameterization, decimate, warmup
 from remesh.subdivide import remesh_surface, subdivide
@@ -215,16 +221,9 @@ def test_fold_repair_untangles_a_pushed_vertex() -> None:
 @pytest.mark.slow
 def test_every_manifold_human_seg_mesh_remeshes_depth3() -> None:
     """Dataset-wide: base 256, depth 3, closed manifold, folds under 1% after the repair."""
-    files = sorted(glob.glob(str(DATA / "human_seg" / "meshes" / "*.obj")))
-    if not files:
-        pytest.skip(f"no human_seg meshes under {DATA} (shared data folder absent)")
     warmup()
     folds = []
-    for fn in files:
-        m = trimesh.load(fn, process=False, force="mesh")
-        v, f = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
-        if not is_closed_manifold(f):
-            continue
+    for fn, v, f in closed_human_seg_meshes(DATA):
         report: dict = {}
         _, levels = remesh_surface(decimate(v, f, 256, seed=0), 3, report=report)
         assert levels[-1].shape == (256 * 64, 3) and is_closed_manifold(levels[-1]), fn
