@@ -1,15 +1,21 @@
 """Remeshing benchmark: median time per stage and quality, over input sizes and datasets.
 
     python benchmarks/remesh.py [--data ../shared/data] [--repeats 3] [--psb-count 20] [--cold]
+    python benchmarks/remesh.py --shapedb [--limit N] [--rows OUT.jsonl]   # real-world table
 
 Prints one table of timings (warm process: every kernel compiled / loaded from cache before timing),
 one of quality (Hausdorff and mean distance to the input as % of the bounding-box diagonal, share
 of flipped faces, minimum angle), and with ``--cold`` the first-call time in a fresh process.
+
+``--shapedb`` remeshes every mesh of ``shapedb/`` (real-world, multi-part, open, messy) once at
+base 96 / depth 3 and prints the success rate, total time (median, 95th percentile) and the
+two-sided distance to the *whole* input (median, 90th percentile), overall and by strategy.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import statistics
 import subprocess
@@ -89,15 +95,99 @@ def cold_start(path: Path, config: RemeshConfig) -> float:
     return float(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else float("nan")
 
 
+def shapedb_row(path: Path, config: RemeshConfig) -> dict:
+    """One real-world mesh: remesh once (warm), time it, measure it against the whole input."""
+    row: dict = {"name": path.stem, "class": path.stem.split("__")[0]}
+    t0 = time.perf_counter()
+    try:
+        vertices, faces = load(path.read_bytes(), path.suffix[1:])
+        row["faces_in"] = int(len(faces))
+        result = remesh_mesh(vertices, faces, config)
+        hierarchy_features(result.hierarchy)
+    except Exception as e:  # a typed error is a result too: the table counts them
+        row.update(status="error", error=type(e).__name__, message=str(e)[:200],
+                   seconds=time.perf_counter() - t0)
+        return row
+    row["seconds"] = time.perf_counter() - t0
+    rep, h = result.report, result.hierarchy
+    q = remesh_quality(vertices, faces, h.vertices, h.faces[-1])
+    strategies = sorted({p["strategy"] for p in rep["parts"] if p["kept"]})
+    row.update(
+        status="ok", base_faces=rep["base_faces"], parts=rep["n_parts"],
+        parts_dropped=sum(not p["kept"] for p in rep["parts"]), area_kept=rep["area_kept"],
+        reconstructed=rep["reconstructed"], strategies=strategies,
+        hausdorff_pct=q.hausdorff_pct, mean_pct=q.mean_pct, flipped_pct=100 * q.flipped_share,
+        flipped_faces=rep["flipped_faces"], faces=rep["faces"],
+    )  # fmt: skip
+    return row
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+def shapedb_table(data: Path, limit: int | None, rows_out: Path | None) -> None:
+    root = data / "shapedb" / "meshes"
+    paths = sorted(root.glob("*.ply"))
+    if limit:
+        paths = paths[:: max(1, len(paths) // limit)][:limit]
+    config = RemeshConfig(base_faces=96, depth=3)
+    shapedb_row(paths[0], config)  # warm every kernel before timing
+    rows = []
+    out = rows_out.open("w") if rows_out else None
+    for i, p in enumerate(paths):
+        rows.append(shapedb_row(p, config))
+        if out:
+            out.write(json.dumps(rows[-1]) + "\n")
+            out.flush()
+        if (i + 1) % 50 == 0:
+            print(f"  {i + 1}/{len(paths)}", file=sys.stderr, flush=True)
+    ok = [r for r in rows if r["status"] == "ok"]
+    errors: dict[str, int] = {}
+    for r in rows:
+        if r["status"] != "ok":
+            errors[r["error"]] = errors.get(r["error"], 0) + 1
+    print(f"\nshapedb, base 96 / depth 3, one seed: {len(ok)}/{len(rows)} remeshed "
+          f"({100 * len(ok) / max(len(rows), 1):.1f}%); typed errors: {errors or 'none'}")
+    groups = {
+        "all": ok,
+        "one part": [r for r in ok if r["parts"] == 1 and not r["reconstructed"]],
+        "several parts": [r for r in ok if r["parts"] > 1 and not r["reconstructed"]],
+        "with doubled parts": [r for r in ok if "doubled" in r["strategies"]],
+        "reconstructed": [r for r in ok if r["reconstructed"]],
+    }
+    print(f"{'meshes':20s} {'n':>5s} {'t p50':>7s} {'t p95':>7s} {'H p50%':>7s} {'H p90%':>7s} "
+          f"{'mean p50%':>9s} {'kept p10':>8s} {'base p50':>8s} {'parts p50':>9s}")
+    for name, g in groups.items():
+        if not g:
+            continue
+        t = [r["seconds"] for r in g]
+        hd = [r["hausdorff_pct"] for r in g]
+        print(f"{name:20s} {len(g):5d} {_pct(t, 50):7.3f} {_pct(t, 95):7.3f} {_pct(hd, 50):7.2f} "
+              f"{_pct(hd, 90):7.2f} {_pct([r['mean_pct'] for r in g], 50):9.3f} "
+              f"{_pct([r['area_kept'] for r in g], 10):8.3f} "
+              f"{_pct([r['base_faces'] for r in g], 50):8.0f} "
+              f"{_pct([r['parts'] for r in g], 50):9.0f}")
+    worst = sorted(ok, key=lambda r: -r["hausdorff_pct"])[:8]
+    print("largest Hausdorff: "
+          + ", ".join(f"{r['name']} {r['hausdorff_pct']:.1f}%" for r in worst))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--psb-count", type=int, default=10)
     ap.add_argument("--cold", action="store_true", help="also time a first call in a new process")
+    ap.add_argument("--shapedb", action="store_true", help="the real-world table (shapedb/)")
+    ap.add_argument("--limit", type=int, default=None, help="--shapedb: an even sample of N")
+    ap.add_argument("--rows", type=Path, default=None, help="--shapedb: write rows as JSON lines")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, "
           f"{__import__('os').cpu_count()} cores, python {platform.python_version()}")
+    if args.shapedb:
+        shapedb_table(args.data, args.limit, args.rows)
+        return
     cases = _cases(args.data, args.psb_count)
     # warm every kernel (numba cache load / compile) before timing
     run_case(cases[0][1], cases[0][2], 1)

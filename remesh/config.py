@@ -30,12 +30,20 @@ class RemeshConfig:
     #: open test_meshes): 3000 -> 8k-40k faces in 0.2-1 s; 5000 -> up to 70k faces, 2.5 s;
     #: 20000 -> ~155k faces, 2-3 s (then simplified to work_faces anyway)
     reconstruction_resolution: int = 3_000
+    #: what becomes of an open part whose holes are not small: "double" (glued to a reversed
+    #: copy of itself along its boundary: a closed zero-thickness shell exactly on the input) or
+    #: "reconstruct" (watertight reconstruction of those parts together)
+    open_parts: str = "double"
 
     def __post_init__(self) -> None:
         if self.base_faces < 4 or self.base_faces % 2:
             raise ValueError(f"base_faces must be an even integer >= 4, got {self.base_faces}")
         if not 0 <= self.depth <= 6:
             raise ValueError(f"depth must be in [0, 6], got {self.depth}")
+        if self.open_parts not in ("double", "reconstruct"):
+            raise ValueError(
+                f"open_parts must be 'double' or 'reconstruct', got {self.open_parts!r}"
+            )
         if self.work_faces < self.base_faces:
             raise ValueError(
                 f"work_faces ({self.work_faces}) must be >= base_faces ({self.base_faces})"

@@ -132,12 +132,17 @@ def build_hierarchy(
     level_faces: Sequence[np.ndarray],
     input_vertices: np.ndarray | None = None,
     input_faces: np.ndarray | None = None,
+    *,
+    input_group: np.ndarray | None = None,
+    remeshed_group: np.ndarray | None = None,
 ) -> MeshHierarchy:
     """Neighbours, kernel-5 rings and (given the input mesh) ``input_to_remeshed``.
 
     ``vertices: [V_D, 3]``, ``level_faces[d]: [F_0 * 4**d, 3] int64`` in block child order.
     Raises :class:`RemeshFailedError` when a level is not a closed, oriented 2-manifold or the face
     counts are not ``F_0 * 4**d``. Run :meth:`MeshHierarchy.validate` for the full check.
+    ``input_group [F_in]`` and ``remeshed_group [F_0]`` (parts of a multi-part mesh): an input
+    face of group ``g >= 0`` maps only onto finest faces whose base face is of group ``g``.
     """
     verts = np.ascontiguousarray(vertices, dtype=np.float64)
     levels = tuple(np.ascontiguousarray(f, dtype=np.int64) for f in level_faces)
@@ -159,7 +164,10 @@ def build_hierarchy(
         rings.append(kernel5_rings(f, nbr, entry_index(f, nbr)))
     i2r = None
     if input_vertices is not None and input_faces is not None:
-        i2r = map_faces_to_surface(input_vertices, input_faces, verts, levels[-1])
+        i2r = map_faces_to_surface(
+            input_vertices, input_faces, verts, levels[-1],
+            input_group=input_group, remeshed_group=remeshed_group,
+        )  # fmt: skip
     return MeshHierarchy(
         vertices=verts,
         faces=levels,
@@ -249,12 +257,36 @@ def map_faces_to_surface(
     input_faces: np.ndarray,
     vertices: np.ndarray,
     faces: np.ndarray,
+    *,
+    input_group: np.ndarray | None = None,
+    remeshed_group: np.ndarray | None = None,
 ) -> np.ndarray:
     """``[F_in] int64``: the face of ``faces`` holding the closest surface point to the centroid
-    of each input face (``input_faces: [F_in, 3]``, ``faces: [F, 3]`` over ``vertices``)."""
+    of each input face (``input_faces: [F_in, 3]``, ``faces: [F, 3]`` over ``vertices``).
+
+    With groups (``input_group [F_in]``, ``remeshed_group [F_0]`` for the base faces of the
+    block layout, finest face ``i`` lying in base face ``i % F_0``), an input face of group
+    ``g >= 0`` gets the closest face of group ``g`` only (a wheel's faces land on the wheel,
+    not on the body beside it); group -1 (or a group with no remeshed face) searches all."""
     iv = np.asarray(input_vertices, dtype=np.float64)
     fi = np.asarray(input_faces, dtype=np.int64)
-    return closest_faces(iv[fi].mean(axis=1), vertices, faces)[0]
+    centres = iv[fi].mean(axis=1)
+    out = closest_faces(centres, vertices, faces)[0]
+    if input_group is None or remeshed_group is None:
+        return out
+    ig = np.asarray(input_group, dtype=np.int64)
+    rg = np.asarray(remeshed_group, dtype=np.int64)[np.arange(len(faces)) % len(remeshed_group)]
+    if len(np.unique(rg)) == 1 and np.all((ig == rg[0]) | (ig < 0)):
+        return out
+    order = np.argsort(rg, kind="stable")
+    groups, starts = np.unique(rg[order], return_index=True)
+    ends = np.r_[starts[1:], len(order)]
+    for g, a, b in zip(groups, starts, ends, strict=True):
+        rows = np.flatnonzero(ig == g)
+        if len(rows) and g >= 0:
+            sub = order[a:b]
+            out[rows] = sub[closest_faces(centres[rows], vertices, faces[sub])[0]]
+    return out
 
 
 def propagation_inputs(

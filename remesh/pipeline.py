@@ -22,8 +22,9 @@ from .config import RemeshConfig
 from .errors import RemeshTimeoutError, TooManyFacesError
 from .hierarchy import MeshHierarchy, build_hierarchy
 from .io import load
-from .maps import decimate
-from .repair import repair
+from .maps import SelfParameterization, decimate
+from .parts import MIN_PART_FACES, part_budget, union
+from .repair import RepairResult, local_mesh, repair
 from .simplify import simplify
 from .subdivide import remesh_surface
 
@@ -35,6 +36,9 @@ log = logging.getLogger(__name__)
 STAGES = ("load", "repair", "simplify", "decimate", "subdivide", "hierarchy")
 
 T = TypeVar("T")
+
+#: seed offset between consecutive parts of one mesh (part 0 uses the seed itself)
+PART_SEED_STRIDE = 1_000_003
 
 
 @dataclass(frozen=True)
@@ -89,30 +93,18 @@ def remesh_mesh(
         )
 
     rep = clock.run("repair", lambda: repair(vertices, faces, config))
-    simp = clock.run(
-        "simplify",
-        lambda: simplify(rep.vertices, rep.faces, config.work_faces, seed=config.seed),
-    )
-    max_faces = int(config.base_faces * config.max_base_growth)
-    param = clock.run(
-        "decimate",
-        lambda: decimate(
-            simp.vertices,
-            simp.faces,
-            config.base_faces,
-            seed=config.seed,
-            max_faces=max_faces,
-            deadline=clock.deadline,
-        ),
-    )
+    param, rows = _decimate_parts(rep, config, clock)
     surf_report: dict[str, Any] = {}
     out_vertices, level_faces = clock.run(
-        "subdivide", lambda: remesh_surface(param, config.depth, report=surf_report)
+        "subdivide", lambda: remesh_surface(param.param, config.depth, report=surf_report)
     )
     flipped = int(surf_report.get("flipped", 0))
     hierarchy = clock.run(
         "hierarchy",
-        lambda: build_hierarchy(out_vertices, level_faces, vertices, faces),
+        lambda: build_hierarchy(
+            out_vertices, level_faces, vertices, faces,
+            input_group=rep.input_group, remeshed_group=param.base_group,
+        ),  # fmt: skip
     )
     base = int(hierarchy.base_faces)
     report = {
@@ -120,8 +112,8 @@ def remesh_mesh(
         "reconstructed": bool(rep.reconstructed),
         "input_faces": int(len(faces)),
         "repaired_faces": int(len(rep.faces)),
-        "working_faces": int(len(simp.faces)),
-        "simplify_method": simp.method,
+        "working_faces": int(sum(r["working_faces"] for r in rows)),
+        "simplify_method": _joined(r["simplify_method"] for r in rows),
         "requested_base_faces": int(config.base_faces),
         "base_faces": base,
         "base_grew": base > config.base_faces,
@@ -129,13 +121,75 @@ def remesh_mesh(
         "depth": int(config.depth),
         "seed": int(config.seed),
         "flipped_faces": flipped,
+        "n_parts": len(rows),
+        "area_kept": round(float(rep.area_kept), 6),
+        "parts": rows + [p.as_dict() for p in rep.parts if not p.kept],
         "timings": dict(clock.timings),
     }
     if report["base_grew"]:
         report["steps"].append(
-            f"base size grew from {config.base_faces} to {base} faces (genus or geometry)"
+            f"base size grew from {config.base_faces} to {base} faces "
+            f"({_grew_why(rows)})"
         )
     return RemeshResult(hierarchy=hierarchy, report=report)
+
+
+@dataclass(frozen=True)
+class _Decimated:
+    """The parts' joined bijective map and the group of each base face."""
+
+    param: SelfParameterization
+    base_group: np.ndarray
+
+
+def _decimate_parts(
+    rep: RepairResult, config: RemeshConfig, clock: _Clock
+) -> tuple[_Decimated, list[dict[str, Any]]]:
+    """Simplify and decimate every kept part on its own (the base budget shared by area, see
+    :func:`remesh.parts.part_budget`) and join their maps. Part ``k`` uses seed
+    ``seed + k * PART_SEED_STRIDE``, so a one-part mesh remeshes exactly as before."""
+    kept = rep.kept_parts
+    order = np.argsort(rep.face_part, kind="stable")
+    bounds = np.searchsorted(rep.face_part[order], np.arange(len(kept) + 1))
+    meshes = [local_mesh(rep.vertices, rep.faces[order[bounds[k] : bounds[k + 1]]])
+              for k in range(len(kept))]  # fmt: skip
+    area = np.array([p.area_fraction for p in kept])
+    targets = part_budget(area, np.array([p.genus for p in kept]), config.base_faces)
+    work = np.maximum(
+        np.round(config.work_faces * area / area.sum()).astype(np.int64), 8 * targets
+    )
+    params, rows = [], []
+    for k, ((pv, pf), info) in enumerate(zip(meshes, kept, strict=True)):
+        seed = config.seed + k * PART_SEED_STRIDE
+        t = int(targets[k])
+        w = max(int(work[k]), t) if len(kept) > 1 else config.work_faces
+        simp = clock.run("simplify", lambda pv=pv, pf=pf, w=w, seed=seed: simplify(
+            pv, pf, w, seed=seed))  # fmt: skip
+        cap = int(t * config.max_base_growth) if len(kept) == 1 else max(
+            int(t * config.max_base_growth), t + 8 + 16 * info.genus)  # fmt: skip
+        param = clock.run("decimate", lambda s=simp, t=t, cap=cap, seed=seed: decimate(
+            s.vertices, s.faces, t, seed=seed, max_faces=cap, deadline=clock.deadline))  # fmt: skip
+        params.append(param)
+        rows.append({
+            **info.as_dict(), "working_faces": int(len(simp.faces)),
+            "simplify_method": simp.method, "requested_base_faces": t,
+            "base_faces": int(param.n_base_faces),
+        })  # fmt: skip
+    joined, base_part = union(params)
+    groups = np.array([p.group for p in kept], dtype=np.int64)
+    return _Decimated(joined, groups[base_part]), rows
+
+
+def _joined(methods: Any) -> str:
+    """One method name, or the distinct names joined by '+' (parts simplified differently)."""
+    seen = list(dict.fromkeys(methods))
+    return "+".join(seen) if seen else "none"
+
+
+def _grew_why(rows: list[dict[str, Any]]) -> str:
+    if len(rows) > 1:
+        return f"{len(rows)} parts, at least {MIN_PART_FACES} faces each, genus or geometry"
+    return "genus or geometry"
 
 
 def remesh_bytes(data: bytes, file_type: str, config: RemeshConfig | None = None) -> RemeshResult:

@@ -23,7 +23,7 @@ again on the result.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -32,8 +32,16 @@ from scipy.spatial import cKDTree
 
 from .config import RemeshConfig
 from .errors import EmptyMeshError, MeshParseError, NonManifoldError, TooManyFacesError
+from .parts import (
+    KEEP_AREA,
+    PartInfo,
+    component_labels,
+    double_sheet,
+    max_parts,
+    select_components,
+)
 from .tolerances import tol
-from .topology import half_edges, is_closed_manifold
+from .topology import euler_characteristic, half_edges, is_closed_manifold
 
 __all__ = ["RepairResult", "repair"]
 
@@ -42,13 +50,27 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class RepairResult:
-    """``vertices: [V, 3] f64``, ``faces: [F, 3] i64`` (closed, CCW seen from outside, one
-    component); ``steps``: what was done, in order; ``reconstructed``: watertight remesh used."""
+    """``vertices: [V, 3] f64``, ``faces: [F, 3] i64``: the disjoint union of the kept parts,
+    each closed and consistently oriented (CCW seen from outside, where it has an inside);
+    ``steps``: what was done, in order; ``reconstructed``: watertight reconstruction used.
+
+    ``face_part [F]``: the part of each face (an index into the kept rows of ``parts``);
+    ``parts``: one row per component, the kept parts first (in part order), then the dropped;
+    ``input_group [F_in]``: for each uploaded face the group of parts it belongs to (-1: none
+    known, e.g. a face dropped as degenerate); ``area_kept``: share of the area kept."""
 
     vertices: np.ndarray
     faces: np.ndarray
     steps: tuple[str, ...]
     reconstructed: bool
+    face_part: np.ndarray
+    parts: tuple[PartInfo, ...]
+    input_group: np.ndarray
+    area_kept: float
+
+    @property
+    def kept_parts(self) -> tuple[PartInfo, ...]:
+        return tuple(p for p in self.parts if p.kept)
 
 
 def _n(n: int, singular: str, plural: str | None = None) -> str:
@@ -90,7 +112,10 @@ def _repeated(f: np.ndarray) -> np.ndarray:
     return (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
 
 
-def _fix_degenerate(v: np.ndarray, f: np.ndarray, diag: float, steps: list[str]) -> np.ndarray:
+def _fix_degenerate(
+    v: np.ndarray, f: np.ndarray, diag: float, steps: list[str]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Collapse zero-area faces; returns the faces left and their rows in ``f``."""
     n_collapsed = 0
     for _ in range(4):
         zero = (_areas(v, f) < tol.area * diag * diag) & ~_repeated(f)
@@ -109,20 +134,20 @@ def _fix_degenerate(v: np.ndarray, f: np.ndarray, diag: float, steps: list[str])
     bad = _repeated(f)
     if bad.any():
         steps.append(f"dropped {_n(int(bad.sum()), 'degenerate face')} (repeated vertex)")
-        f = f[~bad]
-    return f
+    return f[~bad], np.flatnonzero(~bad)
 
 
-def _drop_duplicates(f: np.ndarray, steps: list[str]) -> np.ndarray:
+def _drop_duplicates(f: np.ndarray, steps: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Drop repeated faces (any corner order); returns the faces left and their rows in ``f``."""
     s = np.sort(f, axis=1)
     order = np.lexsort((s[:, 2], s[:, 1], s[:, 0]))
     ss = s[order]
     new = np.r_[True, np.any(ss[1:] != ss[:-1], axis=1)]
     if new.all():
-        return f
-    first = order[new]
+        return f, np.arange(len(f))
+    first = np.sort(order[new])
     steps.append(f"dropped {_n(len(f) - len(first), 'duplicate face')}")
-    return f[np.sort(first)]
+    return f[first], first
 
 
 @dataclass(frozen=True)
@@ -192,27 +217,6 @@ def _split_non_manifold(
     return v, new_id[inv].reshape(-1, 3), None
 
 
-def _largest_component(
-    v: np.ndarray, f: np.ndarray, steps: list[str], e: _Edges | None
-) -> tuple[np.ndarray, bool]:
-    """Faces of the largest component by area (connected across manifold edges, which after
-    :func:`_split_non_manifold` is the same as through shared vertices); True if any dropped."""
-    e = _edges(f, int(f.max()) + 1) if e is None else e
-    n_f = len(f)
-    g = coo_matrix((np.ones(len(e.h1)), (e.h1 // 3, e.h2 // 3)), shape=(n_f, n_f))
-    n_c, lab = connected_components(g, directed=False)
-    if n_c == 1:
-        return f, False
-    area = np.bincount(lab, weights=_areas(v, f), minlength=n_c)
-    best = int(np.argmax(area))
-    keep = lab == best
-    steps.append(
-        f"kept the largest of {n_c} components by area ({int(keep.sum())} faces, "
-        f"{100 * area[best] / area.sum():.1f}% of the area), dropped {int((~keep).sum())} faces"
-    )
-    return f[keep], True
-
-
 def _orient(v: np.ndarray, f: np.ndarray, steps: list[str], e: _Edges | None) -> np.ndarray:
     """Consistent orientation by BFS over manifold edges, then outward by signed volume.
     ``e``: the edge table of ``f`` when already known."""
@@ -270,41 +274,21 @@ def _compact(v: np.ndarray, f: np.ndarray, steps: list[str]) -> tuple[np.ndarray
 
 def _clean(
     v: np.ndarray, f: np.ndarray, steps: list[str]
-) -> tuple[np.ndarray, np.ndarray, _Edges | None]:
-    """Steps 1-4 (all components kept); the edge table of the result when nothing was split."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, _Edges | None]:
+    """Steps 1-4 (all components kept): ``(vertices, faces, origin, edges)``; ``origin [F]`` is
+    the row of ``f`` each face came from; ``edges`` the edge table when nothing was split."""
     used = np.zeros(len(v), dtype=bool)
     used[f.reshape(-1)] = True
     diag = float(np.linalg.norm(np.ptp(v[used], axis=0)))
     if not diag > 0:
         raise EmptyMeshError("all vertices coincide: the mesh has no extent")
     f = _merge_close(v, f, diag, steps)
-    f = _fix_degenerate(v, f, diag, steps)
+    f, origin = _fix_degenerate(v, f, diag, steps)
     if len(f) == 0:
         raise EmptyMeshError("no non-degenerate faces left")
-    f = _drop_duplicates(f, steps)
-    return _split_non_manifold(v, f, steps)
-
-
-def _closed_candidate(
-    v: np.ndarray, f: np.ndarray, steps: list[str], e: _Edges | None
-) -> tuple[np.ndarray, np.ndarray, str | None]:
-    """Steps 5-6; returns the mesh and None if it is a closed manifold, else the reason."""
-    f, dropped = _largest_component(v, f, steps, e)
-    e = None if dropped else e
-    n_steps = len(steps)
-    f = _orient(v, f, steps, e)
-    if e is None or any(t.startswith("reoriented") for t in steps[n_steps:]):
-        e = _edges(f, int(f.max()) + 1)  # (flipping all faces keeps the edge table's verdicts)
-    # single fans were checked by the split; edges: each exactly two faces, opposite directions
-    closed = e.n_boundary == 0 and e.n_multi == 0 and bool(e.opposite.all())
-    if closed and (not steps or is_closed_manifold(f)):
-        v, f = _compact(v, f, steps)
-        return v, f, None
-    if e.n_boundary:
-        return v, f, f"open surface: {_n(e.n_boundary, 'boundary edge')}"
-    if not e.opposite.all():
-        return v, f, "not orientable"
-    return v, f, "not a manifold after splitting"
+    f, rows = _drop_duplicates(f, steps)
+    v, f, e = _split_non_manifold(v, f, steps)
+    return v, f, origin[rows], e
 
 
 #: a hole is filled with a fan (instead of reconstructing the mesh) when a disc with the hole's
@@ -316,8 +300,9 @@ HOLE_AREA_FRACTION = 0.05
 def _fill_small_holes(
     v: np.ndarray, f: np.ndarray, steps: list[str]
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """Close every boundary loop with a fan around a new vertex at the loop's centroid, if all
-    loops are small (:data:`HOLE_AREA_FRACTION`) and ``f`` is consistently oriented; else None."""
+    """Close every small boundary loop (:data:`HOLE_AREA_FRACTION`) with a fan around a new
+    vertex at the loop's centroid, if ``f`` is consistently oriented and its boundary is made
+    of simple loops; None if no loop was filled. Large loops stay open."""
     n_v = len(v)
     e = _edges(f, n_v)
     if e.n_multi or not e.opposite.all():
@@ -332,27 +317,181 @@ def _fill_small_holes(
     loop = lab[ia]
     perimeter = np.bincount(loop, np.linalg.norm(v[bnd[:, 1]] - v[bnd[:, 0]], axis=1), n_loops)
     frac = perimeter**2 / (4 * np.pi) / _areas(v, f).sum()
-    if frac.max() > HOLE_AREA_FRACTION:
+    small = frac <= HOLE_AREA_FRACTION
+    if not small.any():
         return None
-    count = np.bincount(loop, minlength=n_loops)[:, None]
-    centre = np.stack([np.bincount(loop, v[bnd[:, 0], k], n_loops) for k in range(3)], 1) / count
-    fill = np.stack([bnd[:, 1], bnd[:, 0], n_v + loop], axis=1)  # (b, a, centre) twins (a, b)
+    sel = small[loop]
+    bnd, loop = bnd[sel], loop[sel]
+    new_id = np.cumsum(small) - 1  # loop -> index of its centroid among the filled loops
+    n_fill = int(small.sum())
+    count = np.bincount(loop, minlength=n_loops)[small][:, None]
+    centre = np.stack(
+        [np.bincount(loop, v[bnd[:, 0], k], n_loops)[small] for k in range(3)], 1
+    ) / count
+    fill = np.stack([bnd[:, 1], bnd[:, 0], n_v + new_id[loop]], axis=1)  # (b, a, c) twins (a, b)
+    left = "" if small.all() else f", left {_n(n_loops - n_fill, 'large opening')}"
     steps.append(
-        f"filled {_n(n_loops, 'hole')} ({_n(len(bnd), 'boundary edge')}; the largest a "
-        f"{100 * frac.max():.1f}%-of-area disc) with fans around the hole centroids"
+        f"filled {_n(n_fill, 'hole')} ({_n(len(bnd), 'boundary edge')}; the largest a "
+        f"{100 * frac[small].max():.1f}%-of-area disc) with fans around the hole centroids{left}"
     )
     return np.concatenate([v, centre]), np.concatenate([f, fill])
+
+
+#: when the parts that fit the base budget (:func:`remesh.parts.select_components`) leave more
+#: than this share of the surface area out, the whole shape is reconstructed watertight instead
+WHOLE_RECONSTRUCTION_DROP = 0.10
+
+
+def local_mesh(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The vertices ``f`` uses (in their order) and ``f`` renumbered onto them."""
+    used = np.zeros(len(v), dtype=bool)
+    used[f.reshape(-1)] = True
+    return v[used], (np.cumsum(used) - 1)[f]
+
+
+def _make_part(
+    v: np.ndarray, f: np.ndarray, steps: list[str], open_parts: str
+) -> tuple[np.ndarray, np.ndarray, str] | str:
+    """One component ``(v, f)`` (local ids) -> ``(vertices, faces, strategy)`` of a closed
+    oriented 2-manifold, or the reason it must be reconstructed."""
+    f = _orient(v, f, steps, None)
+    e = _edges(f, len(v))
+    if e.n_multi or not e.opposite.all():
+        return "not orientable"
+    if e.n_boundary == 0:
+        return (v, f, "closed") if is_closed_manifold(f) else "not a manifold after splitting"
+    filled = _fill_small_holes(v, f, steps)
+    if filled is not None:
+        ff = _orient(filled[0], filled[1], steps, None)
+        if is_closed_manifold(ff):
+            return filled[0], ff, "holes filled"
+        v, f = filled[0], ff
+        e = _edges(f, len(v))
+    if open_parts != "double":
+        return f"open surface: {_n(e.n_boundary, 'boundary edge')}"
+    vd, fd = double_sheet(v, f)
+    if not is_closed_manifold(fd):
+        return "open surface that could not be doubled"
+    steps.append(
+        f"doubled an open surface ({_n(e.n_boundary, 'boundary edge')}) into a closed "
+        f"zero-thickness shell ({len(f)} -> {len(fd)} faces)"
+    )
+    return vd, fd, "doubled"
+
+
+@dataclass
+class _Parts:
+    """Parts made from the components of one mesh: ``meshes`` (closed, local ids), their report
+    rows ``info`` (kept first, then dropped), ``face_part [F]`` the part of each face of the
+    mesh (-1: dropped or to reconstruct), ``redo`` the faces to reconstruct, ``dropped`` the
+    share of the area left out by the budget."""
+
+    meshes: list[tuple[np.ndarray, np.ndarray]]
+    info: list[PartInfo]
+    face_part: np.ndarray
+    redo: np.ndarray
+    dropped: float
+    redo_reasons: list[str]
+
+
+def _build_parts(
+    v: np.ndarray,
+    f: np.ndarray,
+    e: _Edges | None,
+    config: RemeshConfig,
+    steps: list[str],
+    strategy: str | None = None,
+    first_group: int = 0,
+) -> _Parts:
+    """Split ``(v, f)`` into components and make each kept one a closed part (its own group,
+    numbered from ``first_group``; ``strategy`` overrides the strategy name)."""
+    e = _edges(f, len(v)) if e is None else e
+    n_c, lab = component_labels(e.h1, e.h2, len(f))
+    area = np.bincount(lab, weights=_areas(v, f), minlength=n_c)
+    total = float(area.sum())
+    keep, drop = select_components(area, max_parts(config.base_faces, config.max_base_growth))
+    out = _Parts([], [], np.full(len(f), -1, dtype=np.int64), np.zeros(len(f), bool), 0.0, [])
+    order = np.argsort(lab, kind="stable")
+    bounds = np.searchsorted(lab[order], np.arange(n_c + 1))
+    for c in keep:
+        rows = order[bounds[c] : bounds[c + 1]]
+        pv, pf = local_mesh(v, f[rows])
+        part_steps: list[str] = []
+        made = _make_part(pv, pf, part_steps, config.open_parts)
+        if isinstance(made, str):
+            out.redo[rows] = True
+            out.redo_reasons.append(made)
+            continue
+        if n_c > 1:
+            part_steps = [f"part {len(out.meshes)} ({len(rows)} faces): {t}" for t in part_steps]
+        steps.extend(part_steps)
+        out.face_part[rows] = len(out.meshes)
+        out.info.append(PartInfo(
+            faces_in=len(rows), area_fraction=float(area[c] / total),
+            strategy=strategy or made[2], group=first_group + len(out.meshes),
+            genus=max(0, genus_of(made[1])), steps=tuple(part_steps),
+        ))  # fmt: skip
+        out.meshes.append((made[0], made[1]))
+    if len(drop):
+        out.dropped = float(area[drop].sum() / total)
+        steps.append(
+            f"dropped {_n(len(drop), 'small part')} ({100 * out.dropped:.2f}% of the area, "
+            f"each under {100 * KEEP_AREA:g}%: no room left in the base budget)"
+        )
+    for c in drop:
+        out.info.append(PartInfo(
+            faces_in=int(bounds[c + 1] - bounds[c]), area_fraction=float(area[c] / total),
+            strategy="dropped", reason="under 1% of the area, no room left in the base budget",
+        ))  # fmt: skip
+    return out
+
+
+def genus_of(f: np.ndarray) -> int:
+    """Genus of a closed connected oriented surface (of a doubled sheet too)."""
+    return (2 - euler_characteristic(f)) // 2
+
+
+def _result(
+    v: np.ndarray,
+    f: np.ndarray,
+    parts: _Parts,
+    input_group: np.ndarray,
+    steps: list[str] | tuple[str, ...],
+    reconstructed: bool,
+    original: tuple[np.ndarray, np.ndarray] | None = None,
+) -> RepairResult:
+    """Join the parts into one mesh (``original``: return these arrays, nothing changed)."""
+    kept = [i for i in parts.info if i.kept]
+    if original is not None:
+        vu, fu = original
+        face_part = np.zeros(len(fu), dtype=np.int64)
+    else:
+        offs = np.cumsum([0] + [len(m[0]) for m in parts.meshes])
+        vu = np.concatenate([m[0] for m in parts.meshes])
+        fu = np.concatenate([m[1] + o for m, o in zip(parts.meshes, offs, strict=False)])
+        face_part = np.repeat(np.arange(len(parts.meshes)), [len(m[1]) for m in parts.meshes])
+        n_unused = len(v) - _n_used(f, len(v))
+        if n_unused > 0:
+            unref = _n(n_unused, "unreferenced vertex", "unreferenced vertices")
+            steps = [*steps, f"removed {unref}"]
+    area_kept = float(sum(i.area_fraction for i in kept))
+    return RepairResult(
+        vertices=vu, faces=fu, steps=tuple(steps), reconstructed=reconstructed,
+        face_part=face_part, parts=tuple(parts.info), input_group=input_group,
+        area_kept=min(1.0, area_kept),
+    )  # fmt: skip
 
 
 def repair(
     vertices: np.ndarray, faces: np.ndarray, config: RemeshConfig | None = None
 ) -> RepairResult:
-    """Repair ``vertices: [V, 3]``, ``faces: [F, 3]`` into a closed oriented 2-manifold.
+    """Repair ``vertices: [V, 3]``, ``faces: [F, 3]`` into closed oriented 2-manifold parts.
 
     A valid closed input (welded, no degenerate or duplicate faces, one component, manifold,
-    outward) is returned unchanged: the same arrays, ``steps == ()``. Raises
-    :class:`NonManifoldError` when no closed manifold could be made (reconstruction disabled
-    by ``config.allow_reconstruction`` or failed), :class:`EmptyMeshError` when nothing is left,
+    outward) is returned unchanged: the same arrays, ``steps == ()``. Every component with at
+    least 1% of the area is kept (:mod:`remesh.parts`). Raises :class:`NonManifoldError` when
+    a part needs the watertight reconstruction and it is disabled
+    (``config.allow_reconstruction``) or fails, :class:`EmptyMeshError` when nothing is left,
     :class:`TooManyFacesError` above ``config.max_input_faces``.
     """
     config = RemeshConfig() if config is None else config
@@ -367,42 +506,66 @@ def repair(
     if f_in.min() < 0 or f_in.max() >= len(v_in) or not np.isfinite(v_in[f_in]).all():
         raise MeshParseError("face index out of range or non-finite vertex coordinates")
     steps: list[str] = []
-    v, f, e = _clean(v_in, f_in, steps)
+    v, f, origin, e = _clean(v_in, f_in, steps)
     n_clean = len(steps)
-    vc, fc, reason = _closed_candidate(v, f, steps, e)
-    if reason is None:
-        if not steps:
-            return RepairResult(v_in, f_in, (), False)
-        return RepairResult(vc, fc, tuple(steps), False)
-    filled = _fill_small_holes(vc, fc, steps) if reason.startswith("open") else None
-    if filled is not None:
-        vf, ff = filled[0], _orient(filled[0], filled[1], steps, None)
-        if is_closed_manifold(ff):
-            vf, ff = _compact(vf, ff, steps)
-            return RepairResult(vf, ff, tuple(steps), False)
-    del steps[n_clean:]  # the candidate's component/orientation steps are moot now
+    parts = _build_parts(v, f, e, config, steps)
+    input_group = np.full(len(f_in), -1, dtype=np.int64)
+    input_group[origin] = parts.face_part  # a part is its own group
+    whole = parts.dropped > WHOLE_RECONSTRUCTION_DROP or not parts.meshes
+    if not parts.redo.any() and not whole:
+        if not steps and len(parts.meshes) == 1 and len(f) == len(f_in):
+            return _result(v, f, parts, input_group, (), False, original=(v_in, f_in))
+        return _result(v, f, parts, input_group, steps, False)
+    reason = (
+        f"{100 * parts.dropped:.1f}% of the area in small parts beyond the base budget"
+        if parts.dropped > WHOLE_RECONSTRUCTION_DROP
+        else "; ".join(sorted(set(parts.redo_reasons)))
+    )
     if not config.allow_reconstruction:
         raise NonManifoldError(
             f"not a closed 2-manifold after repair ({reason}); reconstruction is disabled"
         )
-    return _reconstruct(v, f, config, steps, reason)
+    if whole:
+        del steps[n_clean:]
+        vw, fw = _reconstruct(v, f, config, steps, reason)
+        rec = _build_parts(vw, fw, None, config, steps, "reconstructed")
+        if not rec.meshes or rec.redo.any():
+            raise NonManifoldError(f"{reason}; still not a closed manifold after reconstruction")
+        # one group: an uploaded face maps to the closest point of any reconstructed part
+        rec.info = [replace(i, group=0) for i in rec.info]
+        return _result(vw, fw, rec, np.zeros(len(f_in), dtype=np.int64), steps, True)
+    # the components that cannot be closed are reconstructed together, beside the other parts
+    rows = np.flatnonzero(parts.redo)
+    vw, fw = _reconstruct(v, f[rows], config, steps, reason)
+    group = len(parts.meshes)
+    rec = _build_parts(vw, fw, None, config, steps, "reconstructed", first_group=group)
+    share = float(_areas(v, f[rows]).sum() / _areas(v, f).sum())
+    kept_info = [i for i in parts.info if i.kept]
+    rest = [i for i in parts.info if not i.kept]
+    for mesh, info in zip(rec.meshes, rec.info, strict=False):
+        parts.meshes.append(mesh)
+        kept_info.append(replace(info, area_fraction=info.area_fraction * share, group=group))
+    parts.info = (
+        kept_info
+        + rest
+        + [replace(i, area_fraction=i.area_fraction * share) for i in rec.info if not i.kept]
+    )
+    input_group[origin[rows]] = group
+    return _result(v, f, parts, input_group, steps, True)
 
 
 def _reconstruct(
     v: np.ndarray, f: np.ndarray, config: RemeshConfig, steps: list[str], reason: str
-) -> RepairResult:
+) -> tuple[np.ndarray, np.ndarray]:
+    """Watertight reconstruction of ``(v, f)`` (Huang et al. 2018), cleaned (steps 1-4)."""
     import point_cloud_utils as pcu
 
-    used = np.flatnonzero(np.bincount(f.reshape(-1), minlength=len(v)))
-    remap = np.zeros(len(v), dtype=np.int64)
-    remap[used] = np.arange(len(used))
+    vl, fl = local_mesh(v, f)
     try:
         vw, fw = pcu.make_mesh_watertight(
-            np.ascontiguousarray(v[used]),
-            np.ascontiguousarray(remap[f].astype(np.int32)),
-            resolution=float(config.reconstruction_resolution),
-            seed=0,
-        )
+            np.ascontiguousarray(vl), np.ascontiguousarray(fl.astype(np.int32)),
+            resolution=float(config.reconstruction_resolution), seed=0,
+        )  # fmt: skip
     except Exception as e:  # the C++ extension may raise anything
         raise NonManifoldError(f"watertight reconstruction failed: {e}") from e
     vw = np.asarray(vw, dtype=np.float64)
@@ -414,10 +577,7 @@ def _reconstruct(
         f"(resolution {config.reconstruction_resolution})"
     )
     after: list[str] = []
-    vw, fw, ew = _clean(vw, fw, after)
-    vc, fc, why = _closed_candidate(vw, fw, after, ew)
+    vw, fw, _, _ = _clean(vw, fw, after)
     steps.extend(f"after reconstruction: {t}" for t in after)
-    if why is not None:
-        raise NonManifoldError(f"{reason}; still not a closed manifold after reconstruction: {why}")
-    log.info("repair: reconstructed %d -> %d faces", len(f), len(fc))
-    return RepairResult(vc, fc, tuple(steps), True)
+    log.info("repair: reconstructed %d -> %d faces", len(f), len(fw))
+    return vw, fw

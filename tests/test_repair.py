@@ -1,5 +1,6 @@
 """remesh.repair: closed valid meshes untouched, each defect fixed by the step named for it,
-genus kept, reconstruction only when needed; real data (SCAPE pinches, test_meshes)."""
+genus kept, every part of a multi-part mesh kept, open parts doubled, reconstruction only when
+needed; real data (SCAPE pinches, test_meshes, shapedb)."""
 
 from __future__ import annotations
 
@@ -11,8 +12,15 @@ import pytest
 from remesh.config import RemeshConfig
 from remesh.errors import EmptyMeshError, MeshError, MeshParseError, NonManifoldError
 from remesh.io import load_path
+from remesh.parts import double_sheet
 from remesh.repair import RepairResult, repair
-from remesh.topology import euler_characteristic, face_components, genus, is_closed_manifold
+from remesh.topology import (
+    euler_characteristic,
+    face_components,
+    face_neighbours,
+    genus,
+    is_closed_manifold,
+)
 
 try:
     from tests import meshgen
@@ -23,12 +31,21 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 NO_RECON = RemeshConfig(allow_reconstruction=False)
 
 
-def _assert_closed(r: RepairResult) -> None:
+def _assert_closed(r: RepairResult, parts: int | None = 1) -> None:
+    """Closed manifold parts, no unreferenced vertex; parts with an inside face outward; the
+    part labels are the components."""
     assert r.vertices.dtype == np.float64 and r.faces.dtype == np.int64
     assert is_closed_manifold(r.faces)
-    assert len(np.unique(face_components(r.faces))) == 1
+    comp = face_components(r.faces)
+    assert len(np.unique(comp)) == len(r.kept_parts)
+    if parts is not None:
+        assert len(r.kept_parts) == parts
     assert np.array_equal(np.unique(r.faces), np.arange(len(r.vertices)))  # no unreferenced
-    assert meshgen.signed_volume(r.vertices, r.faces) > 0
+    for k, info in enumerate(r.kept_parts):
+        own = r.face_part == k
+        assert len(np.unique(comp[own])) == 1  # a part is one component
+        if info.strategy != "doubled":
+            assert meshgen.signed_volume(r.vertices, r.faces[own]) > 0
 
 
 @pytest.mark.parametrize("name", ["tetrahedron", "cube", "icosphere", "torus"])
@@ -58,8 +75,12 @@ def test_weld_within_tolerance_only() -> None:
     near = v[f].reshape(-1, 3) + 1e-11 * jitter  # far below tol.merge * diagonal
     assert is_closed_manifold(repair(near, np.arange(near.shape[0]).reshape(-1, 3)).faces)
     far = v[f].reshape(-1, 3) + 1e-3 * jitter  # far above: nothing is welded
-    with pytest.raises(NonManifoldError):
-        repair(far, np.arange(far.shape[0]).reshape(-1, 3), NO_RECON)
+    r = repair(far, np.arange(far.shape[0]).reshape(-1, 3), NO_RECON)
+    # 80 lone triangles of 1.25% of the area each: every one is kept, doubled into a closed
+    # 6-face bipyramid lying exactly on its triangle
+    assert len(r.kept_parts) == 80 and {p.strategy for p in r.kept_parts} == {"doubled"}
+    _assert_closed(r, parts=80)
+    assert len(r.faces) == 80 * 6
 
 
 @pytest.mark.parametrize("name", ["icosphere", "torus"])
@@ -82,8 +103,8 @@ def test_pinch_vertex_split_not_reconstructed() -> None:
     r = repair(v, f, NO_RECON)
     assert r.steps[0] == "split 1 non-manifold vertex into 2"
     assert not r.reconstructed
-    _assert_closed(r)
-    assert len(r.faces) == len(f) // 2  # two spheres of equal area: the first is kept
+    _assert_closed(r, parts=2)  # two spheres touching at a vertex: both kept
+    assert len(r.faces) == len(f) and r.area_kept == 1.0
 
 
 def test_pinch_inside_one_surface_keeps_all_faces() -> None:
@@ -101,12 +122,35 @@ def test_pinch_inside_one_surface_keeps_all_faces() -> None:
     assert genus(r.faces) == 0
 
 
-def test_largest_component_by_area() -> None:
+def test_every_part_kept_largest_first() -> None:
     v, f = meshgen.components((0.5, 1.0, 0.25))  # the middle one is largest by area
     r = repair(v, f, NO_RECON)
-    assert r.steps[0].startswith("kept the largest of 3 components by area (320 faces")
-    centre = r.vertices.mean(axis=0)
-    np.testing.assert_allclose(centre, [3.0, 0.0, 0.0], atol=1e-9)
+    assert r.steps == () or not any("dropped" in s for s in r.steps)
+    _assert_closed(r, parts=3)
+    shares = [p.area_fraction for p in r.kept_parts]
+    assert shares == sorted(shares, reverse=True) and abs(sum(shares) - 1) < 1e-12
+    assert [p.strategy for p in r.kept_parts] == ["closed"] * 3
+    # part 0 is the largest sphere, centred at x = 3; uploaded faces know their part
+    np.testing.assert_allclose(r.vertices[r.faces[r.face_part == 0]].reshape(-1, 3).mean(0),
+                               [3.0, 0.0, 0.0], atol=1e-9)  # fmt: skip
+    centre_x = v[f].mean(axis=1)[:, 0]
+    assert np.all(r.input_group[np.abs(centre_x - 3.0) < 1.5] == 0)
+
+
+def test_tiny_parts_dropped_only_beyond_budget() -> None:
+    """Many small closed parts: the budget keeps the largest ones (every part of at least 1%
+    of the area), the report says how much area the dropped ones carried."""
+    sizes = tuple([1.0] + [0.05] * 80)  # 80 spheres each 0.25% of the sphere's area
+    v, f = meshgen.components(sizes)
+    config = RemeshConfig(base_faces=96, allow_reconstruction=False)
+    r = repair(v, f, config)
+    kept = r.kept_parts
+    dropped = [p for p in r.parts if not p.kept]
+    assert len(kept) == 60 and len(dropped) == 21  # 96 * 2.5 // 4 parts fit
+    assert all(p.area_fraction < 0.01 for p in dropped)
+    assert r.area_kept == pytest.approx(1 - sum(p.area_fraction for p in dropped))
+    assert any(s.startswith("dropped 21 small parts") for s in r.steps)
+    _assert_closed(r, parts=60)
 
 
 def test_degenerate_and_duplicate_faces_dropped() -> None:
@@ -140,8 +184,8 @@ def test_zero_area_cap_collapsed_keeps_closed() -> None:
 
 def test_non_manifold_edges_cut() -> None:
     """Two tetrahedra sharing one edge (4 faces on it): cutting the edge leaves two closed
-    tetrahedra, the larger one is kept; a fin face on a sphere edge is cut off. No
-    reconstruction in either case."""
+    tetrahedra, both kept; a fin face on a sphere edge is cut off and kept as its own part.
+    No reconstruction in either case."""
     v, f = meshgen.tetrahedron()
     v2 = np.concatenate([v, [[1.0, 1.0, -1.0], [1.5, 1.5, 0.5]]])
     t = np.array([[0, 1, 4], [0, 4, 5], [1, 5, 4], [0, 5, 1]])  # on edge (0, 1)
@@ -152,14 +196,17 @@ def test_non_manifold_edges_cut() -> None:
         "cut 1 non-manifold edge (more than two faces)",
         "split 2 non-manifold vertices into 4",
     )
-    _assert_closed(r)
-    assert len(r.faces) == 4 and meshgen.signed_volume(r.vertices, r.faces) > 1 / 6
+    _assert_closed(r, parts=2)  # both tetrahedra kept, each closed
+    assert len(r.faces) == 8 and meshgen.signed_volume(r.vertices, r.faces) > 1 / 6
     s, sf = meshgen.icosphere(2)
     a, b = sf[0, :2]
     fin_v = np.concatenate([s, [[2.0, 2.0, 2.0]]])
     r = repair(fin_v, np.concatenate([sf, [[a, b, len(s)]]]), NO_RECON)
     assert r.steps[0] == "cut 1 non-manifold edge (more than two faces)"
-    assert np.array_equal(r.faces, sf) and not r.reconstructed
+    # the sphere is untouched; the fin (over 1% of the area) is kept as a doubled sheet
+    assert np.array_equal(r.faces[: len(sf)], sf) and not r.reconstructed
+    assert [p.strategy for p in r.kept_parts] == ["closed", "doubled"]
+    _assert_closed(r, parts=2)
 
 
 def test_small_hole_filled_not_reconstructed() -> None:
@@ -180,12 +227,51 @@ def test_small_hole_filled_not_reconstructed() -> None:
     assert r.steps[0].startswith("filled 3 holes") and genus(r.faces) == 1
 
 
-def test_large_opening_reconstructed() -> None:
+def test_large_opening_doubled_exactly_on_the_surface() -> None:
     v, f = meshgen.icosphere(3)
     cap = v[f].mean(axis=1)[:, 2] > 0.6  # a big cap removed: not a small hole
+    r = repair(v, f[~cap], NO_RECON)
+    assert not r.reconstructed and r.kept_parts[0].strategy == "doubled"
+    _assert_closed(r)
+    assert genus(r.faces) == 0  # a disc glued to its copy: a sphere
+    np.testing.assert_allclose(np.linalg.norm(r.vertices, axis=1), 1.0, atol=1e-12)
+    n_open = int((~cap).sum())
+    # the sheet (edges joining two boundary vertices split first), then its reversed copy
+    half = len(r.faces) // 2
+    assert len(r.faces) >= 2 * n_open
+    np.testing.assert_allclose(
+        np.sort(r.vertices[r.faces[:half]].sum(axis=1), axis=0),
+        np.sort(r.vertices[r.faces[half:]].sum(axis=1), axis=0),
+        atol=1e-12,
+    )
+
+
+def test_double_sheet_strip_and_lone_triangle() -> None:
+    """Edges joining two boundary vertices are split before doubling, so the copies meet
+    only along the boundary; a lone triangle becomes a bipyramid on its plane."""
+    xs = np.arange(5.0)
+    v = np.array([[x, y, 0.0] for x in xs for y in (0.0, 1.0)])
+    strip = np.array([[2 * i, 2 * i + 2, 2 * i + 3] for i in range(4)]
+                     + [[2 * i, 2 * i + 3, 2 * i + 1] for i in range(4)])  # fmt: skip
+    for verts, faces in ((v, strip), (np.eye(3), np.array([[0, 1, 2]]))):
+        dv, df = double_sheet(verts, faces)
+        assert is_closed_manifold(df) and euler_characteristic(df) == 2
+        nbr = face_neighbours(df)
+        own = np.sort(np.concatenate([np.arange(len(df))[:, None], nbr], axis=1), axis=1)
+        assert np.all(own[:, 1:] != own[:, :-1])  # three distinct neighbours: a valid base
+        # every doubled vertex lies on the sheet (z = 0 plane / the triangle's plane)
+        n = np.cross(
+            verts[faces[0, 1]] - verts[faces[0, 0]], verts[faces[0, 2]] - verts[faces[0, 0]]
+        )
+        np.testing.assert_allclose((dv - verts[0]) @ n, 0.0, atol=1e-12)
+
+
+def test_open_parts_reconstructed_when_asked() -> None:
+    v, f = meshgen.icosphere(3)
+    cap = v[f].mean(axis=1)[:, 2] > 0.6
     with pytest.raises(NonManifoldError, match="open surface"):
-        repair(v, f[~cap], NO_RECON)
-    r = repair(v, f[~cap], RemeshConfig(reconstruction_resolution=2000))
+        repair(v, f[~cap], RemeshConfig(allow_reconstruction=False, open_parts="reconstruct"))
+    r = repair(v, f[~cap], RemeshConfig(reconstruction_resolution=2000, open_parts="reconstruct"))
     assert r.reconstructed
     assert any(s.startswith("watertight reconstruction (open surface") for s in r.steps)
     _assert_closed(r)
@@ -214,7 +300,8 @@ def test_random_damage_gives_closed_manifold_or_mesh_error() -> None:
             r = repair(v, f, NO_RECON)
         except MeshError:
             continue
-        _assert_closed(r)
+        _assert_closed(r, parts=None)
+        assert r.area_kept > 0.9
 
 
 def test_typed_errors() -> None:
@@ -269,8 +356,10 @@ def _check_test_mesh(p: Path) -> str:
         r = repair(v, f, RemeshConfig())
     except MeshError as e:
         return f"{type(e).__name__}: {e}"
-    _assert_closed(r)
-    return "reconstructed" if r.reconstructed else "repaired"
+    _assert_closed(r, parts=None)
+    return (
+        "reconstructed" if r.reconstructed else "+".join(sorted({p.strategy for p in r.kept_parts}))
+    )
 
 
 @pytest.mark.data
@@ -279,8 +368,8 @@ def test_test_meshes_subset() -> None:
     root = DATA / "test_meshes"
     if not root.is_dir():
         pytest.skip(f"{root} not present")
-    assert _check_test_mesh(root / "cow.obj") == "repaired"  # one pinch vertex
-    assert _check_test_mesh(root / "woody.obj") == "reconstructed"  # open
+    assert _check_test_mesh(root / "cow.obj") == "closed"  # one pinch vertex
+    assert _check_test_mesh(root / "woody.obj") == "doubled"  # open
 
 
 @pytest.mark.data
