@@ -116,8 +116,11 @@ def shapedb_row(path: Path, config: RemeshConfig) -> dict:
         status="ok", base_faces=rep["base_faces"], parts=rep["n_parts"],
         parts_dropped=sum(not p["kept"] for p in rep["parts"]), area_kept=rep["area_kept"],
         reconstructed=rep["reconstructed"], strategies=strategies,
-        hausdorff_pct=q.hausdorff_pct, mean_pct=q.mean_pct, flipped_pct=100 * q.flipped_share,
-        flipped_faces=rep["flipped_faces"], faces=rep["faces"],
+        hausdorff_pct=q.hausdorff_pct, mean_pct=q.mean_pct,
+        # folded against the repaired surface (the remesher's own check; an open input has no
+        # outside, so the input-normal test of remesh_quality says little there)
+        flipped_pct=100 * rep["flipped_faces"] / rep["faces"],
+        flipped_vs_input_pct=100 * q.flipped_share, faces=rep["faces"],
     )  # fmt: skip
     return row
 
@@ -157,7 +160,8 @@ def shapedb_table(data: Path, limit: int | None, rows_out: Path | None) -> None:
         "reconstructed": [r for r in ok if r["reconstructed"]],
     }
     print(f"{'meshes':20s} {'n':>5s} {'t p50':>7s} {'t p95':>7s} {'H p50%':>7s} {'H p90%':>7s} "
-          f"{'mean p50%':>9s} {'kept p10':>8s} {'base p50':>8s} {'parts p50':>9s}")
+          f"{'mean p50%':>9s} {'kept p10':>8s} {'base p50':>8s} {'base p90':>8s} "
+          f"{'parts p50':>9s} {'fold p50%':>9s}")
     for name, g in groups.items():
         if not g:
             continue
@@ -167,7 +171,9 @@ def shapedb_table(data: Path, limit: int | None, rows_out: Path | None) -> None:
               f"{_pct(hd, 90):7.2f} {_pct([r['mean_pct'] for r in g], 50):9.3f} "
               f"{_pct([r['area_kept'] for r in g], 10):8.3f} "
               f"{_pct([r['base_faces'] for r in g], 50):8.0f} "
-              f"{_pct([r['parts'] for r in g], 50):9.0f}")
+              f"{_pct([r['base_faces'] for r in g], 90):8.0f} "
+              f"{_pct([r['parts'] for r in g], 50):9.0f} "
+              f"{_pct([r['flipped_pct'] for r in g], 50):9.2f}")
     worst = sorted(ok, key=lambda r: -r["hausdorff_pct"])[:8]
     print("largest Hausdorff: "
           + ", ".join(f"{r['name']} {r['hausdorff_pct']:.1f}%" for r in worst))

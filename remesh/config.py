@@ -19,6 +19,10 @@ class RemeshConfig:
     work_faces: int = 4000
     #: the base may grow up to this factor of ``base_faces`` when genus or geometry forbid it
     max_base_growth: float = 2.5
+    #: a multi-part mesh: parts under 1% of the area are dropped once the base faces of the
+    #: larger parts reach this factor of ``base_faces`` (measured on a 150-mesh shapedb sample,
+    #: base 96: 2.5 -> Hausdorff p90 10.7%, base p90 304; 5.0 -> see benchmarks/results)
+    part_budget_growth: float = 5.0
     #: hard wall-clock budget of one remesh, seconds
     timeout_s: float = 60.0
     #: refuse inputs with more faces than this (before any heavy work)

@@ -47,6 +47,9 @@ __all__ = [
 
 #: a component with at least this share of the surface area is always kept
 KEEP_AREA = 0.01
+#: a smaller component is kept only while the budget has room, and never under this share of
+#: the area (slivers and fins of a closed surface cost base faces and carry no shape)
+MIN_AREA = 5e-4
 #: fewest base faces a part gets (a tetrahedron)
 MIN_PART_FACES = 4
 
@@ -100,13 +103,13 @@ def component_labels(h1: np.ndarray, h2: np.ndarray, n_faces: int) -> tuple[int,
 
 def select_components(area: np.ndarray, limit: int) -> tuple[np.ndarray, np.ndarray]:
     """``(kept, dropped)`` component ids: by decreasing ``area [C]``, every component with at
-    least :data:`KEEP_AREA` of the total, then smaller ones while fewer than ``limit`` are kept.
-    Zero-area components are never kept."""
+    least :data:`KEEP_AREA` of the total, then smaller ones (of at least :data:`MIN_AREA`)
+    while fewer than ``limit`` are kept."""
     total = float(area.sum())
     order = np.argsort(-area, kind="stable")
     share = area[order] / total
     must = int((share >= KEEP_AREA).sum())
-    n_keep = max(must, min(limit, int((share > 0).sum())))
+    n_keep = max(must, min(limit, int((share >= MIN_AREA).sum())))
     return order[:n_keep], order[n_keep:]
 
 

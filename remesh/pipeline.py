@@ -23,7 +23,7 @@ from .errors import RemeshTimeoutError, TooManyFacesError
 from .hierarchy import MeshHierarchy, build_hierarchy
 from .io import load
 from .maps import SelfParameterization, decimate
-from .parts import MIN_PART_FACES, part_budget, union
+from .parts import KEEP_AREA, MIN_PART_FACES, part_budget, union
 from .repair import RepairResult, local_mesh, repair
 from .simplify import simplify
 from .subdivide import remesh_surface
@@ -94,6 +94,16 @@ def remesh_mesh(
 
     rep = clock.run("repair", lambda: repair(vertices, faces, config))
     param, rows = _decimate_parts(rep, config, clock)
+    done = [r for r in rows if r["kept"]]
+    if len(done) < len(rows):
+        spent = [r for r in rows if not r["kept"]]
+        rep_steps_extra = [
+            f"dropped {len(spent)} more small parts "
+            f"({100 * sum(r['area_fraction'] for r in spent):.2f}% of the area): the base "
+            f"budget was spent on larger parts"
+        ]
+    else:
+        rep_steps_extra = []
     surf_report: dict[str, Any] = {}
     out_vertices, level_faces = clock.run(
         "subdivide", lambda: remesh_surface(param.param, config.depth, report=surf_report)
@@ -108,12 +118,12 @@ def remesh_mesh(
     )
     base = int(hierarchy.base_faces)
     report = {
-        "steps": list(rep.steps),
+        "steps": list(rep.steps) + rep_steps_extra,
         "reconstructed": bool(rep.reconstructed),
         "input_faces": int(len(faces)),
         "repaired_faces": int(len(rep.faces)),
-        "working_faces": int(sum(r["working_faces"] for r in rows)),
-        "simplify_method": _joined(r["simplify_method"] for r in rows),
+        "working_faces": int(sum(r["working_faces"] for r in done)),
+        "simplify_method": _joined(r["simplify_method"] for r in done),
         "requested_base_faces": int(config.base_faces),
         "base_faces": base,
         "base_grew": base > config.base_faces,
@@ -121,15 +131,15 @@ def remesh_mesh(
         "depth": int(config.depth),
         "seed": int(config.seed),
         "flipped_faces": flipped,
-        "n_parts": len(rows),
-        "area_kept": round(float(rep.area_kept), 6),
+        "n_parts": len(done),
+        "area_kept": round(float(sum(r["area_fraction"] for r in done)), 6),
         "parts": rows + [p.as_dict() for p in rep.parts if not p.kept],
         "timings": dict(clock.timings),
     }
     if report["base_grew"]:
         report["steps"].append(
             f"base size grew from {config.base_faces} to {base} faces "
-            f"({_grew_why(rows)})"
+            f"({_grew_why(done)})"
         )
     return RemeshResult(hierarchy=hierarchy, report=report)
 
@@ -158,8 +168,15 @@ def _decimate_parts(
     work = np.maximum(
         np.round(config.work_faces * area / area.sum()).astype(np.int64), 8 * targets
     )
-    params, rows = [], []
+    params, rows, kept_groups = [], [], []
+    budget = int(config.base_faces * config.part_budget_growth)
+    total = 0
     for k, ((pv, pf), info) in enumerate(zip(meshes, kept, strict=True)):
+        if info.area_fraction < KEEP_AREA and total >= budget:
+            rows.append({**info.as_dict(), "kept": False, "strategy": "dropped",
+                         "reason": f"under {100 * KEEP_AREA:g}% of the area; the base budget "
+                         f"({budget} faces) is spent on larger parts"})  # fmt: skip
+            continue
         seed = config.seed + k * PART_SEED_STRIDE
         t = int(targets[k])
         w = max(int(work[k]), t) if len(kept) > 1 else config.work_faces
@@ -170,13 +187,15 @@ def _decimate_parts(
         param = clock.run("decimate", lambda s=simp, t=t, cap=cap, seed=seed: decimate(
             s.vertices, s.faces, t, seed=seed, max_faces=cap, deadline=clock.deadline))  # fmt: skip
         params.append(param)
+        kept_groups.append(info.group)
+        total += param.n_base_faces
         rows.append({
             **info.as_dict(), "working_faces": int(len(simp.faces)),
             "simplify_method": simp.method, "requested_base_faces": t,
             "base_faces": int(param.n_base_faces),
         })  # fmt: skip
     joined, base_part = union(params)
-    groups = np.array([p.group for p in kept], dtype=np.int64)
+    groups = np.array(kept_groups, dtype=np.int64)
     return _Decimated(joined, groups[base_part]), rows
 
 

@@ -34,6 +34,7 @@ from .config import RemeshConfig
 from .errors import EmptyMeshError, MeshParseError, NonManifoldError, TooManyFacesError
 from .parts import (
     KEEP_AREA,
+    MIN_AREA,
     PartInfo,
     component_labels,
     double_sheet,
@@ -409,7 +410,7 @@ def _build_parts(
     n_c, lab = component_labels(e.h1, e.h2, len(f))
     area = np.bincount(lab, weights=_areas(v, f), minlength=n_c)
     total = float(area.sum())
-    keep, drop = select_components(area, max_parts(config.base_faces, config.max_base_growth))
+    keep, drop = select_components(area, max_parts(config.base_faces, config.part_budget_growth))
     out = _Parts([], [], np.full(len(f), -1, dtype=np.int64), np.zeros(len(f), bool), 0.0, [])
     order = np.argsort(lab, kind="stable")
     bounds = np.searchsorted(lab[order], np.arange(n_c + 1))
@@ -436,12 +437,18 @@ def _build_parts(
         out.dropped = float(area[drop].sum() / total)
         steps.append(
             f"dropped {_n(len(drop), 'small part')} ({100 * out.dropped:.2f}% of the area, "
-            f"each under {100 * KEEP_AREA:g}%: no room left in the base budget)"
+            f"each under {100 * KEEP_AREA:g}%: slivers under {100 * MIN_AREA:g}% or no room "
+            f"left in the base budget)"
         )
     for c in drop:
+        share = float(area[c] / total)
+        why = (
+            f"a sliver: under {100 * MIN_AREA:g}% of the area" if share < MIN_AREA
+            else f"under {100 * KEEP_AREA:g}% of the area, no room left in the base budget"
+        )  # fmt: skip
         out.info.append(PartInfo(
-            faces_in=int(bounds[c + 1] - bounds[c]), area_fraction=float(area[c] / total),
-            strategy="dropped", reason="under 1% of the area, no room left in the base budget",
+            faces_in=int(bounds[c + 1] - bounds[c]), area_fraction=share,
+            strategy="dropped", reason=why,
         ))  # fmt: skip
     return out
 

@@ -142,7 +142,7 @@ def test_tiny_parts_dropped_only_beyond_budget() -> None:
     of the area), the report says how much area the dropped ones carried."""
     sizes = tuple([1.0] + [0.05] * 80)  # 80 spheres each 0.25% of the sphere's area
     v, f = meshgen.components(sizes)
-    config = RemeshConfig(base_faces=96, allow_reconstruction=False)
+    config = RemeshConfig(base_faces=96, part_budget_growth=2.5, allow_reconstruction=False)
     r = repair(v, f, config)
     kept = r.kept_parts
     dropped = [p for p in r.parts if not p.kept]
