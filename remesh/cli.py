@@ -3,7 +3,9 @@
 Writes ``OUT/<stem>_s<seed>.npz`` (a :class:`MeshHierarchy`), with ``--save-mesh`` the finest
 level as ``OUT/<stem>_s<seed>.obj`` (faces in hierarchy order, vertices as built), and
 ``OUT/report.json``: one entry per (input, seed) with ``input, seed, status, error, seconds,
-base_faces, faces, steps``.
+base_faces, faces, steps``, and for a remeshed input ``area_kept``, ``reconstructed`` and
+``parts`` (one row per part: faces in, area fraction, strategy, base faces, kept or dropped
+and why).
 ``OUT/remesh_config.json`` records the :class:`RemeshConfig` used (without the seed).
 Resumable: work whose ``.npz`` exists and whose report entry says "ok" is skipped.
 """
@@ -86,6 +88,9 @@ def remesh_one(path: str, seed: int, config: RemeshConfig, out: str, save_mesh: 
             steps=rep["steps"],
             timings=rep["timings"],
             flipped_faces=rep["flipped_faces"],
+            reconstructed=rep["reconstructed"],
+            area_kept=rep["area_kept"],
+            parts=rep["parts"],
         )
     except MeshError as e:
         entry.update(status="error", error={"type": type(e).__name__, "message": str(e)})

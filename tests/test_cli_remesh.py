@@ -37,6 +37,12 @@ def test_remesh_cli_writes_npz_obj_and_report(tmp_path):
         assert keys <= set(r)
     bad = [r for r in rows if r["status"] != "ok"]
     assert {r["input"].rsplit("/", 1)[-1] for r in bad} == {"junk.stl"}
+    for r in rows:
+        if r["status"] == "ok":  # one closed part each, kept whole
+            assert r["area_kept"] == 1.0 and len(r["parts"]) == 1
+            part = r["parts"][0]
+            assert part["kept"] and part["strategy"] == "closed"
+            assert part["base_faces"] == r["base_faces"] and part["faces_in"] > 0
     assert all(r["error"]["type"].endswith("Error") and r["error"]["message"] for r in bad)
     for stem in ("ball", "box"):
         for seed in (0, 1):

@@ -117,3 +117,72 @@ def test_psb_quality_medians():
 def test_psb_flipped_faces_every_mesh():
     worst = {s: round(q.flipped_share, 4) for s, q in _psb_quality() if q.flipped_share > 0.01}
     assert not worst, worst
+
+
+# ----------------------------------------------------------------------------- shapedb
+SHAPEDB = RemeshConfig(base_faces=96, depth=3)
+
+
+def _shapedb(names: list[str] | None = None) -> list[Path]:
+    root = DATA / "shapedb" / "meshes"
+    if not root.is_dir():
+        pytest.skip(f"{root} is absent")
+    paths = sorted(root.glob("*.ply"))
+    return paths if names is None else [root / f"{n}.ply" for n in names]
+
+
+def _check_every_part(path: Path) -> tuple[float, float]:
+    """Remesh one real-world mesh; every component with >= 1% of the area is represented (its
+    uploaded faces map onto remeshed faces close to them) and the whole input is covered.
+    Returns (Hausdorff %, mean %) against the whole input."""
+    from remesh.repair import repair
+
+    v, f = load_path(path)
+    r = remesh_mesh(v, f, SHAPEDB)
+    h = r.hierarchy
+    h.validate()
+    rep = r.report
+    kept = [p for p in rep["parts"] if p["kept"]]
+    assert all(p["kept"] for p in rep["parts"] if p["area_fraction"] >= 0.01), path.name
+    assert rep["area_kept"] == pytest.approx(sum(p["area_fraction"] for p in kept), abs=1e-6)
+    assert rep["n_parts"] == len(kept) and sum(p["base_faces"] for p in kept) == h.base_faces
+    # uploaded faces of each big part land near themselves (not on another part)
+    rr = repair(v, f, SHAPEDB)
+    diag = float(np.linalg.norm(np.ptp(v, axis=0)))
+    centre = h.vertices[h.faces[-1]].mean(axis=1)[h.input_to_remeshed]
+    gap = np.linalg.norm(centre - v[f].mean(axis=1), axis=1) / diag
+    for k, p in enumerate(rr.kept_parts):
+        own = rr.input_group == p.group
+        if p.area_fraction >= 0.01 and own.any():
+            assert np.median(gap[own]) < 0.05, (path.name, k, float(np.median(gap[own])))
+    q = remesh_quality(v, f, h.vertices, h.faces[-1], samples=5000)
+    return q.hausdorff_pct, q.mean_pct
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["MultiSeat__D00607", "Ship__m1456", "Violin__D00506", "Quadruped__D00934", "Bed__D00307"],
+)
+def test_shapedb_subset_keeps_every_part(name):
+    hd, mean = _check_every_part(_shapedb([name])[0])
+    assert hd < 10.0 and mean < 0.5, (name, hd, mean)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(3600)
+def test_all_shapedb(tmp_path):
+    """Every shapedb mesh: at least 98% remesh at base 96 / depth 3, every other one a typed
+    error with a reason; distance to the whole input: median Hausdorff <= 3%, 90th percentile
+    <= 10%, median mean distance <= 0.3% (issue 9's bars; benchmarks/remesh.py --shapedb)."""
+    rows = _run_all(_shapedb(), SHAPEDB, tmp_path)
+    ok = [r for r in rows if r["status"] == "ok"]
+    bad = [r for r in rows if r["status"] != "ok"]
+    assert len(ok) >= 0.98 * len(rows), [(r["input"], r["error"]) for r in bad][:20]
+    assert all(r["error"]["type"] != "WorkerCrashed" and r["error"]["message"] for r in bad)
+    assert all(r["area_kept"] > 0 and r["parts"] for r in ok)
+    hd, mean = [], []
+    for r in ok[::4]:  # the distances of a quarter of them (sampling takes most of the time)
+        a, b = _check_every_part(Path(r["input"]))
+        hd.append(a)
+        mean.append(b)
+    assert np.median(hd) <= 3.0 and np.percentile(hd, 90) <= 10.0 and np.median(mean) <= 0.3
