@@ -129,12 +129,14 @@ def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-def shapedb_table(data: Path, limit: int | None, rows_out: Path | None) -> None:
+def shapedb_table(
+    data: Path, limit: int | None, rows_out: Path | None, open_parts: str = "double"
+) -> None:
     root = data / "shapedb" / "meshes"
     paths = sorted(root.glob("*.ply"))
     if limit:
         paths = paths[:: max(1, len(paths) // limit)][:limit]
-    config = RemeshConfig(base_faces=96, depth=3)
+    config = RemeshConfig(base_faces=96, depth=3, open_parts=open_parts)
     shapedb_row(paths[0], config)  # warm every kernel before timing
     rows = []
     out = rows_out.open("w") if rows_out else None
@@ -150,7 +152,8 @@ def shapedb_table(data: Path, limit: int | None, rows_out: Path | None) -> None:
     for r in rows:
         if r["status"] != "ok":
             errors[r["error"]] = errors.get(r["error"], 0) + 1
-    print(f"\nshapedb, base 96 / depth 3, one seed: {len(ok)}/{len(rows)} remeshed "
+    print(f"\nshapedb, base 96 / depth 3, open parts: {open_parts}, one seed: "
+          f"{len(ok)}/{len(rows)} remeshed "
           f"({100 * len(ok) / max(len(rows), 1):.1f}%); typed errors: {errors or 'none'}")
     groups = {
         "all": ok,
@@ -188,11 +191,13 @@ def main() -> None:
     ap.add_argument("--shapedb", action="store_true", help="the real-world table (shapedb/)")
     ap.add_argument("--limit", type=int, default=None, help="--shapedb: an even sample of N")
     ap.add_argument("--rows", type=Path, default=None, help="--shapedb: write rows as JSON lines")
+    ap.add_argument("--open-parts", default="double", choices=("double", "reconstruct"),
+                    help="--shapedb: what becomes of open parts (RemeshConfig.open_parts)")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, "
           f"{__import__('os').cpu_count()} cores, python {platform.python_version()}")
     if args.shapedb:
-        shapedb_table(args.data, args.limit, args.rows)
+        shapedb_table(args.data, args.limit, args.rows, args.open_parts)
         return
     cases = _cases(args.data, args.psb_count)
     # warm every kernel (numba cache load / compile) before timing
