@@ -168,3 +168,16 @@ def test_shipped_networks_run_on_a_disconnected_base(name: str) -> None:
     assert np.all(np.isfinite(out)) and out.shape[0] == 1
     if manifest["task"] == "segment":  # per-face logits over every finest face of both parts
         assert h.faces[-1].shape[0] in out.shape
+
+
+def test_features_normalise_the_whole_shape() -> None:
+    """The unit-cube normalisation spans every part: the face centres of the two parts
+    together fill the cube along the longest side, each part only its own share of it."""
+    v, f, wheel = _body_and_wheel(gap=0.5)
+    h = remesh_mesh(v, f, RemeshConfig(base_faces=96, depth=2)).hierarchy
+    centre_x = hierarchy_features(h)[7]  # face centre x (features 7..9)
+    assert centre_x.min() == pytest.approx(-0.5, abs=0.02)
+    assert centre_x.max() == pytest.approx(0.5, abs=0.02)
+    comp = face_components(h.faces[-1])
+    per_part = sorted(float(np.ptp(centre_x[comp == c])) for c in np.unique(comp))
+    assert len(per_part) == 2 and per_part[1] < 0.8  # neither part alone fills the cube
