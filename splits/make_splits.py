@@ -4,7 +4,9 @@
 
 psb: stratified, 10 train / 4 validation shapes per class (ids sorted numerically, then shuffled
 per class with ``random.Random(SEED)``). human_seg: 341 train / 40 validation names (sorted, then
-shuffled). Only ids and names are written here, never data.
+shuffled); human_seg_by_source: every body of one source (Adobe Fuse, ``adobe__*``, 41 bodies)
+held out for validation, the other sources for training. shapedb: stratified, a quarter of each
+class (at least 2) for validation. Only ids and names are written here, never data.
 """
 
 from __future__ import annotations
@@ -44,11 +46,39 @@ def human_seg_split(data: Path, n_val: int = 40) -> dict:
     return {"seed": SEED, "train": sorted(shuffled[n_val:]), "val": sorted(shuffled[:n_val])}
 
 
+def human_seg_by_source(data: Path, source: str = "adobe") -> dict:
+    names = sorted(p.stem for p in (data / "human_seg" / "meshes").glob("*.obj"))
+    val = [n for n in names if n.split("__", 1)[0] == source]
+    return {"seed": SEED, "held_out_source": source,
+            "train": [n for n in names if n not in set(val)], "val": val}
+
+
+def shapedb_split(data: Path, val_share: float = 0.25) -> dict:
+    by_class: dict[str, list[str]] = defaultdict(list)
+    with open(data / "shapedb" / "labels.csv", newline="") as f:
+        for row in csv.DictReader(f):
+            by_class[row["class"]].append(row["id"])
+    rng = random.Random(SEED)
+    train, val = [], []
+    for cls in sorted(by_class):
+        ids = sorted(by_class[cls])
+        rng.shuffle(ids)
+        n_val = max(2, round(val_share * len(ids)))
+        val += ids[:n_val]
+        train += ids[n_val:]
+    return {"seed": SEED, "classes": sorted(by_class), "train": sorted(train), "val": sorted(val)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=HERE.parent.parent / "shared" / "data")
     args = ap.parse_args()
-    for name, split in (("psb", psb_split(args.data)), ("human_seg", human_seg_split(args.data))):
+    for name, split in (
+        ("psb", psb_split(args.data)),
+        ("human_seg", human_seg_split(args.data)),
+        ("human_seg_by_source", human_seg_by_source(args.data)),
+        ("shapedb", shapedb_split(args.data)),
+    ):
         (HERE / f"{name}.json").write_text(json.dumps(split, indent=1) + "\n")
 
 
