@@ -27,6 +27,8 @@ _HELP = {
     "(e.g. the embedder from a classifier's trunk)",
     "schedule": "learning rate: constant | cosine (decays to 0 at the last epoch)",
     "weight_decay": "decoupled weight decay (AdamW)",
+    "rotate": "augment with random rotations (see --rotate-mode)",
+    "rotate_mode": "axis: random multiples of 90 degrees about x, y, z; so3: uniform rotations",
 }
 
 

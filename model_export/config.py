@@ -34,6 +34,7 @@ class TrainConfig:
     seed: int = 0
     scale_std: float = 0.1
     rotate: bool = False
+    rotate_mode: str = "axis"  # with --rotate: axis (the 24 cube turns) | so3 (uniform)
     loss: str = "supcon"  # embed: supcon | triplet
     temperature: float = 0.1
     margin: float = 0.2
@@ -48,6 +49,8 @@ class TrainConfig:
             raise ValueError(f"task must be one of {sorted(DEFAULT_ARCH)}, got {self.task!r}")
         if self.loss not in ("supcon", "triplet"):
             raise ValueError(f"loss must be supcon or triplet, got {self.loss!r}")
+        if self.rotate_mode not in ("axis", "so3"):
+            raise ValueError(f"rotate_mode must be axis or so3, got {self.rotate_mode!r}")
         if self.schedule not in ("constant", "cosine"):
             raise ValueError(f"schedule must be constant or cosine, got {self.schedule!r}")
         self.arch = self.arch or DEFAULT_ARCH[self.task]

@@ -31,7 +31,7 @@ import torch
 
 from remesh.batching import model_inputs, pad_face_ids
 from remesh.errors import MeshError
-from remesh.features import hierarchy_features
+from remesh.features import hierarchy_features, random_rotation
 from remesh.hierarchy import MeshHierarchy, map_faces_to_surface
 
 __all__ = [
@@ -73,6 +73,8 @@ class Sample:
 class Augment:
     scale_std: float = 0.1
     rotate: bool = False
+    #: ``axis`` or ``so3`` (:func:`remesh.features.random_rotation`)
+    rotate_mode: str = "axis"
 
 
 def parse_remeshed_name(path: str | Path) -> tuple[str, int]:
@@ -147,26 +149,13 @@ def find_raw_mesh(raw_dir: str | Path, stem: str) -> Path:
     raise FileNotFoundError(f"no raw mesh {stem}.* ({', '.join(_MESH_SUFFIXES)}) in {raw_dir}")
 
 
-def _rotation(rng: np.random.Generator) -> np.ndarray:
-    """Rotation by random multiples of pi/2 about x, y and z: ``[3, 3]``."""
-    r = np.eye(3)
-    for axis in range(3):
-        k = int(rng.integers(4))
-        c, s = np.round(np.cos(k * np.pi / 2)), np.round(np.sin(k * np.pi / 2))
-        i, j = [a for a in range(3) if a != axis]
-        m = np.eye(3)
-        m[i, i], m[i, j], m[j, i], m[j, j] = c, -s, s, c
-        r = m @ r
-    return r
-
-
 def augmented_features(
     h: MeshHierarchy, rng: np.random.Generator | None, aug: Augment | None
 ) -> np.ndarray:
     """``[13, F_D] float32``: features after the optional augmentation (none when ``aug`` or
     ``rng`` is None): rotation, then unit cube, then scale (``hierarchy_features``)."""
     on = aug is not None and rng is not None
-    rotation = _rotation(rng) if on and aug.rotate else None  # drawn first: the RNG order
+    rotation = random_rotation(rng, aug.rotate_mode) if on and aug.rotate else None  # first
     scale = rng.normal(1.0, aug.scale_std, size=3) if on and aug.scale_std > 0 else None
     return hierarchy_features(h, scale=scale, rotation=rotation)
 

@@ -29,6 +29,8 @@ __all__ = [
     "face_features",
     "hierarchy_features",
     "CUBE_ROTATIONS",
+    "ROTATION_MODES",
+    "random_rotation",
 ]
 
 FEATURE_VERSION = 1
@@ -56,6 +58,38 @@ def _cube_rotations() -> np.ndarray:
 #: rotation augmentation); ``CUBE_ROTATIONS[0]`` is the identity. A manifest's ``rotations = R``
 #: runs every remeshing in the first R of them and averages the outputs (test-time voting).
 CUBE_ROTATIONS = _cube_rotations()
+
+#: kinds of random rotation: ``axis`` (random multiples of pi/2 about x, y and z: the 24 turns of
+#: the cube) and ``so3`` (uniform over all rotations); ``none`` is the identity
+ROTATION_MODES = ("none", "axis", "so3")
+
+
+def random_rotation(rng: np.random.Generator, mode: str = "axis") -> np.ndarray:
+    """A random rotation ``[3, 3]`` (apply as ``v @ R.T``), for training augmentation and for
+    turning evaluation inputs alike. ``axis``: random multiples of pi/2 about x, y, z in turn
+    (three integer draws); ``so3``: uniform (Shoemake: a normalised Gaussian quaternion)."""
+    if mode == "none":
+        return np.eye(3)
+    if mode == "axis":
+        r = np.eye(3)
+        for axis in range(3):
+            k = int(rng.integers(4))
+            c, s = np.round(np.cos(k * np.pi / 2)), np.round(np.sin(k * np.pi / 2))
+            i, j = [a for a in range(3) if a != axis]
+            m = np.eye(3)
+            m[i, i], m[i, j], m[j, i], m[j, j] = c, -s, s, c
+            r = m @ r
+        return r
+    if mode == "so3":
+        w, x, y, z = rng.normal(size=4)
+        n = np.sqrt(w * w + x * x + y * y + z * z) or 1.0
+        w, x, y, z = w / n, x / n, y / n, z / n
+        return np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ])  # fmt: skip
+    raise ValueError(f"rotation mode must be one of {ROTATION_MODES}, got {mode!r}")
 
 
 def normalize_unit_cube(vertices: np.ndarray) -> np.ndarray:

@@ -132,3 +132,24 @@ def test_rotated_hierarchy_features_rotate_only_the_pose_channels() -> None:
         np.testing.assert_allclose(y[10:13], rot @ x[10:13], atol=1e-6)
         assert not np.allclose(y[7:13], x[7:13])
     np.testing.assert_array_equal(hierarchy_features(h, rotation=np.eye(3)), x)
+
+
+def test_random_rotations_are_rotations_and_so3_is_uniform() -> None:
+    from remesh.features import random_rotation
+
+    rng = np.random.default_rng(0)
+    for mode in ("axis", "so3"):
+        for _ in range(20):
+            r = random_rotation(rng, mode)
+            np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+            assert np.linalg.det(r) == pytest.approx(1.0)
+    axis = {tuple(random_rotation(rng, "axis").round().astype(int).ravel()) for _ in range(400)}
+    assert len(axis) == 24  # every turn of the cube is drawn
+    # uniform on SO(3): the image of a fixed axis is uniform on the sphere (mean ~ 0, and the
+    # z-component uniform on [-1, 1]: its variance is 1/3)
+    z = np.array([random_rotation(rng, "so3")[:, 2] for _ in range(4000)])
+    assert np.all(np.abs(z.mean(axis=0)) < 0.05)
+    assert np.var(z[:, 2]) == pytest.approx(1 / 3, abs=0.03)
+    np.testing.assert_array_equal(random_rotation(rng, "none"), np.eye(3))
+    with pytest.raises(ValueError):
+        random_rotation(rng, "tilt")
