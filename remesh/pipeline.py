@@ -19,7 +19,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from .config import RemeshConfig
-from .errors import RemeshTimeoutError, TooManyFacesError
+from .errors import BaseSizeUnreachableError, RemeshTimeoutError, TooManyFacesError
 from .hierarchy import MeshHierarchy, build_hierarchy
 from .io import load
 from .maps import SelfParameterization, decimate
@@ -184,8 +184,13 @@ def _decimate_parts(
             pv, pf, w, seed=seed))  # fmt: skip
         cap = int(t * config.max_base_growth) if len(kept) == 1 else max(
             int(t * config.max_base_growth), t + 8 + 16 * info.genus)  # fmt: skip
-        param = clock.run("decimate", lambda s=simp, t=t, cap=cap, seed=seed: decimate(
-            s.vertices, s.faces, t, seed=seed, max_faces=cap, deadline=clock.deadline))  # fmt: skip
+        try:
+            param = _decimate_part(simp, t, seed, cap, clock)
+        except BaseSizeUnreachableError:
+            if len(kept) == 1:
+                raise
+            # one small part of many stalled: the budget of the whole counts, so accept more
+            param = _decimate_part(simp, t, seed, 4 * cap, clock)
         params.append(param)
         kept_groups.append(info.group)
         total += param.n_base_faces
@@ -197,6 +202,15 @@ def _decimate_parts(
     joined, base_part = union(params)
     groups = np.array(kept_groups, dtype=np.int64)
     return _Decimated(joined, groups[base_part]), rows
+
+
+def _decimate_part(simp: Any, target: int, seed: int, cap: int, clock: _Clock) -> Any:
+    def run() -> SelfParameterization:
+        return decimate(
+            simp.vertices, simp.faces, target, seed=seed, max_faces=cap, deadline=clock.deadline
+        )
+
+    return clock.run("decimate", run)
 
 
 def _joined(methods: Any) -> str:
