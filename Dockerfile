@@ -7,7 +7,8 @@ ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 RUN python -m venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
 WORKDIR /src
-# dependencies first (cached layer), then the code; model_export/ (torch) is never copied
+# dependencies first (cached layer), then the code; model_export/ (torch) and evaluation/
+# (offline figures, matplotlib) are never copied
 COPY pyproject.toml README.md ./
 COPY remesh ./remesh
 COPY service ./service
@@ -32,7 +33,7 @@ WORKDIR /app
 USER subdivnet
 # compile (and cache) the numba kernels now, and prove the image never imports torch
 RUN python -c "import sys; from remesh.pipeline import warmup; warmup(); \
-import service.app, service.pipeline; assert 'torch' not in sys.modules"
+import service.app, service.jobs; assert 'torch' not in sys.modules and 'matplotlib' not in sys.modules"
 VOLUME ["/data"]
 EXPOSE 8000
 HEALTHCHECK --interval=15s --timeout=4s --start-period=60s --retries=3 \

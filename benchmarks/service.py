@@ -245,7 +245,7 @@ def main() -> None:
           f"load average {os.getloadavg()[0]:.1f} (shared machine: other jobs inflate latency)")
     print(f"# upload: {name}, {len(data) / 1e6:.2f} MB, {n_faces} faces")
 
-    from service.models import ModelRegistry
+    from service.registry import ModelRegistry
 
     reg = ModelRegistry.load(models)
     emb = reg.resolve("embed")

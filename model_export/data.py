@@ -33,6 +33,7 @@ from remesh.batching import model_inputs, pad_face_ids
 from remesh.errors import MeshError
 from remesh.features import hierarchy_features
 from remesh.hierarchy import MeshHierarchy, map_faces_to_surface
+from remesh.io import SUPPORTED_FORMATS
 
 __all__ = [
     "IGNORE",
@@ -56,7 +57,7 @@ log = logging.getLogger(__name__)
 #: target value of faces without a label (padding); ignored by the loss and the metrics
 IGNORE = -100
 _NAME_RE = re.compile(r"^(?P<stem>.+)_s(?P<seed>\d+)$")
-_MESH_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf")
+_MESH_SUFFIXES = tuple(f".{ext}" for ext in SUPPORTED_FORMATS)
 
 
 @dataclass(frozen=True)

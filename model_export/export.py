@@ -158,15 +158,11 @@ def export_onnx(net: MeshNetwork, path: str | Path) -> Path:
 
 
 def make_session(path: str | Path, threads: int = 1) -> Any:
-    """onnxruntime CPU session: ``threads`` intra-op threads, no spinning (DESIGN.md)."""
-    import onnxruntime as ort
+    """The onnxruntime session the service would open (``service.inference.open_session``:
+    the same options), so the parity check runs the model as served."""
+    from service.inference import open_session
 
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    return open_session(path, threads)
 
 
 def check_index_inputs(inputs: dict[str, np.ndarray]) -> None:

@@ -1,10 +1,10 @@
 """Training: ``subdivnet train --task classify|segment|embed --data DIR --labels ... --out DIR``.
 
 AdamW (optionally a cosine schedule with warm-up), seeded; tqdm progress; validation every
-epoch with test-time majority voting over the remeshings of each shape; ``OUT/best.pt`` (best
-validation metric) and ``OUT/last.pt`` (for ``--resume``) hold the resolved config, the
-architecture and its kwargs, the label names in their fixed order, metrics and the training
-history; ``OUT/log.csv`` and ``OUT/curves.png``.
+epoch with test-time voting over the remeshings of each shape (``remesh.metrics.vote``);
+``OUT/best.pt`` (best validation metric) and ``OUT/last.pt`` (for ``--resume``) hold the
+resolved config, the architecture and its kwargs, the label names in their fixed order, metrics
+and the training history; ``OUT/log.csv`` and ``OUT/curves.png``.
 """
 
 from __future__ import annotations
@@ -22,9 +22,10 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from remesh.batching import pad_face_ids
 from remesh.features import FEATURE_VERSION
 from remesh.io import load_path
-from remesh.metrics import majority_vote, retrieval_metrics
+from remesh.metrics import retrieval_metrics, softmax, vote
 
 from .config import DEFAULT_ARCH, KEY_METRIC, TrainConfig
 from .data import (
@@ -154,16 +155,17 @@ def _batches(cfg: TrainConfig, ds: MeshDataset, rng: np.random.Generator) -> lis
 
 @torch.no_grad()
 def evaluate(net: MeshNetwork, ds: MeshDataset, batch_size: int = 8) -> dict[str, float]:
-    """Validation metrics with majority voting over the remeshings of each shape.
+    """Validation metrics, voted over the remeshings of each shape by the service's rule
+    (``remesh.metrics.vote``: the mean class probability).
 
     classify: ``val_acc`` (per remeshing), ``val_vote_acc`` (per shape); segment: ``val_acc``
     (remeshed faces) and, when the files hold ``input_to_remeshed``, ``val_raw_vote_acc`` (raw
     faces, per-face vote over remeshings); embed: retrieval on the per-shape mean embedding.
     """
     net.eval()
-    per_shape: dict[str, list[np.ndarray]] = {}
+    per_shape: dict[str, list[np.ndarray]] = {}  # shape -> per remeshing: probs [K] | emb [E]
     correct = total = 0
-    raw_votes: dict[str, list[np.ndarray]] = {}
+    raw_probs: dict[str, list[np.ndarray]] = {}  # shape -> per remeshing: [F_in, K]
     for i in range(0, len(ds), batch_size):
         items = [ds[j] for j in range(i, min(i + batch_size, len(ds)))]
         args, target, meta = collate(items, net.input_names, ds.task)
@@ -174,41 +176,34 @@ def evaluate(net: MeshNetwork, ds: MeshDataset, batch_size: int = 8) -> dict[str
             correct += int((pred[ok] == target[ok]).sum())
             total += int(ok.sum())
             n_pad = args[1].shape[1]
+            probs = softmax(out.numpy(), axis=1)  # [B, K, N * 4**D]
             for b, m in enumerate(meta):
                 h = m["h"]
                 if h.input_to_remeshed is not None:
-                    f = (
-                        h.input_to_remeshed // h.base_faces
-                    ) * n_pad + h.input_to_remeshed % h.base_faces
-                    raw_votes.setdefault(m["shape"], []).append(
-                        pred[b, torch.from_numpy(f)].numpy()
-                    )
+                    f = pad_face_ids(h.input_to_remeshed, h.base_faces, n_pad)  # [F_in]
+                    raw_probs.setdefault(m["shape"], []).append(probs[b][:, f].T)
             continue
         for b, m in enumerate(meta):
-            per_shape.setdefault(m["shape"], []).append(out[b].numpy())
+            o = out[b].numpy()
+            per_shape.setdefault(m["shape"], []).append(
+                softmax(o) if ds.task == "classify" else o)
         if ds.task == "classify":
             correct += int((out.argmax(1) == target).sum())
             total += len(items)
     cls = {s.shape: s.target for s in ds.samples}
     if ds.task == "segment":
         res = {"val_acc": correct / max(total, 1)}
-        if raw_votes:
+        if raw_probs:
             ok = n = 0
-            for shape, votes in raw_votes.items():
-                v = np.stack(votes)  # [R, F_in]
-                k = int(v.max()) + 1
-                counts = np.stack([(v == c).sum(0) for c in range(k)])
+            for shape, probs in raw_probs.items():
                 lab = np.asarray(ds.raw[shape][2])
                 want = np.array([ds._lut.get(int(x), IGNORE) for x in lab])
-                ok += int((counts.argmax(0) == want).sum())
+                ok += int((vote(probs).argmax(1) == want).sum())
                 n += len(want)
             res["val_raw_vote_acc"] = ok / max(n, 1)
         return res
     if ds.task == "classify":
-        votes = [
-            majority_vote([int(o.argmax()) for o in outs], np.stack(outs)) == cls[s]
-            for s, outs in per_shape.items()
-        ]
+        votes = [int(vote(p).argmax()) == cls[s] for s, p in per_shape.items()]
         return {"val_acc": correct / max(total, 1), "val_vote_acc": float(np.mean(votes))}
     shapes = sorted(per_shape)
     emb = np.stack([np.mean(per_shape[s], axis=0) for s in shapes])

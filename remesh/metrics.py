@@ -1,17 +1,17 @@
 """Evaluation figures shared by training (model_export) and ``subdivnet evaluate`` (service).
 
-Pure numpy: classification accuracy and confusion matrix, majority voting, and the standard
+Pure numpy: classification accuracy and confusion matrix, the voting rule, and the standard
 shape-retrieval figures of the Princeton Shape Benchmark (NN, first tier, second tier, DCG, mAP),
 where each shape queries all others and a retrieved shape is relevant when its class matches.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-__all__ = ["confusion_matrix", "majority_vote", "retrieval_metrics"]
+__all__ = ["confusion_matrix", "softmax", "vote", "retrieval_metrics"]
 
 
 def confusion_matrix(y_true: Sequence[int], y_pred: Sequence[int], n_classes: int) -> np.ndarray:
@@ -21,15 +21,36 @@ def confusion_matrix(y_true: Sequence[int], y_pred: Sequence[int], n_classes: in
     return cm
 
 
-def majority_vote(predictions: Sequence[int], scores: np.ndarray | None = None) -> int:
-    """Most frequent prediction; ties broken by the larger summed score, then the smaller id."""
-    preds = np.asarray(predictions, dtype=np.int64)
-    counts = np.bincount(preds)
-    best = np.flatnonzero(counts == counts.max())
-    if len(best) > 1 and scores is not None:
-        summed = np.asarray(scores, dtype=np.float64).sum(axis=0)
-        return int(best[np.argmax(summed[best])])
-    return int(best[0])
+def softmax(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Numerically stable softmax along ``axis`` (float64)."""
+    x = np.asarray(x, dtype=np.float64)
+    x = x - x.max(axis=axis, keepdims=True)
+    e = np.exp(x)
+    return e / e.sum(axis=axis, keepdims=True)
+
+
+def vote(probabilities: np.ndarray | Iterable[np.ndarray]) -> np.ndarray:
+    """The one voting rule (training validation, ``subdivnet evaluate`` and the service): the
+    mean of the class probabilities over the votes (remeshings, rotations).
+
+    ``probabilities [R, ..., K]`` (``R`` votes; ``...`` empty for a shape, ``F_in`` for faces),
+    or an iterable of ``R`` arrays ``[..., K]`` (summed one at a time, never stacked) ->
+    ``[..., K]``; the voted label is its argmax over ``K``. Soft voting, not a majority of hard
+    labels: a vote that is almost undecided weighs less than a confident one."""
+    total: np.ndarray | None = None
+    n = 0
+    for p in probabilities:
+        p = np.asarray(p, dtype=np.float64)
+        if total is None:
+            total = p.copy()
+        elif p.shape != total.shape:
+            raise ValueError(f"votes of shapes {total.shape} and {p.shape}")
+        else:
+            total += p
+        n += 1
+    if total is None or total.ndim < 1:
+        raise ValueError("need at least one vote of class probabilities [..., K]")
+    return total / n
 
 
 def retrieval_metrics(embeddings: np.ndarray, labels: Sequence[int],

@@ -69,12 +69,16 @@ def index_folder(folder: Path, gallery: str, model: str | None = None,
 
     from tqdm import tqdm
 
-    from .config import FORMATS, Settings
+    from remesh.errors import MeshError
+
+    from .config import Settings
     from .errors import GalleryNotFoundError
     from .gallery import open_store
     from .gallery.base import check_model
-    from .models import ModelRegistry
-    from .pipeline import Job, init_worker, run_job
+    from .jobs import Job, make_job, run_job
+    from .registry import ModelRegistry
+    from .upload import FORMATS
+    from .worker import init_worker
 
     settings = Settings()
     registry = ModelRegistry.load(settings.models_dir)
@@ -94,20 +98,23 @@ def index_folder(folder: Path, gallery: str, model: str | None = None,
         counts = {"added": 0, "failed": 0}
         n = workers or settings.workers
 
-        def job(p: Path) -> Job:
-            return Job(task="embed", model=entry.name, onnx_path=str(entry.path),
-                       manifest=entry.manifest, data=p.read_bytes(),
-                       file_type=p.suffix.lower().lstrip("."), max_faces=settings.max_faces,
-                       max_vertices=settings.max_vertices,
-                       remesh_timeout_s=float(settings.remesh_timeout_s or 60),
-                       embedding_output=entry.embedding_output)
+        def job(p: Path) -> Job | None:
+            try:
+                return make_job(entry, "embed", p.read_bytes(), p.suffix.lower().lstrip("."),
+                                settings)
+            except MeshError as e:  # over a limit: refused before any work
+                failed(p, e)
+                return None
+
+        def failed(p: Path, e: Exception) -> None:  # one bad file does not stop the run
+            log.warning("%s: %s", p.name, e)
+            counts["failed"] += 1
 
         def collect(fut: Future, p: Path) -> None:
             try:
-                emb = fut.result()["embedding"]
-            except Exception as e:  # one bad file does not stop the run
-                log.warning("%s: %s", p.name, e)
-                counts["failed"] += 1
+                emb = fut.result().answer.embedding
+            except Exception as e:
+                failed(p, e)
                 return
             store.add(gallery, p.stem, emb, {"file": p.name, **metadata.get(p.stem, {})})
             counts["added"] += 1
@@ -118,7 +125,10 @@ def index_folder(folder: Path, gallery: str, model: str | None = None,
                                  ) as ex, tqdm(total=len(files), desc=f"gallery {gallery}") as bar:
             pending: dict[Future, Path] = {}
             for p in files:  # at most 2 jobs per worker in flight: bounded memory
-                pending[ex.submit(run_job, job(p))] = p
+                if (j := job(p)) is None:
+                    bar.update()
+                    continue
+                pending[ex.submit(run_job, j)] = p
                 while len(pending) >= 2 * n:
                     done, _ = wait(pending, return_when=FIRST_COMPLETED)
                     for fut in done:

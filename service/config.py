@@ -17,12 +17,10 @@ from typing import Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-__all__ = ["Settings", "DEFAULT_MODELS_DIR", "FORMATS"]
+__all__ = ["Settings", "DEFAULT_MODELS_DIR"]
 
 #: ``models/`` of the repository (next to ``service/``)
 DEFAULT_MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
-#: whitelisted upload formats (file extension, lower case)
-FORMATS = ("obj", "off", "ply", "stl", "glb", "gltf")
 
 
 class Settings(BaseSettings):

@@ -1,6 +1,7 @@
 """Errors of the service and their one mapping to HTTP ``application/problem+json`` (RFC 9457).
 
-Three families reach a client, each class carrying a stable ``code`` slug and an ``http_status``:
+Three families reach a client, each class carrying a stable ``code`` slug; their HTTP statuses
+stand in one table, :data:`HTTP_STATUS` (the geometry layer knows nothing about HTTP):
 
 * :class:`remesh.errors.MeshError` — the upload (400 unparsable, 413 too large, 415 format,
   422 empty / non-manifold / base size unreachable, 504 remesh timeout);
@@ -17,6 +18,7 @@ from __future__ import annotations
 import logging
 from typing import TYPE_CHECKING, Any
 
+from remesh import errors as me
 from remesh.errors import MeshError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -36,6 +38,8 @@ __all__ = [
     "OverloadedError",
     "RequestTimeoutError",
     "WorkerCrashedError",
+    "HTTP_STATUS",
+    "http_status",
     "PROBLEM_JSON",
     "problem",
     "problem_response",
@@ -47,10 +51,9 @@ PROBLEM_JSON = "application/problem+json"
 
 
 class ServiceError(Exception):
-    """Base class of service-side errors; ``code`` is a stable slug, ``http_status`` its status."""
+    """Base class of service-side errors; ``code`` is a stable slug (status: HTTP_STATUS)."""
 
     code = "service-error"
-    http_status = 500
     #: extra headers (e.g. ``Retry-After``)
     headers: dict[str, str] = {}
 
@@ -59,12 +62,10 @@ class UnauthorizedError(ServiceError):
     """A write without the configured API key (``X-API-Key`` header)."""
 
     code = "unauthorized"
-    http_status = 401
 
 
 class NotFoundError(ServiceError):
     code = "not-found"
-    http_status = 404
 
 
 class ModelNotFoundError(NotFoundError):
@@ -81,7 +82,6 @@ class ShapeNotFoundError(NotFoundError):
 
 class ConflictError(ServiceError):
     code = "conflict"
-    http_status = 409
 
 
 class GalleryModelMismatchError(ConflictError):
@@ -95,14 +95,12 @@ class BadParameterError(ServiceError):
     """A query / form parameter is well-typed but unusable (wrong task, bad JSON, dimension)."""
 
     code = "bad-parameter"
-    http_status = 422
 
 
 class OverloadedError(ServiceError):
     """Every worker is busy and the queue is full."""
 
     code = "overloaded"
-    http_status = 503
 
     def __init__(self, message: str, retry_after_s: int = 2) -> None:
         super().__init__(message)
@@ -113,14 +111,47 @@ class RequestTimeoutError(ServiceError):
     """The worker job ran past the hard per-request limit and was killed."""
 
     code = "request-timeout"
-    http_status = 504
 
 
 class WorkerCrashedError(ServiceError):
     """A worker process died while handling this input (twice): the input is refused."""
 
     code = "worker-crashed"
-    http_status = 422
+
+
+#: The one mapping from error type to HTTP status. An error's status is that of the first class
+#: of its MRO listed here, so a new subclass inherits its parent's status until it is listed.
+HTTP_STATUS: dict[type[Exception], int] = {
+    # the upload (remesh.errors)
+    me.MeshError: 422,
+    me.MeshParseError: 400,
+    me.TooLargeError: 413,
+    me.TooManyFacesError: 413,
+    me.TooManyVerticesError: 413,
+    me.UnsupportedFormatError: 415,
+    me.EmptyMeshError: 422,
+    me.NonManifoldError: 422,
+    me.RemeshFailedError: 422,
+    me.BaseSizeUnreachableError: 422,
+    me.ModelInputError: 422,
+    me.IndexRangeError: 422,
+    me.RemeshTimeoutError: 504,
+    # the service
+    ServiceError: 500,
+    UnauthorizedError: 401,
+    NotFoundError: 404,
+    ConflictError: 409,
+    BadParameterError: 422,
+    WorkerCrashedError: 422,
+    OverloadedError: 503,
+    RequestTimeoutError: 504,
+}
+
+
+def http_status(exc: BaseException | type[BaseException]) -> int:
+    """The HTTP status of an error (or error type) by :data:`HTTP_STATUS`; 500 when unlisted."""
+    cls = exc if isinstance(exc, type) else type(exc)
+    return next((HTTP_STATUS[c] for c in cls.__mro__ if c in HTTP_STATUS), 500)
 
 
 def problem(status: int, code: str, detail: str, instance: str = "") -> dict[str, Any]:
@@ -157,10 +188,8 @@ def problem_response(
 
 
 def _status_of(exc: Exception) -> tuple[int, str, dict[str, str]]:
-    if isinstance(exc, MeshError):
-        return int(exc.http_status), str(exc.code), {}
-    if isinstance(exc, ServiceError):
-        return int(exc.http_status), str(exc.code), dict(exc.headers)
+    if isinstance(exc, MeshError | ServiceError):
+        return http_status(exc), str(exc.code), dict(getattr(exc, "headers", {}))
     return 500, "internal-error", {}
 
 

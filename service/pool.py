@@ -9,7 +9,8 @@
   are retried once; a job that breaks the pool twice is refused (:class:`WorkerCrashedError`).
 
 Workers are started with the ``spawn`` (or ``forkserver``) context; each runs
-:func:`service.pipeline.init_worker` (numba warm-up, one onnxruntime session per model).
+:func:`service.worker.init_worker` (numba warm-up, one onnxruntime session per model).
+``on_restart(reason)`` is told why a pool was replaced: ``"timeout"`` or ``"crash"``.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from .errors import OverloadedError, RequestTimeoutError, WorkerCrashedError
-from .pipeline import init_worker, warm_worker
+from .worker import init_worker, warm_worker
 
 __all__ = ["WorkerPool"]
 
@@ -65,6 +66,7 @@ class WorkerPool:
         self._slots: asyncio.Semaphore | None = None
         self.restarts = 0
         self.ready = False
+        #: called with "timeout" or "crash" after each replacement
         self.on_restart: Callable[[str], None] | None = None
 
     # --- lifecycle ----------------------------------------------------------------------------
@@ -156,20 +158,20 @@ class WorkerPool:
             try:
                 fut = ex.submit(fn, *args)
             except (BrokenProcessPool, RuntimeError):
-                self._replace(gen, "broken pool on submit")
+                self._replace(gen, "crash", "broken pool on submit")
                 continue
             try:
                 result = await asyncio.wait_for(asyncio.wrap_future(fut), timeout=timeout_s)
                 self.ready = True
                 return result
             except TimeoutError:
-                self._replace(gen, f"job exceeded {timeout_s:.1f} s")
+                self._replace(gen, "timeout", f"a job ran past {timeout_s:.1f} s")
                 raise RequestTimeoutError(
                     f"the request took longer than {timeout_s:.1f} s; its worker was stopped"
                 ) from None
             except BrokenProcessPool:
                 own = gen == self._generation  # False: another job's timeout killed the pool
-                self._replace(gen, "a worker died")
+                self._replace(gen, "crash", "a worker died")
                 if attempt == 1:
                     break
         if own:
@@ -191,8 +193,9 @@ class WorkerPool:
             except Exception:  # already gone
                 pass
 
-    def _replace(self, generation: int, why: str) -> None:
-        """Kill the pool of ``generation`` (if still current) and start a fresh one."""
+    def _replace(self, generation: int, reason: str, why: str) -> None:
+        """Kill the pool of ``generation`` (if still current) and start a fresh one;
+        ``reason`` ("timeout" | "crash") goes to ``on_restart``, ``why`` to the log."""
         if generation != self._generation or self._executor is None:
             return
         log.warning("replacing the worker pool: %s", why)
@@ -202,7 +205,7 @@ class WorkerPool:
         self.restarts += 1
         self.start()
         if self.on_restart is not None:
-            self.on_restart(why)
+            self.on_restart(reason)
         if self._warm:
             try:
                 asyncio.get_running_loop().create_task(self._rewarm())

@@ -5,52 +5,24 @@ from __future__ import annotations
 
 import asyncio
 import functools
-import json
 import logging
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from typing import Any
 
-from remesh.errors import TooLargeError, TooManyFacesError, UnsupportedFormatError
-
-from .config import FORMATS, Settings
+from .config import Settings
 from .errors import BadParameterError
 from .gallery import GalleryStore
+from .jobs import make_job, run_job
 from .metrics import ServiceMetrics
-from .models import ModelEntry, ModelRegistry
-from .pipeline import Job, header_counts, run_job, warm_jobs
 from .pool import WorkerPool
+from .registry import ModelEntry, ModelRegistry
+from .worker import warm_jobs
 
-__all__ = ["Runtime", "file_type_of", "parse_json_object"]
+__all__ = ["Runtime"]
 
 log = logging.getLogger(__name__)
-
-
-def file_type_of(filename: str | None, explicit: str | None = None) -> str:
-    """The upload's format: the explicit field if given, else the file name's extension."""
-    ft = (explicit or "").strip().lower().lstrip(".")
-    if not ft and filename and "." in filename:
-        ft = filename.rsplit(".", 1)[-1].lower()
-    if ft not in FORMATS:
-        raise UnsupportedFormatError(
-            f"unknown mesh format {ft or '(none)'!r} (from file name {filename!r}); "
-            f"supported: {', '.join(FORMATS)}"
-        )
-    return ft
-
-
-def parse_json_object(text: str | None, what: str) -> dict[str, Any] | None:
-    """``None`` for empty text, else a JSON object (422 for anything else)."""
-    if text is None or not text.strip():
-        return None
-    try:
-        obj = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise BadParameterError(f"{what} is not valid JSON: {e}") from None
-    if not isinstance(obj, dict):
-        raise BadParameterError(f"{what} must be a JSON object, got {type(obj).__name__}")
-    return obj
 
 
 class Runtime:
@@ -67,12 +39,9 @@ class Runtime:
             settings.workers, settings.max_queue, settings.request_timeout_s,
             models=models, threads=settings.ort_threads, start_method=settings.start_method,
             retry_after_s=settings.retry_after_s, warm=settings.warm_workers,
-            warm_jobs=warm_jobs([(e.name, str(e.path), e.manifest, e.embedding_output)
-                                 for e in registry.entries.values()])
-            if settings.warm_workers else (),
+            warm_jobs=warm_jobs(list(registry.entries.values())) if settings.warm_workers else (),
         )
-        self.pool.on_restart = lambda why: metrics.restarts.labels(
-            reason="timeout" if "exceeded" in why else "crash").inc()
+        self.pool.on_restart = lambda reason: metrics.restarts.labels(reason=reason).inc()
         metrics.bind_pool(lambda: self.pool.in_flight, lambda: self.pool.queue_depth)
         self._warm_task: asyncio.Task | None = None
         # gallery calls leave the event loop; one thread serialises them for embedded stores
@@ -98,33 +67,13 @@ class Runtime:
     def ready(self) -> bool:
         return self.pool.ready
 
-    def check_size(self, n_bytes: int) -> None:
-        if n_bytes > self.settings.max_upload_bytes:
-            raise TooLargeError(
-                f"upload has {n_bytes} bytes, the limit is {self.settings.max_upload_bytes}"
-            )
-
     # --- inference ----------------------------------------------------------------------------
     async def _run(self, task: str, entry: ModelEntry, data: bytes, file_type: str,
                    **kw: Any) -> dict[str, Any]:
-        self.check_size(len(data))
-        s = self.settings
-        nv, nf = header_counts(data, file_type)  # O(1): oversize meshes never take a worker
-        if nf > s.max_faces or nv > s.max_vertices:
-            raise TooManyFacesError(
-                f"mesh declares {nf} faces and {nv} vertices; the limits are {s.max_faces} "
-                f"and {s.max_vertices}"
-            )
-        job = Job(
-            task=task, model=entry.name, onnx_path=str(entry.path), manifest=entry.manifest,
-            data=data, file_type=file_type, max_faces=s.max_faces, max_vertices=s.max_vertices,
-            remesh_timeout_s=float(s.remesh_timeout_s or s.request_timeout_s),
-            embedding_output=entry.embedding_output, **kw,
-        )
-        out = await self.pool.run(run_job, job)
-        self.metrics.observe_stages(out.get("timings", {}))
-        out["model"] = entry.name
-        return out
+        job = make_job(entry, task, data, file_type, self.settings, **kw)  # limits checked
+        result = await self.pool.run(run_job, job)
+        self.metrics.observe_stages(result.timings)
+        return {**result.to_dict(), "model": entry.name}
 
     async def classify(self, data: bytes, file_type: str, model: str | None, votes: int = 1,
                        top_k: int = 5) -> dict[str, Any]:

@@ -18,7 +18,7 @@ _REGISTRARS = (
     ("remesh.cli", "register"),
     ("model_export.cli", "register"),
     ("service.cli", "register"),
-    ("service.evaluate", "register"),
+    ("evaluation.evaluate", "register"),
 )
 
 

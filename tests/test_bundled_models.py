@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from service_fixtures import mesh_bytes
 
-from service.models import ModelRegistry
-from service.pipeline import Job, run_job
+from service.jobs import make_job, run_job
+from service.registry import ModelRegistry
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "models"
@@ -36,20 +36,19 @@ def test_answers_through_the_service_pipeline(registry, name) -> None:
     e = registry.resolve(task, name)
     m = e.manifest
     data = mesh_bytes("obj", "sphere")
-    out = run_job(Job(task=task, model=e.name, onnx_path=str(e.path), manifest=m, data=data,
-                      file_type="obj", seeds=(0,), top_k=3))
+    out = run_job(make_job(e, task, data, "obj", seeds=(0,), top_k=3)).answer
     if task == "classify":
-        assert out["label"] in m.labels and len(m.labels) == 18
-        top3 = [s["score"] for s in out["scores"]]
+        assert out.label in m.labels and len(m.labels) == 18
+        top3 = [s["score"] for s in out.scores]
         assert len(top3) == 3 and top3 == sorted(top3, reverse=True)
         assert 0.0 < sum(top3) <= 1.0 + 1e-6  # the three largest of a softmax
     elif task == "segment":
         from remesh.io import load
 
-        assert len(out["labels"]) == len(load(data, "obj")[1])
-        assert set(out["labels"]) <= set(m.label_ids) == set(range(1, 9))
+        assert len(out.labels) == len(load(data, "obj")[1])
+        assert set(out.labels) <= set(m.label_ids) == set(range(1, 9))
     else:
-        emb = np.asarray(out["embedding"])
+        emb = np.asarray(out.embedding)
         assert emb.shape == (m.embedding_dim,) and abs(np.linalg.norm(emb) - 1.0) < 1e-5
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from service.evaluate import evaluate, read_dataset
+from evaluation.evaluate import evaluate, read_dataset
 from subdivnet.cli import main
 
 

@@ -216,7 +216,9 @@ def test_model_version_kept_and_checked(store):
             check_model(info, "emb", "b" * 64)
         with pytest.raises(GalleryModelMismatchError, match="not 'other'"):
             check_model(info, "other", "a" * 64)
-        assert GalleryModelMismatchError.http_status == 409
+        from service.errors import http_status
+
+        assert http_status(GalleryModelMismatchError) == 409
         legacy = again.create_gallery("old", DIM, "emb")  # no version recorded: not checked
         check_model(legacy, "emb", "b" * 64)
     finally:

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from remesh.metrics import confusion_matrix, majority_vote, retrieval_metrics
+from remesh.metrics import confusion_matrix, retrieval_metrics, softmax, vote
 
 
 def test_confusion_matrix():
@@ -11,10 +11,21 @@ def test_confusion_matrix():
     assert cm.tolist() == [[1, 1, 0], [0, 1, 0], [1, 0, 0]]
 
 
-def test_majority_vote_ties():
-    assert majority_vote([2, 1, 2, 1, 0]) == 1  # tie 1 vs 2 without scores: smaller id
-    scores = np.array([[0, 0.1, 0.9], [0, 0.4, 0.6]])
-    assert majority_vote([2, 1], scores) == 2
+def test_vote_is_the_mean_probability_not_a_majority():
+    # two votes lean weakly to class 1, one is sure of class 2: soft voting picks 2
+    p = np.array([[0.0, 0.55, 0.45], [0.0, 0.55, 0.45], [0.0, 0.0, 1.0]])
+    assert vote(p).tolist() == pytest.approx([0.0, 1.1 / 3, 1.9 / 3])
+    assert int(vote(p).argmax()) == 2
+    # per face: [R=2, F=2, K=2]
+    pf = np.array([[[0.9, 0.1], [0.2, 0.8]], [[0.5, 0.5], [0.6, 0.4]]])
+    np.testing.assert_allclose(vote(pf), [[0.7, 0.3], [0.4, 0.6]])
+    with pytest.raises(ValueError):
+        vote(np.zeros((0, 3)))
+
+
+def test_softmax_golden():
+    got = softmax(np.array([[0.0, np.log(3.0)], [1000.0, 1000.0]]), axis=1)
+    np.testing.assert_allclose(got, [[0.25, 0.75], [0.5, 0.5]])
 
 
 def test_retrieval_perfect_and_golden():

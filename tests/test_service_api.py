@@ -23,7 +23,7 @@ from service_fixtures import (
 from remesh.io import load
 from service.app import create_app
 from service.config import Settings
-from service.pipeline import part_colors
+from service.answers import part_colors
 
 PROBLEM = "application/problem+json"
 

@@ -26,16 +26,15 @@ sys.path.insert(0, {str(ROOT / 'tests')!r})
 from service.app import create_app
 from service.config import Settings
 import service.cli, service.gallery.qdrant, service.pool, service.routers
-from service.models import ModelRegistry
-from service.pipeline import Job, run_job
+from service.registry import ModelRegistry
+from service.jobs import make_job, run_job
 from service_fixtures import mesh_bytes
 reg = ModelRegistry.load({str(service_models_dir)!r})
 app = create_app(Settings(models_dir={str(service_models_dir)!r}, gallery_dir={str(tmp_path)!r}))
 e = reg.resolve("classify")
-out = run_job(Job(task="classify", model=e.name, onnx_path=str(e.path), manifest=e.manifest,
-                  data=mesh_bytes("obj", subdivisions=2), file_type="obj"))
-assert out["label"], out
-bad = [m for m in ("torch", "model_export") if m in sys.modules]
+out = run_job(make_job(e, "classify", mesh_bytes("obj", subdivisions=2), "obj"))
+assert out.answer.label, out
+bad = [m for m in ("torch", "model_export", "matplotlib") if m in sys.modules]
 print("LOADED", bad)
 """
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,

@@ -23,7 +23,8 @@ from service.errors import (
     WorkerCrashedError,
     install_handlers,
 )
-from service.models import ModelRegistry, remesh_config
+from service.registry import ModelRegistry
+from service.remeshing import remesh_config
 from service.pool import WorkerPool
 
 
@@ -117,6 +118,7 @@ _CASES = [
     (me.MeshParseError("bad"), 400, "unparsable-mesh"),
     (me.TooLargeError("big"), 413, "too-large"),
     (me.TooManyFacesError("many"), 413, "too-many-faces"),
+    (me.TooManyVerticesError("many"), 413, "too-many-vertices"),
     (me.UnsupportedFormatError("fmt"), 415, "unsupported-format"),
     (me.EmptyMeshError("empty"), 422, "empty-mesh"),
     (me.NonManifoldError("nm"), 422, "non-manifold"),
@@ -147,11 +149,27 @@ def test_error_mapping_is_problem_json():
             assert body["type"] == f"/problems/{code}" and body["instance"] == f"/raise/{i}"
             if status == 500:
                 assert body["detail"] == "internal error"  # no internals leak
-        assert c.get("/raise/8").headers["retry-after"] == "7"
+        assert c.get("/raise/9").headers["retry-after"] == "7"
         r = c.get("/raise/x")
         assert r.status_code == 422 and r.json()["code"] == "invalid-request"
         r = c.get("/nope")
         assert r.status_code == 404 and r.json()["code"] == "not-found"
+
+
+def test_every_error_type_has_its_own_row_in_the_status_table():
+    """Each public error class is listed in ``HTTP_STATUS`` itself (not only through a parent),
+    so adding an error forces a decision about its status."""
+    from service import errors as se
+
+    public = [getattr(me, n) for n in me.__all__] + [
+        getattr(se, n) for n in se.__all__ if n.endswith("Error")]
+    missing = [c.__name__ for c in public if isinstance(c, type) and c not in se.HTTP_STATUS
+               and c.__name__ not in {"ModelNotFoundError", "GalleryNotFoundError",
+                                      "ShapeNotFoundError", "GalleryModelMismatchError"}]
+    assert missing == []
+    assert se.http_status(se.ShapeNotFoundError) == 404
+    assert se.http_status(se.GalleryModelMismatchError("x")) == 409
+    assert not any(hasattr(getattr(me, n), "http_status") for n in me.__all__)
 
 
 # --- worker pool ----------------------------------------------------------------------------
@@ -254,7 +272,7 @@ def test_pool_survives_worker_crash():
 def test_header_counts_goldens():
     from service_fixtures import mesh_bytes
 
-    from service.pipeline import check_limits, header_counts
+    from service.upload import UploadLimits, check_upload, header_counts
 
     assert header_counts(mesh_bytes("ply"), "ply") == (642, 1280)
     assert header_counts(mesh_bytes("off"), "off") == (642, 1280)
@@ -266,42 +284,79 @@ def test_header_counts_goldens():
     assert header_counts(b"solid x\nendsolid x\n", "stl") == (0, 0)
     assert header_counts(b"ply\nformat ascii 1.0\nelement vertex 9\nelement face 99\n"
                          b"end_header\n", "ply") == (9, 99)
+    with pytest.raises(me.TooManyFacesError, match="declares 1280 faces, the limit is 1000"):
+        check_upload(mesh_bytes("obj"), "obj", UploadLimits(max_faces=1000))
+    with pytest.raises(me.TooManyVerticesError, match="declares 642 vertices, the limit is 600"):
+        check_upload(mesh_bytes("ply"), "ply", UploadLimits(max_vertices=600))
+    with pytest.raises(me.TooLargeError, match="bytes"):
+        check_upload(mesh_bytes("ply"), "ply", UploadLimits(max_bytes=1000))
+    check_upload(mesh_bytes("obj"), "obj", UploadLimits(max_faces=1280, max_vertices=642))
+
+
+def test_parse_upload_checks_exact_counts_and_empty():
+    """A header can understate: the parsed counts are checked again (exact)."""
+    from service_fixtures import mesh_bytes
+
+    from service.upload import UploadLimits, parse_upload
+
+    data = mesh_bytes("obj")
+    v, f = parse_upload(data, "obj", UploadLimits())
+    assert (len(v), len(f)) == (642, 1280)
+    with pytest.raises(me.TooManyFacesError, match="has 1280 faces"):
+        parse_upload(data, "obj", UploadLimits(max_faces=1279))
+    with pytest.raises(me.TooManyVerticesError, match="has 642 vertices"):
+        parse_upload(data, "obj", UploadLimits(max_vertices=641))
+    with pytest.raises(me.EmptyMeshError):
+        parse_upload(b"v 0 0 0\nv 1 0 0\n", "obj", UploadLimits())
+
+
+def test_make_job_timeout_rule(service_models_dir):
+    """One rule: a served job gets Settings.remesh_timeout_s and the settings' limits; an
+    offline job the default limits and OFFLINE_REMESH_TIMEOUT_S; both are checked first."""
+    from service_fixtures import mesh_bytes
+
+    from service.jobs import OFFLINE_REMESH_TIMEOUT_S, make_job
+    from service.upload import UploadLimits
+
+    e = ModelRegistry.load(service_models_dir).resolve("classify")
+    data = mesh_bytes("obj")
+    s = Settings(request_timeout_s=10, max_faces=5000, gallery_dir=service_models_dir)
+    job = make_job(e, "classify", data, "obj", s, seeds=(0, 1))
+    assert (job.remesh_timeout_s, job.limits.max_faces, job.seeds) == (8.0, 5000, (0, 1))
+    assert job.onnx_path == str(e.path) and job.embedding_output == e.embedding_output
+    off = make_job(e, "classify", data, "obj")
+    assert (off.remesh_timeout_s, off.limits) == (OFFLINE_REMESH_TIMEOUT_S, UploadLimits())
     with pytest.raises(me.TooManyFacesError):
-        check_limits(mesh_bytes("obj"), "obj", max_faces=1000, max_vertices=10**6)
-    with pytest.raises(me.TooManyFacesError):
-        check_limits(mesh_bytes("ply"), "ply", max_faces=10**6, max_vertices=600)
-    check_limits(mesh_bytes("obj"), "obj", max_faces=1280, max_vertices=642)
+        make_job(e, "classify", data, "obj", Settings(max_faces=100))
 
 
 # --- every input kind, votes padded across base sizes ----------------------------------------
 def test_run_job_every_input_kind_and_votes(tmp_path):
     from service_fixtures import build_models_dir, mesh_bytes
 
-    from service.pipeline import Job, run_job
+    from service.jobs import make_job, run_job
 
     root = build_models_dir(tmp_path, extra_inputs=("mask", "nbr0", "ring1", "dil2_0", "ring2"),
                             tasks=("classify", "segment"))
     reg = ModelRegistry.load(root)
     e = reg.resolve("classify")
     assert [t.name for t in e.manifest.inputs][2:] == ["mask", "nbr0", "ring1", "dil2_0", "ring2"]
-    out = run_job(Job(task="classify", model=e.name, onnx_path=str(e.path), manifest=e.manifest,
-                      data=mesh_bytes("obj", "torus"), file_type="obj", seeds=(0, 1, 2)))
-    assert sum(out["votes"].values()) == 3 and len(out["report"]["base_faces"]) == 3
+    out = run_job(make_job(e, "classify", mesh_bytes("obj", "torus"), "obj", seeds=(0, 1, 2)))
+    assert sum(out.answer.votes.values()) == 3 and len(out.report.base_faces) == 3
     s = reg.resolve("segment")
     data = mesh_bytes("ply", "torus")
-    out = run_job(Job(task="segment", model=s.name, onnx_path=str(s.path), manifest=s.manifest,
-                      data=data, file_type="ply", seeds=(0, 1)))
+    out = run_job(make_job(s, "segment", data, "ply", seeds=(0, 1)))
     from remesh.io import load
 
-    assert len(out["labels"]) == len(load(data, "ply")[1]) == 1600
+    assert len(out.answer.labels) == len(load(data, "ply")[1]) == 1600
 
 
 # --- test-time rotations (Manifest.rotations) ------------------------------------------------
 @pytest.mark.parametrize("task", ["classify", "segment", "embed"])
 def test_run_job_rotations_average_each_remeshing(tmp_path, task):
-    """``rotations = R``: each remeshing runs in the first R cube rotations; classify averages
-    the probabilities over a remeshing's rotations, then votes over remeshings. Checked against a
-    by-hand run of the same session, with 3 seeds x 4 rotations split over two chunks."""
+    """``rotations = R``: each remeshing runs in the first R cube rotations; the answer votes
+    (mean probability) over all seeds x rotations. Checked against a by-hand run of the same
+    session, with 3 seeds x 4 rotations split over two chunks."""
     import dataclasses
 
     import numpy as np
@@ -311,19 +366,20 @@ def test_run_job_rotations_average_each_remeshing(tmp_path, task):
     from remesh.features import CUBE_ROTATIONS, hierarchy_features
     from remesh.io import load
     from remesh.pipeline import remesh_mesh
-    from service import pipeline
-    from service.pipeline import Job, run_job, softmax
+    from remesh.metrics import softmax
+    from service.inference import session
+    from service.jobs import make_job, run_job
 
     e = ModelRegistry.load(build_models_dir(tmp_path, tasks=(task,))).resolve(task)
     m = dataclasses.replace(e.manifest, rotations=4)
     data, seeds = mesh_bytes("obj", "torus"), (0, 1, 2)
-    job = Job(task=task, model=e.name, onnx_path=str(e.path), manifest=m, data=data,
-              file_type="obj", seeds=seeds)
-    out = run_job(job)
-    assert out["report"]["rotations"] == 4
+    job = make_job(dataclasses.replace(e, manifest=m), task, data, "obj", seeds=seeds)
+    res = run_job(job)
+    out = res.answer
+    assert res.report.rotations == 4
     v, f = load(data, "obj")
     hs = [remesh_mesh(v, f, remesh_config(m, seed=s)).hierarchy for s in seeds]
-    sess = pipeline._session(str(e.path))
+    sess = session(str(e.path))
     names = [t.name for t in m.inputs]
     per = []  # [seed][rotation] -> model output for one input
     for h in hs:
@@ -331,26 +387,27 @@ def test_run_job_rotations_average_each_remeshing(tmp_path, task):
         per.append(sess.run(None, model_inputs([h] * 4, feats, names))[0])
     if task == "classify":
         probs = np.stack([softmax(p, axis=1).mean(0) for p in per])  # [3, K]
-        assert sum(out["votes"].values()) == 3
+        assert sum(out.votes.values()) == 3
         want = probs.mean(0)
-        got = {s["label"]: s["score"] for s in out["scores"]}
+        got = {s["label"]: s["score"] for s in out.scores}
         for i, name in enumerate(m.labels):
             assert got[name] == pytest.approx(want[i], abs=1e-5)
+        assert out.label == m.labels[int(want.argmax())]
     elif task == "embed":
         want = np.concatenate(per).mean(0)
-        np.testing.assert_allclose(out["embedding"], want / np.linalg.norm(want), atol=1e-5)
+        np.testing.assert_allclose(out.embedding, want / np.linalg.norm(want), atol=1e-5)
     else:
         acc = np.zeros((len(f), len(m.labels)))
         for h, p in zip(hs, per, strict=True):  # p [4, K, F]
             face = np.asarray(h.input_to_remeshed)
             acc += sum(softmax(p[r].T, axis=1)[face] for r in range(4))
         ids = np.asarray(m.label_ids)
-        assert out["labels"] == ids[acc.argmax(1)].tolist()
+        assert out.labels == ids[acc.argmax(1)].tolist()
     unrotated = run_job(dataclasses.replace(job, manifest=e.manifest))
-    assert unrotated["report"]["rotations"] == 1
+    assert unrotated.report.rotations == 1
     if task != "segment":
         key = "scores" if task == "classify" else "embedding"
-        assert unrotated[key] != out[key]  # the rotations did change the answer
+        assert getattr(unrotated.answer, key) != getattr(out, key)  # rotations changed it
 
 
 def test_manifest_rotations_validated(tmp_path):

@@ -7,7 +7,8 @@ import hmac
 from fastapi import Request, UploadFile
 
 from ..errors import UnauthorizedError
-from ..runtime import Runtime, file_type_of
+from ..runtime import Runtime
+from ..upload import file_type_of
 
 __all__ = ["runtime", "read_upload", "require_api_key"]
 
@@ -18,13 +19,10 @@ def runtime(request: Request) -> Runtime:
 
 async def read_upload(request: Request, file: UploadFile, file_type: str | None = None
                       ) -> tuple[bytes, str]:
-    """``(bytes, format)``; 415 for an unknown format, 413 above ``max_upload_bytes``."""
-    rt = runtime(request)
+    """``(bytes, format)``: 415 for an unknown format; at most ``max_upload_bytes + 1`` bytes
+    are read (the limits are checked once, by ``service.jobs.make_job``: 413 above)."""
     ft = file_type_of(file.filename, file_type)
-    if file.size is not None:
-        rt.check_size(int(file.size))
-    data = await file.read(rt.settings.max_upload_bytes + 1)
-    rt.check_size(len(data))
+    data = await file.read(runtime(request).settings.max_upload_bytes + 1)
     return data, ft
 
 

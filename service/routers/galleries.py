@@ -5,7 +5,6 @@ from __future__ import annotations
 from fastapi import APIRouter, Depends, File, Form, Query, Request, UploadFile
 from fastapi.responses import Response
 
-from ..runtime import parse_json_object
 from ..schemas import (
     GalleryCreate,
     GalleryList,
@@ -15,6 +14,7 @@ from ..schemas import (
     ShapeOut,
     problem_responses,
 )
+from ..upload import parse_json_object
 from .deps import read_upload, require_api_key, runtime
 
 __all__ = ["router"]

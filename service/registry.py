@@ -6,25 +6,24 @@ equal the manifest's (same order); ``manifest.feature_version`` equals
 ``remesh.features.FEATURE_VERSION``; index inputs only name levels ``<= depth``.
 
 The parent process keeps only manifests; each worker process opens one
-``onnxruntime.InferenceSession`` per model (:func:`open_session`) and keeps it.
+``onnxruntime.InferenceSession`` per model (``service.inference.session``) and keeps it.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from remesh.config import RemeshConfig
 from remesh.manifest import Manifest, ManifestError, sha256_file
 
 from .errors import BadParameterError, ModelNotFoundError
+from .inference import open_session
 
-__all__ = ["ModelEntry", "ModelRegistry", "open_session", "remesh_config", "feature_version"]
+__all__ = ["ModelEntry", "ModelRegistry", "feature_version"]
 
 log = logging.getLogger(__name__)
-_REMESH_FIELDS = {f.name for f in fields(RemeshConfig)}
 
 
 def feature_version() -> int:
@@ -83,37 +82,6 @@ class ModelEntry:
             "metrics": dict(m.metrics),
             "sha256": m.sha256,
         }
-
-
-def open_session(path: str | Path, threads: int = 1) -> Any:
-    """One onnxruntime session: ``threads`` intra-op threads, no spinning, sequential, CPU."""
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
-    opts.log_severity_level = 3
-    return ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
-
-
-def remesh_config(manifest: Manifest, seed: int = 0, timeout_s: float | None = None,
-                  max_input_faces: int | None = None) -> RemeshConfig:
-    """The :class:`RemeshConfig` a model was trained with (manifest remesh, depth, base)."""
-    kw: dict[str, Any] = {k: v for k, v in manifest.remesh.items() if k in _REMESH_FIELDS}
-    kw["base_faces"] = manifest.base_faces
-    kw["depth"] = manifest.depth
-    if manifest.base_faces_max and "max_base_growth" not in manifest.remesh:
-        kw["max_base_growth"] = max(1.0, manifest.base_faces_max / manifest.base_faces)
-    kw["seed"] = seed
-    if timeout_s is not None:
-        kw["timeout_s"] = timeout_s
-    if max_input_faces is not None:
-        kw["max_input_faces"] = max_input_faces
-    kw["work_faces"] = max(int(kw.get("work_faces", RemeshConfig.work_faces)), kw["base_faces"])
-    return RemeshConfig(**kw)
 
 
 def _validate(name: str, manifest: Manifest, onnx_path: Path, expected_fv: int) -> None:

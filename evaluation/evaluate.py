@@ -1,6 +1,7 @@
 """``subdivnet evaluate MODEL_DIR DATA_DIR``: a model's figures on a labelled folder, through the
 service's own code path (load -> repair -> remesh -> features -> onnxruntime -> labels on the
-uploaded faces: :func:`service.pipeline.run_job`).
+uploaded faces: :func:`service.jobs.run_job`), voted by the service's one rule
+(``remesh.metrics.vote``: the mean probability over the remeshings).
 
 Folder layouts (as in ``../shared/data``):
 
@@ -32,7 +33,6 @@ import numpy as np
 __all__ = ["register", "evaluate", "read_dataset", "Sample"]
 
 log = logging.getLogger(__name__)
-_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf")
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,10 @@ def read_dataset(folder: Path) -> tuple[str, list[Sample]]:
     meshes = folder / "meshes"
     if not meshes.is_dir():
         raise FileNotFoundError(f"{folder} has no meshes/ folder")
-    files = {p.stem: p for p in sorted(meshes.iterdir()) if p.suffix.lower() in _SUFFIXES}
+    from remesh.io import SUPPORTED_FORMATS
+
+    files = {p.stem: p for p in sorted(meshes.iterdir())
+             if p.suffix.lower().lstrip(".") in SUPPORTED_FORMATS}
     if (folder / "labels.csv").is_file():
         with open(folder / "labels.csv", newline="") as f:
             labels = {row["id"]: row["class"] for row in csv.DictReader(f)}
@@ -79,36 +82,34 @@ def read_dataset(folder: Path) -> tuple[str, list[Sample]]:
     raise FileNotFoundError(f"{folder} has neither labels.csv nor face_labels/")
 
 
-def _predict(entry_path: str, manifest: Any, task: str, sample: Sample, votes: int) -> dict:
+def _predict(entry: Any, sample: Sample, votes: int) -> dict:
     """Worker: one answer per seed for one shape (never raises: errors are returned)."""
     from remesh.errors import MeshError
+    from service.jobs import make_job, run_job
 
-    from .pipeline import Job, run_job
-
+    m, task = entry.manifest, entry.task
     data = sample.path.read_bytes()
     per_seed = []
     t0 = time.monotonic()
     try:
         for seed in range(votes):
-            job = Job(task=task, model="eval", onnx_path=entry_path, manifest=manifest, data=data,
-                      file_type=sample.path.suffix[1:].lower(), seeds=(seed,),
-                      top_k=len(manifest.labels) or 1, probabilities=task == "segment",
-                      remesh_timeout_s=120.0)
-            ans = run_job(job)
+            job = make_job(entry, task, data, sample.path.suffix[1:].lower(), seeds=(seed,),
+                           top_k=len(m.labels) or 1, probabilities=task == "segment")
+            ans = run_job(job).answer
             if task == "classify":
-                scores = {s["label"]: s["score"] for s in ans["scores"]}
-                per_seed.append([scores.get(name, 0.0) for name in manifest.labels])
+                scores = {s["label"]: s["score"] for s in ans.scores}
+                per_seed.append([scores.get(name, 0.0) for name in m.labels])
             elif task == "segment":
-                per_seed.append(np.asarray(ans["probabilities"], dtype=np.float32))
+                per_seed.append(np.asarray(ans.probabilities, dtype=np.float32))
             else:
-                per_seed.append(np.asarray(ans["embedding"], dtype=np.float32))
+                per_seed.append(np.asarray(ans.embedding, dtype=np.float32))
     except MeshError as e:
         return {"id": sample.id, "error": f"{type(e).__name__}: {e}"}
     return {"id": sample.id, "outputs": per_seed, "seconds": time.monotonic() - t0}
 
 
 def _classification(samples, results, labels) -> dict[str, Any]:
-    from remesh.metrics import confusion_matrix, majority_vote
+    from remesh.metrics import confusion_matrix, vote
 
     index = {name: i for i, name in enumerate(labels)}
     y, single, voted = [], [], []
@@ -119,7 +120,7 @@ def _classification(samples, results, labels) -> dict[str, Any]:
         scores = np.asarray(r["outputs"])  # [votes, K]
         y.append(index[s.label])
         single.append(int(scores[0].argmax()))
-        voted.append(majority_vote(scores.argmax(axis=1), scores))
+        voted.append(int(vote(scores).argmax()))
     y, single, voted = map(np.asarray, (y, single, voted))
     cm = confusion_matrix(y, voted, len(labels))
     return {
@@ -132,6 +133,8 @@ def _classification(samples, results, labels) -> dict[str, Any]:
 
 
 def _segmentation(samples, results) -> dict[str, Any]:
+    from remesh.metrics import vote
+
     correct = correct_voted = total = 0
     per_mesh = {}
     for s in samples:
@@ -142,7 +145,7 @@ def _segmentation(samples, results) -> dict[str, Any]:
         probs = np.stack(r["outputs"])  # [votes, F_in, K]
         ids = np.asarray(r["label_ids"], dtype=np.int64)
         single = ids[probs[0].argmax(axis=1)]
-        voted = ids[probs.mean(axis=0).argmax(axis=1)]
+        voted = ids[vote(probs).argmax(axis=1)]
         if len(truth) != len(single):
             r["error"] = f"label file has {len(truth)} labels for {len(single)} faces"
             continue
@@ -207,8 +210,8 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
 
     from tqdm import tqdm
 
-    from .models import ModelRegistry
-    from .pipeline import init_worker
+    from service.registry import ModelRegistry
+    from service.worker import init_worker
 
     entry = ModelRegistry.load(model_dir.parent).resolve(
         _task_of(model_dir), name=model_dir.name
@@ -229,8 +232,8 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     ctx = get_context("spawn")
     with ProcessPoolExecutor(max(1, workers), mp_context=ctx, initializer=init_worker,
                              initargs=(1, {entry.name: str(entry.path)}, True)) as pool:
-        futs = [pool.submit(_predict, str(entry.path), manifest, task, s, votes)
-                for s in todo]
+        run_entry = dataclasses.replace(entry, manifest=manifest)
+        futs = [pool.submit(_predict, run_entry, s, votes) for s in todo]
         for fut in tqdm(as_completed(futs), total=len(futs), desc=f"evaluate {entry.name}",
                         disable=not progress):
             r = fut.result()

@@ -1,0 +1,144 @@
+"""Stage 4, answers: model outputs -> the task's answer, as typed dataclasses.
+
+Every task votes the same way, by ``remesh.metrics.vote`` (the mean probability over the model
+inputs: remeshings x rotations; training validation and ``subdivnet evaluate`` call it too):
+
+* classify: ``logits [B*R, K]`` -> softmax -> voted label, top-k mean probabilities, and how
+  many remeshings (each averaged over its rotations) put each class first;
+* segment: per-face ``[B*R, K, F]`` -> each input's probabilities taken to the *uploaded* faces
+  through its ``input_to_remeshed [F_in]`` -> voted label per uploaded face (and a coloured mesh);
+* embed: ``[B*R, E]`` -> the mean, L2-normalised.
+"""
+
+from __future__ import annotations
+
+import colorsys
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from remesh.manifest import Manifest
+from remesh.metrics import softmax, vote
+
+from .inference import per_mesh_faces
+
+__all__ = [
+    "ClassifyAnswer",
+    "SegmentAnswer",
+    "EmbedAnswer",
+    "Answer",
+    "as_dict",
+    "classify",
+    "segment",
+    "embed",
+    "part_colors",
+]
+
+
+@dataclass(frozen=True)
+class ClassifyAnswer:
+    label: str
+    label_index: int
+    #: top-k ``{"label", "score"}``, score = the voted (mean) probability, highest first
+    scores: list[dict[str, Any]]
+    #: label -> how many remeshings put it first (labels with none left out)
+    votes: dict[str, int]
+
+
+@dataclass(frozen=True)
+class SegmentAnswer:
+    #: one label id per uploaded face, in the upload's face order
+    labels: list[int]
+    #: label id (as text) -> part name
+    label_names: dict[str, str]
+    #: ``[F_in, K]`` voted probabilities, when asked for
+    probabilities: list[list[float]] | None = None
+    #: the upload coloured by part (``ply`` or ``glb`` bytes), when asked for
+    mesh: bytes | None = None
+
+
+@dataclass(frozen=True)
+class EmbedAnswer:
+    #: ``[E]`` L2-normalised
+    embedding: list[float]
+
+
+Answer = ClassifyAnswer | SegmentAnswer | EmbedAnswer
+
+
+def as_dict(obj: Any) -> dict[str, Any]:
+    """A dataclass's fields as a dict, ``None`` fields left out (shallow: no list is copied)."""
+    return {f.name: v for f in fields(obj) if (v := getattr(obj, f.name)) is not None}
+
+
+def classify(manifest: Manifest, logits: np.ndarray, top_k: int, rotations: int = 1
+             ) -> ClassifyAnswer:
+    """``logits [B*R, K]`` (B remeshings, R rotations of each, remeshing-major)."""
+    probs = softmax(np.asarray(logits).reshape(len(logits), -1), axis=1)  # [B*R, K]
+    mean = vote(probs)  # [K]
+    best = int(mean.argmax())
+    firsts = probs.reshape(-1, rotations, probs.shape[1]).mean(axis=1).argmax(axis=1)  # [B]
+    counts = np.bincount(firsts, minlength=len(mean))
+    order = np.argsort(-mean, kind="stable")[: max(1, top_k)]
+    labels = list(manifest.labels) or [str(i) for i in range(len(mean))]
+    return ClassifyAnswer(
+        label=labels[best],
+        label_index=best,
+        scores=[{"label": labels[int(i)], "score": float(mean[i])} for i in order],
+        votes={labels[int(i)]: int(c) for i, c in enumerate(counts) if c},
+    )
+
+
+def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchies: list[Any],
+            vertices: np.ndarray, faces: np.ndarray, probabilities: bool = False,
+            fmt: str = "json") -> SegmentAnswer:
+    """Per-face labels on the uploaded ``faces [F_in, 3]``; ``hierarchies`` has one entry per
+    model input (a remeshing repeated for each of its rotations)."""
+    k = len(manifest.labels)
+    per_mesh = per_mesh_faces(logits, k, [int(h.base_faces) for h in hierarchies], padded_base)
+    face_probs = vote(  # [F_in, K]
+        softmax(own.T, axis=1)[np.asarray(h.input_to_remeshed, dtype=np.int64)]
+        for h, own in zip(hierarchies, per_mesh, strict=True)
+    )
+    channel = face_probs.argmax(axis=1)  # [F_in]
+    ids = np.asarray(manifest.label_ids if manifest.label_ids else range(k), dtype=np.int64)
+    mesh = None
+    if fmt in ("ply", "glb"):
+        from remesh.io import export_bytes
+
+        mesh = export_bytes(vertices, faces, fmt, part_colors(k)[channel])  # colours [F_in, 4]
+    return SegmentAnswer(
+        labels=ids[channel].tolist(),
+        label_names={str(int(ids[i])): name for i, name in enumerate(manifest.labels)},
+        probabilities=np.round(face_probs, 5).tolist() if probabilities else None,
+        mesh=mesh,
+    )
+
+
+def embed(emb: np.ndarray) -> EmbedAnswer:
+    """``[B*R, E]`` -> the mean over the inputs, L2-normalised."""
+    v = np.asarray(emb, dtype=np.float64).reshape(len(emb), -1).mean(axis=0)
+    n = float(np.linalg.norm(v))
+    if n > 0:
+        v = v / n
+    return EmbedAnswer(v.astype(np.float32).tolist())
+
+
+_TAB10 = (
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
+)
+
+
+def part_colors(n: int) -> np.ndarray:
+    """``[n, 4] uint8`` RGBA colours, one crisp colour per part (tab10, then golden-angle hues)."""
+    out = np.zeros((n, 4), dtype=np.uint8)
+    out[:, 3] = 255
+    for i in range(n):
+        if i < len(_TAB10):
+            out[i, :3] = _TAB10[i]
+        else:
+            r, g, b = colorsys.hsv_to_rgb((i * 0.618034) % 1.0, 0.65, 0.9)
+            out[i, :3] = (int(r * 255), int(g * 255), int(b * 255))
+    return out

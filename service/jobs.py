@@ -1,0 +1,169 @@
+"""One request's work, as plain functions (no web framework): :func:`make_job` builds a
+:class:`Job` (the only place one is built, with the one timeout rule), :func:`run_job` runs it
+through the four stages, top to bottom::
+
+    upload.parse_upload -> remeshing.remesh_seeds -> inference.model_features / run_model
+        -> answers.classify | segment | embed
+
+``run_job`` runs in a worker process (:mod:`service.pool`, :mod:`service.worker`), or inline
+for the CLI, ``subdivnet evaluate`` and the benchmarks.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from remesh.errors import MeshError, RemeshFailedError
+from remesh.manifest import Manifest
+
+from . import answers
+from .inference import model_features, run_model
+from .remeshing import REMESH_STAGES, remesh_seeds
+from .upload import UploadLimits, check_upload, parse_upload
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .config import Settings
+    from .registry import ModelEntry
+
+__all__ = ["Job", "JobReport", "JobResult", "OFFLINE_REMESH_TIMEOUT_S", "make_job", "run_job"]
+
+log = logging.getLogger(__name__)
+
+#: the remesher's budget where no request waits (evaluation, warm-up: a cold numba cache
+#: compiles inside the first job); a served request gets ``Settings.remesh_timeout_s``
+OFFLINE_REMESH_TIMEOUT_S = 120.0
+
+
+@dataclass(frozen=True)
+class Job:
+    """One unit of worker work; build it with :func:`make_job`. ``task`` in {"classify",
+    "segment", "embed"}."""
+
+    task: str
+    model: str
+    onnx_path: str
+    manifest: Manifest
+    data: bytes
+    file_type: str
+    limits: UploadLimits
+    remesh_timeout_s: float
+    seeds: tuple[int, ...] = (0,)
+    top_k: int = 5
+    #: segment: "json" | "ply" | "glb"
+    fmt: str = "json"
+    probabilities: bool = False
+    #: embed: which output holds the embedding
+    embedding_output: str | None = None
+
+
+def make_job(entry: ModelEntry, task: str, data: bytes, file_type: str,
+             settings: Settings | None = None, **options: Any) -> Job:
+    """The job for ``data`` on model ``entry``, its upload checked (bytes, declared counts:
+    ``upload.check_upload``) before any worker sees it.
+
+    Limits and the remesher's budget come from ``settings`` (a served request:
+    ``Settings.remesh_timeout_s``, below the pool's hard ``request_timeout_s``); without
+    settings (offline tools) the default limits and :data:`OFFLINE_REMESH_TIMEOUT_S`.
+    ``options``: ``seeds, top_k, fmt, probabilities`` of :class:`Job`."""
+    if settings is None:
+        limits, timeout_s = UploadLimits(), OFFLINE_REMESH_TIMEOUT_S
+    else:
+        limits = UploadLimits.from_settings(settings)
+        timeout_s = float(settings.remesh_timeout_s or settings.request_timeout_s)
+    check_upload(data, file_type, limits)
+    return Job(task=task, model=entry.name, onnx_path=str(entry.path), manifest=entry.manifest,
+               data=data, file_type=file_type, limits=limits, remesh_timeout_s=timeout_s,
+               embedding_output=entry.embedding_output, **options)
+
+
+@dataclass(frozen=True)
+class JobReport:
+    """What was done to the upload (the ``report`` of every answer)."""
+
+    input_faces: int
+    input_vertices: int
+    #: base size reached by each remeshing
+    base_faces: list[int]
+    #: repair / simplification steps of the first remeshing
+    steps: list[str]
+    seeds: list[int]
+    #: test-time rotations per remeshing
+    rotations: int
+
+
+@dataclass(frozen=True)
+class JobResult:
+    answer: answers.Answer
+    report: JobReport
+    #: seconds per stage: load, repair ... hierarchy, remesh (their sum), features, inference
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The response body: the answer's fields, ``timings`` and ``report``."""
+        return {**answers.as_dict(self.answer), "timings": self.timings,
+                "report": asdict(self.report)}
+
+
+def run_job(job: Job) -> JobResult:
+    """Run one job end to end.
+
+    Typed :class:`MeshError` subclasses pass through; any other failure on an input (a bug or a
+    case the remesher does not handle) is logged with its traceback and answered as
+    :class:`RemeshFailedError` (422), so no upload yields a 500 or kills the worker.
+    """
+    try:
+        return _run_job(job)
+    except MeshError:
+        raise
+    except Exception as e:  # noqa: BLE001 - the boundary of untrusted input
+        log.exception("job %s on a %s upload failed", job.task, job.file_type)
+        raise RemeshFailedError(
+            f"this mesh could not be processed ({type(e).__name__}: {str(e)[:300]})"
+        ) from None
+
+
+def _run_job(job: Job) -> JobResult:
+    m = job.manifest
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    vertices, faces = parse_upload(job.data, job.file_type, job.limits)
+    timings["load"] = time.perf_counter() - t0
+
+    hierarchies, summaries = remesh_seeds(vertices, faces, m, job.seeds, job.remesh_timeout_s,
+                                          job.limits.max_faces)
+    for s in summaries:
+        for k, v in s.timings.items():
+            timings[k] = timings.get(k, 0.0) + v
+    timings["remesh"] = sum(timings.get(s, 0.0) for s in REMESH_STAGES)
+
+    t1 = time.perf_counter()
+    rotations = max(1, int(m.rotations))
+    per_input, feats = model_features(hierarchies, rotations)
+    timings["features"] = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    out = run_model(job.onnx_path, m, per_input, feats, rotations)
+    timings["inference"] = time.perf_counter() - t2
+
+    first = out.outputs[m.outputs[0].name]
+    answer: answers.Answer
+    if job.task == "classify":
+        answer = answers.classify(m, first, job.top_k, rotations)
+    elif job.task == "segment":
+        t3 = time.perf_counter()
+        answer = answers.segment(m, first, out.padded_base, per_input, vertices, faces,
+                                 job.probabilities, job.fmt)
+        timings["export"] = time.perf_counter() - t3
+    else:
+        answer = answers.embed(out.outputs[job.embedding_output or m.outputs[0].name])
+    report = JobReport(
+        input_faces=int(len(faces)),
+        input_vertices=int(len(vertices)),
+        base_faces=[s.base_faces for s in summaries],
+        steps=list(summaries[0].steps) if summaries else [],
+        seeds=list(job.seeds),
+        rotations=rotations,
+    )
+    return JobResult(answer, report, timings)

@@ -1,0 +1,77 @@
+"""Stage 2, remesh: the parsed upload -> one :class:`~remesh.hierarchy.MeshHierarchy` per seed,
+through ``remesh.pipeline.remesh_mesh`` with the configuration the model was trained with.
+
+The remesher's report crosses into the service in one place, :func:`remesh_summary`, which reads
+the fields the service answers with into a typed :class:`RemeshSummary`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from remesh.config import RemeshConfig
+from remesh.manifest import Manifest
+
+__all__ = ["REMESH_STAGES", "RemeshSummary", "remesh_summary", "remesh_config", "remesh_seeds"]
+
+#: the remesher's stages summed into the "remesh" timing
+REMESH_STAGES = ("simplify", "decimate", "subdivide", "hierarchy")
+_REMESH_FIELDS = {f.name for f in fields(RemeshConfig)}
+
+
+@dataclass(frozen=True)
+class RemeshSummary:
+    """What the service takes from one remeshing's report."""
+
+    #: base size reached ``F_0``
+    base_faces: int
+    #: repair / simplification steps, in order
+    steps: tuple[str, ...]
+    #: seconds per remesher stage
+    timings: dict[str, float]
+
+
+def remesh_summary(report: dict[str, Any]) -> RemeshSummary:
+    """The adapter from ``RemeshResult.report`` to :class:`RemeshSummary` (the only code of the
+    service that reads the report)."""
+    return RemeshSummary(
+        base_faces=int(report.get("base_faces", 0)),
+        steps=tuple(str(s) for s in report.get("steps", [])),
+        timings={str(k): float(v) for k, v in report.get("timings", {}).items()},
+    )
+
+
+def remesh_config(manifest: Manifest, seed: int = 0, timeout_s: float | None = None,
+                  max_input_faces: int | None = None) -> RemeshConfig:
+    """The :class:`RemeshConfig` a model was trained with (manifest remesh, depth, base)."""
+    kw: dict[str, Any] = {k: v for k, v in manifest.remesh.items() if k in _REMESH_FIELDS}
+    kw["base_faces"] = manifest.base_faces
+    kw["depth"] = manifest.depth
+    if manifest.base_faces_max and "max_base_growth" not in manifest.remesh:
+        kw["max_base_growth"] = max(1.0, manifest.base_faces_max / manifest.base_faces)
+    kw["seed"] = seed
+    if timeout_s is not None:
+        kw["timeout_s"] = timeout_s
+    if max_input_faces is not None:
+        kw["max_input_faces"] = max_input_faces
+    kw["work_faces"] = max(int(kw.get("work_faces", RemeshConfig.work_faces)), kw["base_faces"])
+    return RemeshConfig(**kw)
+
+
+def remesh_seeds(vertices: np.ndarray, faces: np.ndarray, manifest: Manifest,
+                 seeds: tuple[int, ...], timeout_s: float, max_input_faces: int
+                 ) -> tuple[list[Any], list[RemeshSummary]]:
+    """One remeshing per seed: ``(hierarchies, summaries)`` in seed order."""
+    from remesh.pipeline import remesh_mesh
+
+    hierarchies, summaries = [], []
+    for seed in seeds:
+        cfg = remesh_config(manifest, seed=seed, timeout_s=timeout_s,
+                            max_input_faces=max_input_faces)
+        res = remesh_mesh(vertices, faces, cfg)
+        hierarchies.append(res.hierarchy)
+        summaries.append(remesh_summary(res.report))
+    return hierarchies, summaries

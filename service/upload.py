@@ -1,0 +1,159 @@
+"""Stage 1, upload: untrusted bytes -> a checked ``(vertices, faces)`` pair.
+
+Every limit on an upload is checked here, each at one point of the request path:
+
+* :func:`file_type_of` — the format, from the whitelist ``FORMATS`` (``remesh.io``'s list);
+* :func:`check_upload` — bytes, and the face / vertex counts the header declares (O(1), before
+  any parsing; run by :func:`service.jobs.make_job`, so an oversize mesh never takes a worker);
+* :func:`parse_upload` — in the worker: parse (``remesh.io.load``, face order kept), refuse an
+  empty result, check the exact counts.
+
+``UploadLimits`` carries the three numbers from ``Settings`` into the worker process.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from remesh.errors import (
+    EmptyMeshError,
+    TooLargeError,
+    TooManyFacesError,
+    TooManyVerticesError,
+    UnsupportedFormatError,
+)
+from remesh.io import SUPPORTED_FORMATS
+
+from .errors import BadParameterError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .config import Settings
+
+__all__ = [
+    "FORMATS",
+    "UploadLimits",
+    "file_type_of",
+    "header_counts",
+    "declared_counts",
+    "check_upload",
+    "parse_upload",
+    "parse_json_object",
+]
+
+#: whitelisted upload formats (file extension, lower case): the formats ``remesh.io`` reads
+FORMATS: tuple[str, ...] = tuple(SUPPORTED_FORMATS)
+
+
+@dataclass(frozen=True)
+class UploadLimits:
+    """Size limits of one upload (``Settings.max_upload_bytes / max_faces / max_vertices``)."""
+
+    max_bytes: int = 64 * 1024 * 1024
+    max_faces: int = 1_000_000
+    max_vertices: int = 1_000_000
+
+    @classmethod
+    def from_settings(cls, settings: Settings) -> UploadLimits:
+        return cls(settings.max_upload_bytes, settings.max_faces, settings.max_vertices)
+
+    def check_bytes(self, n_bytes: int) -> None:
+        """:class:`TooLargeError` above ``max_bytes``."""
+        if n_bytes > self.max_bytes:
+            raise TooLargeError(f"upload has {n_bytes} bytes, the limit is {self.max_bytes}")
+
+    def check_counts(self, n_vertices: int, n_faces: int, verb: str = "has") -> None:
+        """:class:`TooManyFacesError` / :class:`TooManyVerticesError` above the limits; ``verb``
+        says whether the counts are exact ("has") or read from a header ("declares")."""
+        if n_faces > self.max_faces:
+            raise TooManyFacesError(
+                f"mesh {verb} {n_faces} faces, the limit is {self.max_faces}")
+        if n_vertices > self.max_vertices:
+            raise TooManyVerticesError(
+                f"mesh {verb} {n_vertices} vertices, the limit is {self.max_vertices}")
+
+
+def file_type_of(filename: str | None, explicit: str | None = None) -> str:
+    """The upload's format: the explicit field if given, else the file name's extension."""
+    ft = (explicit or "").strip().lower().lstrip(".")
+    if not ft and filename and "." in filename:
+        ft = filename.rsplit(".", 1)[-1].lower()
+    if ft not in FORMATS:
+        raise UnsupportedFormatError(
+            f"unknown mesh format {ft or '(none)'!r} (from file name {filename!r}); "
+            f"supported: {', '.join(FORMATS)}"
+        )
+    return ft
+
+
+_PLY_ELEMENT = re.compile(rb"^element\s+(vertex|face)\s+(\d+)\s*$", re.MULTILINE)
+
+
+def header_counts(data: bytes, file_type: str) -> tuple[int, int]:
+    """Lower bounds ``(vertices, faces)`` read from the header alone (0 when unknown): PLY
+    ``element`` lines, the OFF counts line, the binary STL triangle count. O(1)."""
+    head = data[:4096]
+    try:
+        if file_type == "ply":
+            counts = {k.decode(): int(n) for k, n in _PLY_ELEMENT.findall(
+                head.split(b"end_header")[0])}
+            return counts.get("vertex", 0), counts.get("face", 0)
+        if file_type == "off":
+            tokens = [t for line in head.decode("ascii", "replace").splitlines()[:20]
+                      if (t := line.split("#")[0].strip())]
+            first = tokens[0].split()
+            nums = first[1:] if first[0].upper().endswith("OFF") else first
+            if len(nums) < 2:
+                nums = tokens[1].split()
+            return max(0, int(nums[0])), max(0, int(nums[1]))
+        if file_type == "stl" and len(data) >= 84 and not head.lstrip().startswith(b"solid"):
+            n = int.from_bytes(data[80:84], "little")
+            if 84 + 50 * n == len(data):
+                return 3 * n if n else 0, n
+    except (ValueError, IndexError):  # malformed headers are the parser's business
+        pass
+    return 0, 0
+
+
+def declared_counts(data: bytes, file_type: str) -> tuple[int, int]:
+    """``(vertices, faces)`` the upload declares: :func:`header_counts`, and for OBJ (no
+    header) a count of its ``v`` / ``f`` lines."""
+    if file_type == "obj":
+        return data.count(b"\nv "), data.count(b"\nf ")
+    return header_counts(data, file_type)
+
+
+def check_upload(data: bytes, file_type: str, limits: UploadLimits) -> None:
+    """The checks before any parsing: bytes, then the declared counts."""
+    limits.check_bytes(len(data))
+    limits.check_counts(*declared_counts(data, file_type), verb="declares")
+
+
+def parse_upload(data: bytes, file_type: str, limits: UploadLimits
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Parse a checked upload: ``(V [V,3] f64, F [F_in,3] i64)`` in the file's face order;
+    :class:`EmptyMeshError` when no triangle is left, the exact counts checked."""
+    from remesh.io import load
+
+    vertices, faces = load(data, file_type)
+    if len(faces) == 0 or len(vertices) == 0:
+        raise EmptyMeshError(f"the {file_type} file holds no triangles")
+    limits.check_counts(len(vertices), len(faces))
+    return vertices, faces
+
+
+def parse_json_object(text: str | None, what: str) -> dict[str, Any] | None:
+    """``None`` for empty text, else a JSON object (422 for anything else)."""
+    if text is None or not text.strip():
+        return None
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise BadParameterError(f"{what} is not valid JSON: {e}") from None
+    if not isinstance(obj, dict):
+        raise BadParameterError(f"{what} must be a JSON object, got {type(obj).__name__}")
+    return obj
