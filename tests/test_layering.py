@@ -1,31 +1,92 @@
-"""Imports go one way: remesh/ needs neither torch nor fastapi; the CLI's help loads neither."""
+"""Import contracts of the three layers (docs/architecture.md "Layers"):
+
+* ``remesh/`` imports none of torch, fastapi, onnxruntime, ``model_export``, ``service``,
+  ``evaluation``;
+* ``service/`` never imports torch, ``model_export`` or ``evaluation`` (nor matplotlib: the
+  image has the ``serve`` extra only);
+* ``evaluation/`` never imports torch or ``model_export``;
+* torch lives in ``model_export/`` only.
+
+Checked twice: an AST scan of every import statement in every file (lazy imports inside
+functions included), and every module imported in a fresh interpreter whose ``sys.modules``
+is then read (what the imports pull in transitively).
+"""
 
 from __future__ import annotations
 
+import ast
+import pkgutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: package -> top-level modules it must never import
+FORBIDDEN = {
+    "remesh": {"torch", "fastapi", "starlette", "onnxruntime", "model_export", "service",
+               "evaluation", "matplotlib"},
+    "service": {"torch", "model_export", "evaluation", "matplotlib"},
+    "evaluation": {"torch", "model_export"},
+    "subdivnet": {"torch"},
+}
+
+
+def _imported_roots(path: Path, own: str | None = None) -> set[str]:
+    """Top-level names of every ``import`` / ``from ... import`` in a file (relative imports
+    resolved to the file's own package, ``own`` or the file's top folder under the root)."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    own = own or path.relative_to(ROOT).parts[0]
+    roots = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            roots |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            roots.add(own if node.level else (node.module or "").split(".")[0])
+    return roots
+
+
+def _modules(package: str) -> list[str]:
+    found = pkgutil.walk_packages([str(ROOT / package)], prefix=f"{package}.")
+    return sorted({m.name for m in found} | {package})
+
+
+@pytest.mark.parametrize("package", sorted(FORBIDDEN))
+def test_no_forbidden_import_statement(package):
+    files = sorted((ROOT / package).rglob("*.py"))
+    assert files, f"no files in {package}/"
+    bad = {str(p.relative_to(ROOT)): sorted(_imported_roots(p) & FORBIDDEN[package])
+           for p in files}
+    assert {k: v for k, v in bad.items() if v} == {}
+
+
+def test_the_scan_sees_lazy_and_relative_imports(tmp_path):
+    """The scanner itself can fail: a lazy ``import torch`` and ``from ..x`` are found."""
+    p = tmp_path / "probe.py"
+    p.write_text("def f():\n    import torch.nn\n    from .registry import ModelRegistry\n"
+                 "    from model_export.train import train\n")
+    assert _imported_roots(p, "service") == {"torch", "service", "model_export"}
 
 
 def _modules_after(code: str) -> set[str]:
     out = subprocess.run(
         [sys.executable, "-c", f"{code}\nimport sys\nprint(' '.join(sys.modules))"],
-        capture_output=True, text=True, check=True,
+        capture_output=True, text=True, check=True, cwd=ROOT,
     )
     return set(out.stdout.split())
 
 
-@pytest.mark.parametrize(
-    "module",
-    ["remesh.pipeline", "remesh.features", "remesh.batching", "remesh.manifest", "remesh.cli"],
-)
-def test_remesh_is_torch_and_web_free(module):
-    mods = _modules_after(f"import {module}")
-    assert "torch" not in mods
-    assert "fastapi" not in mods and "onnxruntime" not in mods
+@pytest.mark.parametrize("package", ["remesh", "service", "evaluation"])
+def test_importing_every_module_pulls_in_nothing_forbidden(package):
+    mods = _modules(package)
+    assert len(mods) >= 2
+    loaded = _modules_after("\n".join(f"import {m}" for m in mods))
+    assert set(mods) <= loaded  # every module really was imported
+    assert {m.split(".")[0] for m in loaded} & FORBIDDEN[package] == set()
 
 
 def test_cli_parser_is_torch_free():
     mods = _modules_after("from subdivnet.cli import build_parser\nbuild_parser()")
-    assert "torch" not in mods
+    assert "torch" not in mods and "matplotlib" not in mods

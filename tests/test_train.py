@@ -225,8 +225,31 @@ def test_human_seg_labels_and_two_steps(tmp_path) -> None:
     argv += ["--out", str(out), "--epochs", "1", "--max-steps", "2", "--batch-size", "1"]
     assert main(argv) == 0
     ck = torch.load(out / "best.pt", weights_only=False)
-    assert ck["label_ids"] == list(range(1, 9)) or set(ck["label_ids"]) <= set(range(1, 9))
-    assert "val_raw_vote_acc" in ck["history"][-1]
+    seen = set()
+    for n in names:
+        seen |= set(np.loadtxt(HUMAN_SEG / "face_labels" / f"{n}.txt", dtype=np.int64).tolist())
+    assert len(seen) >= 2 and ck["label_ids"] == sorted(seen)  # the ids the files hold, sorted
+    assert 0.0 <= ck["history"][-1]["val_raw_vote_acc"] <= 1.0
+
+
+def test_overfits_four_shapes(ds2, tmp_path) -> None:
+    """Training learns: a VGG classifier on the four tiny shapes (two round, two flat, two
+    remeshings each), validated on those same shapes, ends at 100 % with and without voting,
+    its loss down to a tenth of the first epoch's."""
+    from model_export.config import TrainConfig
+    from model_export.train import train
+
+    split = tmp_path / "all.json"
+    stems = [f"shape{i}" for i in range(4)]
+    split.write_text(json.dumps({"train": stems, "val": stems}))
+    cfg = TrainConfig(task="classify", data=str(ds2["data"]), labels=str(ds2["csv"]),
+                      split=str(split), out=str(tmp_path / "run"), epochs=12, batch_size=4,
+                      lr=3e-3, scale_std=0.0, seed=0)
+    train(cfg)
+    hist = torch.load(tmp_path / "run" / "last.pt", weights_only=False)["history"]
+    assert len(hist) == 12
+    assert hist[-1]["val_acc"] == 1.0 and hist[-1]["val_vote_acc"] == 1.0, hist[-1]
+    assert hist[-1]["train_loss"] < 0.1 * hist[0]["train_loss"], hist
 
 
 def test_learning_rate_schedule_golden_values() -> None:
