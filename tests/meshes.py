@@ -30,6 +30,7 @@ __all__ = [
     "octahedron",
     "icosahedron",
     "subdivide_block",
+    "split_by_definition",
     "subdivide_levels",
     "subdivided_icosahedron",
     "subdivided_octahedron",
@@ -109,6 +110,33 @@ def subdivide_block(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.
         fine[k] = np.stack([faces[:, k], m[:, k], m[:, (k - 1) % 3]], axis=1)
     fine[3] = m
     return fine.reshape(-1, 3), edges
+
+
+def split_by_definition(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """The reference 1-to-4 split, face by face from the definition in the module drawing (and
+    DESIGN.md, Remeshing 5): an edge's midpoint is ``n_vertices + `` its rank among the sorted
+    ``(min id, max id)`` edges; coarse face ``i = (a, b, c)`` with ``F`` faces has children
+    ``0*F+i = (a, m(a,b), m(c,a))``, ``1*F+i = (b, m(b,c), m(a,b))``,
+    ``2*F+i = (c, m(c,a), m(b,c))`` and the central ``3*F+i = (m(a,b), m(b,c), m(c,a))``.
+    A slow loop, on purpose: nothing in it is shared with ``subdivide_block`` or
+    ``remesh/subdivide.py``."""
+    tris = [tuple(int(x) for x in f) for f in np.asarray(faces)]
+    sides = [(p, q) for a, b, c in tris for p, q in ((a, b), (b, c), (c, a))]
+    edges = sorted({(min(p, q), max(p, q)) for p, q in sides})
+    rank = {e: i for i, e in enumerate(edges)}
+
+    def m(p: int, q: int) -> int:
+        return n_vertices + rank[(min(p, q), max(p, q))]
+
+    n_f = len(tris)
+    fine = [[0, 0, 0]] * (4 * n_f)
+    for i, (a, b, c) in enumerate(tris):
+        fine[0 * n_f + i] = [a, m(a, b), m(c, a)]
+        fine[1 * n_f + i] = [b, m(b, c), m(a, b)]
+        fine[2 * n_f + i] = [c, m(c, a), m(b, c)]
+        fine[3 * n_f + i] = [m(a, b), m(b, c), m(c, a)]
+    return (np.array(fine, dtype=np.int64).reshape(-1, 3),
+            np.array(edges, dtype=np.int64).reshape(-1, 2))
 
 
 def subdivide_levels(

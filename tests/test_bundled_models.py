@@ -1,6 +1,11 @@
 """The models shipped in ``models/`` (what ``subdivnet serve`` loads with no options): each loads
-and validates against its ONNX file, answers through the service pipeline, and has a model card
-with the figures of its ``evaluation.json``."""
+and validates against its ONNX file, answers through the service pipeline, gets known shapes of
+``../shared/data`` right (skipped, with the reason, where that folder is absent), and has a model
+card with the figures of its ``evaluation.json``.
+
+The known answers are validation shapes (``splits/``) that the model got right with margin when
+these tests were written (one remeshing, seed 0, the API's default), through the same path as
+``POST /v1/classify | segment | embed``."""
 
 from __future__ import annotations
 
@@ -17,6 +22,8 @@ from service.registry import ModelRegistry
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "models"
 SHIPPED = {"psb-classifier": "classify", "human-seg": "segment", "psb-embedder": "embed"}
+DATA = ROOT.parent / "shared" / "data"
+needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"{DATA} (shared data) is absent")
 
 
 @pytest.fixture(scope="module")
@@ -41,6 +48,7 @@ def test_answers_through_the_service_pipeline(registry, name) -> None:
         assert out.label in m.labels and len(m.labels) == 18
         top3 = [s["score"] for s in out.scores]
         assert len(top3) == 3 and top3 == sorted(top3, reverse=True)
+        assert out.scores[0]["label"] == out.label and out.votes == {out.label: 1}
         assert 0.0 < sum(top3) <= 1.0 + 1e-6  # the three largest of a softmax
     elif task == "segment":
         from remesh.io import load
@@ -67,3 +75,54 @@ def test_model_card_and_figures(name) -> None:
     else:
         assert f"{ev['single']['map']:.3f}" in card and f"{ev['voted']['nn']:.3f}" in card
     assert (d / "training_log.csv").stat().st_size > 0 and (d / "curves.png").stat().st_size > 0
+
+
+def _answer(registry, name: str, path: Path):
+    e = registry.resolve(SHIPPED[name], name)
+    return run_job(make_job(e, e.task, path.read_bytes(), path.suffix[1:])).answer
+
+
+#: psb validation shapes -> their class (each classified right with p >= 0.93)
+PSB_KNOWN = {"52": "Glasses", "346": "Bearing", "211": "Plier", "232": "Fish", "187": "Hand",
+             "100": "Ant", "118": "Chair", "389": "FourLeg", "175": "Teddy"}
+
+
+@needs_data
+def test_classifier_known_answers(registry) -> None:
+    got = {i: _answer(registry, "psb-classifier", DATA / "psb" / "meshes" / f"{i}.off")
+           for i in PSB_KNOWN}
+    assert {i: a.label for i, a in got.items()} == PSB_KNOWN
+    assert min(a.scores[0]["score"] for a in got.values()) > 0.5
+
+
+#: pairs of psb validation shapes of one class: each is the other's nearest neighbour among
+#: all twelve (cosine 0.80-0.97 within a pair, at most 0.45 to any other)
+PSB_PAIRS = [("52", "47"), ("239", "232"), ("211", "204"), ("100", "95"), ("389", "397"),
+             ("187", "190")]
+
+
+@needs_data
+def test_embedder_known_neighbours(registry) -> None:
+    ids = [i for pair in PSB_PAIRS for i in pair]
+    emb = np.stack([_answer(registry, "psb-embedder", DATA / "psb" / "meshes" / f"{i}.off")
+                    .embedding for i in ids])  # [12, E]
+    sims = emb @ emb.T
+    np.fill_diagonal(sims, -np.inf)
+    nearest = {ids[k]: ids[int(sims[k].argmax())] for k in range(len(ids))}
+    partner = {a: b for a, b in PSB_PAIRS} | {b: a for a, b in PSB_PAIRS}
+    assert nearest == partner
+
+
+#: human_seg validation meshes and the least share of their faces labelled right
+HUMAN_KNOWN = {"faust__tr_reg_043": 0.93, "scape__mesh032": 0.93}
+
+
+@needs_data
+@pytest.mark.parametrize("name", sorted(HUMAN_KNOWN))
+def test_segmenter_known_answers(registry, name) -> None:
+    ans = _answer(registry, "human-seg", DATA / "human_seg" / "meshes" / f"{name}.obj")
+    truth = np.loadtxt(DATA / "human_seg" / "face_labels" / f"{name}.txt", dtype=np.int64)
+    labels = np.asarray(ans.labels)
+    assert labels.shape == truth.shape
+    assert (labels == truth).mean() >= HUMAN_KNOWN[name]
+    assert set(labels.tolist()) == set(truth.tolist()) == set(range(1, 9))  # every part found

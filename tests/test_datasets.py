@@ -14,7 +14,6 @@ import pytest
 
 from remesh.cli import remesh_dataset
 from remesh.config import RemeshConfig
-from remesh.errors import MeshError
 from remesh.io import load_path
 from remesh.pipeline import remesh_mesh
 from remesh.quality import remesh_quality
@@ -56,15 +55,15 @@ def test_human_seg_subset_including_pinched_scape():
 
 
 @pytest.mark.parametrize("path", _files("test_meshes", "*.obj"), ids=lambda p: p.stem)
-def test_test_meshes_remesh_or_fail_typed(path):
+def test_test_meshes_remesh(path):
+    """Every mesh of test_meshes/ remeshes (each did, in 0.1-2 s, when this was written: a
+    typed error here is a regression), to a base within the allowed growth."""
     cfg = RemeshConfig(base_faces=96, depth=3, timeout_s=60.0)
     v, f = load_path(path)
-    try:
-        r = remesh_mesh(v, f, cfg)
-    except MeshError as e:
-        assert str(e), "a typed error must carry a reason"
-        return
+    r = remesh_mesh(v, f, cfg)
     r.hierarchy.validate()
+    assert cfg.base_faces <= r.hierarchy.base_faces <= cfg.base_faces * cfg.max_base_growth
+    assert len(r.hierarchy.input_to_remeshed) == len(f)
 
 
 def _run_all(files: list[Path], cfg: RemeshConfig, tmp_path: Path) -> list[dict]:

@@ -302,16 +302,19 @@ def test_closest_faces_near_surface_many_points() -> None:
 
 
 def test_fixture_subdivision_matches_remesh_subdivide() -> None:
-    """tests/meshes.py's stand-in split is the same as remesh.subdivide (ids and edges)."""
-    sub = pytest.importorskip("remesh.subdivide")
-    from meshes import subdivide_block
+    """The fixtures' vectorised split and remesh.subdivide both equal the face-by-face
+    reference written from the definition (ids and edges), so the fixtures' hierarchies have
+    the layout the remesher makes."""
+    from meshes import split_by_definition, subdivide_block
+
+    from remesh.subdivide import subdivide
 
     _, lv = subdivided_icosahedron(2)
     for d in range(2):
         n_v = int(lv[d].max()) + 1
-        fine, edges = sub.subdivide(lv[d], n_v)
-        fine2, edges2 = subdivide_block(lv[d], n_v)
-        assert np.array_equal(fine, fine2) and np.array_equal(edges, edges2)
+        want_fine, want_edges = split_by_definition(lv[d], n_v)
+        for fine, edges in (subdivide(lv[d], n_v), subdivide_block(lv[d], n_v)):
+            assert np.array_equal(fine, want_fine) and np.array_equal(edges, want_edges)
 
 
 # ---------------------------------------------------------------- real meshes (../shared/data)

@@ -290,5 +290,8 @@ def test_test_meshes_all() -> None:
     root = DATA / "test_meshes"
     if not root.is_dir():
         pytest.skip(f"{root} not present")
-    for p in sorted(root.glob("*.obj")):
-        _check_test_mesh(p)
+    outcomes = {p.stem: _check_test_mesh(p) for p in sorted(root.glob("*.obj"))}
+    assert len(outcomes) == 16
+    failed = {k: v for k, v in outcomes.items() if v not in ("repaired", "reconstructed")}
+    assert failed == {}  # every one repairs (each returns an error text otherwise)
+    assert outcomes["cow"] == "repaired" and outcomes["woody"] == "reconstructed"

@@ -23,9 +23,9 @@ from service.errors import (
     WorkerCrashedError,
     install_handlers,
 )
+from service.pool import WorkerPool
 from service.registry import ModelRegistry
 from service.remeshing import remesh_config
-from service.pool import WorkerPool
 
 
 # --- settings -------------------------------------------------------------------------------
@@ -365,8 +365,8 @@ def test_run_job_rotations_average_each_remeshing(tmp_path, task):
     from remesh.batching import model_inputs
     from remesh.features import CUBE_ROTATIONS, hierarchy_features
     from remesh.io import load
-    from remesh.pipeline import remesh_mesh
     from remesh.metrics import softmax
+    from remesh.pipeline import remesh_mesh
     from service.inference import session
     from service.jobs import make_job, run_job
 

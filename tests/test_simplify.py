@@ -22,17 +22,6 @@ except ImportError:  # tests/ is not a package: pytest put it on sys.path
 PSB = Path(__file__).resolve().parents[2] / "shared" / "data" / "psb" / "meshes"
 
 
-def _has_decimate() -> bool:
-    try:
-        from remesh.maps import decimate  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-needs_decimate = pytest.mark.skipif(not _has_decimate(), reason="remesh.maps.decimate missing")
-
-
 def _assert_valid(r: SimplifyResult, euler: int) -> None:
     assert r.vertices.dtype == np.float64 and r.faces.dtype == np.int64
     assert verify_simplified(r.vertices, r.faces, euler, 1.0) is None
@@ -76,7 +65,6 @@ def test_verify_detects_each_defect() -> None:
     assert verify_simplified(v, np.where(f == south, north, f), chi, 1.0) is not None
 
 
-@needs_decimate
 @pytest.mark.parametrize("failure", ["broken", "raises"])
 def test_fallback_to_collapse(monkeypatch: pytest.MonkeyPatch, failure: str) -> None:
     v, f = meshgen.torus(40, 20)  # 1600 faces, genus 1
@@ -94,7 +82,6 @@ def test_fallback_to_collapse(monkeypatch: pytest.MonkeyPatch, failure: str) -> 
     assert len(r.faces) <= 2.5 * 400
 
 
-@needs_decimate
 def test_fallback_seed_changes_result(monkeypatch: pytest.MonkeyPatch) -> None:
     v, f = meshgen.icosphere(3)
     monkeypatch.setattr(simplify_mod, "_qem", lambda vv, ff, t: (vv, ff[:10]))
@@ -124,7 +111,6 @@ def _run_psb(paths: list[Path]) -> dict[str, int]:
 
 
 @pytest.mark.data
-@needs_decimate
 def test_psb_subset_qem_breaks_and_fallback_holds() -> None:
     # 100.off: QEM pinches a vertex (Euler 2 -> 3); 114.off (genus 1): 19 non-manifold edges
     methods = _run_psb(_psb(["100", "114", "102"]))
@@ -133,7 +119,6 @@ def test_psb_subset_qem_breaks_and_fallback_holds() -> None:
 
 @pytest.mark.data
 @pytest.mark.slow
-@needs_decimate
 def test_psb_all_simplify_to_valid() -> None:
     methods = _run_psb(_psb(None))
     print("psb simplify methods:", methods)

@@ -26,7 +26,7 @@ import trimesh
 from meshes import (
     closed_human_seg_meshes,
     icosahedron,
-    subdivide_block,
+    split_by_definition,
     subdivide_levels,
     tetrahedron,
 )
@@ -62,9 +62,10 @@ def test_tetrahedron_golden() -> None:
 
 
 def test_matches_reference_split() -> None:
+    """Against the face-by-face reference written from the definition (tests/meshes.py)."""
     _, f = icosahedron()
     for _ in range(3):
-        ref_fine, ref_edges = subdivide_block(f, int(f.max()) + 1)
+        ref_fine, ref_edges = split_by_definition(f, int(f.max()) + 1)
         fine, edges = subdivide(f, int(f.max()) + 1)
         assert np.array_equal(fine, ref_fine) and np.array_equal(edges, ref_edges)
         f = fine
