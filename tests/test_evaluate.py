@@ -51,13 +51,47 @@ def test_read_dataset_layouts(psb_folder, seg_folder):
     assert kind == "faces" and all(s.face_labels.is_file() for s in samples)
 
 
+def _by_hand(models_dir, name, folder, stems, votes, what):
+    """Per shape, per seed: the service's own answer (``run_job``), as ``what(answer)``."""
+    from service.jobs import make_job, run_job
+    from service.registry import ModelRegistry
+
+    e = ModelRegistry.load(models_dir).resolve(
+        {"tiny_classify": "classify", "tiny_segment": "segment", "tiny_embed": "embed"}[name],
+        name)
+    out = {}
+    for stem in stems:
+        path = next((folder / "meshes").glob(f"{stem}.*"))
+        out[stem] = np.stack([what(e, run_job(make_job(
+            e, e.task, path.read_bytes(), path.suffix[1:], seeds=(seed,),
+            top_k=len(e.manifest.labels), probabilities=True)).answer)
+            for seed in range(votes)])
+    return e, out
+
+
 def test_classification_figures_and_failures(service_models_dir, psb_folder):
+    """Accuracy with and without voting and the confusion matrix equal the figures worked out
+    here from the service's per-seed answers (voting: argmax of the mean probability)."""
     res = evaluate(service_models_dir / "tiny_classify", psb_folder, votes=2, workers=1,
                    progress=False)
     assert res["task"] == "classify" and res["evaluated"] == 6
-    assert 0.0 <= res["accuracy"] <= 1.0 and 0.0 <= res["accuracy_voted"] <= 1.0
-    cm = np.asarray(res["confusion_matrix"])
-    assert cm.shape == (4, 4) and cm.sum() == 6  # rows: the model's four labels
+    truth = {"0": "Sphere", "1": "Sphere", "2": "Sphere", "10": "Torus", "11": "Torus",
+             "12": "Torus"}
+
+    def probs(e, a):
+        scores = {s["label"]: s["score"] for s in a.scores}
+        return np.array([scores[n] for n in e.manifest.labels])
+
+    e, per = _by_hand(service_models_dir, "tiny_classify", psb_folder, truth, 2, probs)
+    labels = list(e.manifest.labels)
+    single = {s: labels[int(p[0].argmax())] for s, p in per.items()}
+    voted = {s: labels[int(p.mean(0).argmax())] for s, p in per.items()}
+    assert res["accuracy"] == np.mean([single[s] == truth[s] for s in truth])
+    assert res["accuracy_voted"] == np.mean([voted[s] == truth[s] for s in truth])
+    cm = np.zeros((len(labels), len(labels)), dtype=int)
+    for s in truth:
+        cm[labels.index(truth[s]), labels.index(voted[s])] += 1
+    assert res["confusion_matrix"] == cm.tolist() and res["labels"] == labels
     assert list(res["failed"]) == ["99"] and "MeshParseError" in res["failed"]["99"]
 
 
@@ -65,9 +99,20 @@ def test_segmentation_accuracy_on_raw_faces(service_models_dir, seg_folder):
     res = evaluate(service_models_dir / "tiny_segment", seg_folder, votes=2, workers=1,
                    progress=False)
     assert res["evaluated"] == 2 and res["faces"] == 2 * 1280
-    assert 0.0 <= res["face_accuracy_voted"] <= 1.0
-    # the tiny model predicts ids {1, 2, 5}: accuracy counts exact id matches only
-    assert set(res["per_mesh_accuracy_voted"]) == {"body0", "body1"}
+    # worked out here: label ids of the argmax of seed 0 / of the mean over both seeds,
+    # compared with the files' labels (exact id matches only)
+    e, per = _by_hand(service_models_dir, "tiny_segment", seg_folder, ["body0", "body1"], 2,
+                      lambda e, a: np.asarray(a.probabilities))
+    ids = np.asarray(e.manifest.label_ids)
+    hits = hits_voted = 0
+    for stem, p in per.items():  # p [2, F_in, K]
+        truth = np.loadtxt(seg_folder / "face_labels" / f"{stem}.txt", dtype=np.int64)
+        hits += int((ids[p[0].argmax(1)] == truth).sum())
+        hits_voted += int((ids[p.mean(0).argmax(1)] == truth).sum())
+        assert res["per_mesh_accuracy_voted"][stem] == pytest.approx(
+            (ids[p.mean(0).argmax(1)] == truth).mean())
+    assert res["face_accuracy"] == pytest.approx(hits / 2560)
+    assert res["face_accuracy_voted"] == pytest.approx(hits_voted / 2560)
 
 
 def test_retrieval_cli_writes_json(service_models_dir, psb_folder, tmp_path):
@@ -78,7 +123,17 @@ def test_retrieval_cli_writes_json(service_models_dir, psb_folder, tmp_path):
     assert rc == 1  # one mesh of the folder failed, and the exit code says so
     res = json.loads((tmp_path / "tiny_embed_eval.json").read_text())
     assert res["queries"] == 4 and res["database"] == 6
-    for key in ("nn", "first_tier", "second_tier", "dcg", "map"):
+    # worked out here: nearest neighbour of each query among the other five shapes
+    stems = ["0", "1", "2", "10", "11", "12"]
+    _, per = _by_hand(service_models_dir, "tiny_embed", psb_folder, stems, 1,
+                      lambda e, a: np.asarray(a.embedding))
+    emb = np.stack([per[s][0] for s in stems])
+    sims = emb @ emb.T
+    np.fill_diagonal(sims, -np.inf)
+    nn = [int(stems[int(sims[stems.index(q)].argmax())]) // 10 == int(q) // 10
+          for q in ("1", "2", "11", "12")]
+    assert res["voted"]["nn"] == pytest.approx(np.mean(nn))
+    for key in ("first_tier", "second_tier", "dcg", "map"):
         assert 0.0 <= res["voted"][key] <= 1.0
 
 

@@ -196,6 +196,7 @@ def test_large_opening_reconstructed() -> None:
 def test_random_damage_gives_closed_manifold_or_mesh_error() -> None:
     rng = np.random.default_rng(7)
     bases = [meshgen.icosphere(2), meshgen.torus(16, 8), meshgen.cube()]
+    refused = 0
     for trial in range(40):
         v, f = bases[trial % len(bases)]
         f = f.copy()
@@ -213,8 +214,10 @@ def test_random_damage_gives_closed_manifold_or_mesh_error() -> None:
         try:
             r = repair(v, f, NO_RECON)
         except MeshError:
+            refused += 1
             continue
         _assert_closed(r)
+    assert refused <= 12, f"{refused} of 40 damaged meshes refused"  # 10 when written
 
 
 def test_typed_errors() -> None:

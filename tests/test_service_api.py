@@ -230,14 +230,26 @@ def test_422_base_size_unreachable(client):
              "base-size-unreachable")
 
 
-def test_422_cannot_remesh(client):
-    """Two disjoint triangles: no closed manifold, a typed 422, never a 500."""
-    data = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 5 5 5\nv 6 5 5\nv 5 6 5\nf 1 2 3\nf 4 5 6\n"
-    r = client.post("/v1/classify", files=_up(data, "m.obj"))
-    assert r.status_code in (200, 422), r.text
-    if r.status_code == 422:
-        assert r.json()["code"] in {"non-manifold", "remesh-failed", "base-size-unreachable",
-                                    "empty-mesh"}
+_TWO_TRIANGLES = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 5 5 5\nv 6 5 5\nv 5 6 5\nf 1 2 3\nf 4 5 6\n"
+
+
+def test_200_two_open_triangles_are_reconstructed(client):
+    """Two disjoint triangles (open, no closed manifold): watertight reconstruction makes a
+    closed surface, so the upload is answered (200), and the report says what was done."""
+    r = client.post("/v1/classify", files=_up(_TWO_TRIANGLES, "m.obj"))
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["report"]["input_faces"] == 2
+    assert body["report"]["steps"][0].startswith("watertight reconstruction (open surface")
+
+
+@pytest.mark.xfail(strict=True, reason="remesh/ keeps only the largest reconstructed component "
+                   "(drops ~50% of the area here); DESIGN.md: only parts under ~1% may be "
+                   "dropped. A remesh/ fix (issue 9's area) turns this into a pass.")
+def test_two_parts_are_both_kept(client):
+    r = client.post("/v1/classify", files=_up(_TWO_TRIANGLES, "m.obj"))
+    assert r.status_code == 200
+    assert not any("dropped" in step for step in r.json()["report"]["steps"])
 
 
 def test_422_missing_file(client):
@@ -281,6 +293,17 @@ def test_413_chunked_body_without_length(strict):
 def test_413_faces(strict):
     _problem(strict.post("/v1/classify", files=_up(mesh_bytes("ply"), "s.ply")), 413,
              "too-many-faces")
+
+
+def test_413_vertices_declared_by_the_header(strict):
+    """A header declaring more vertices than allowed is refused by that count (before parsing),
+    with the error that names vertices."""
+    data = (b"ply\nformat ascii 1.0\nelement vertex 200000\nproperty float x\n"
+            b"property float y\nproperty float z\nelement face 1\n"
+            b"property list uchar int vertex_indices\nend_header\n0 0 0\n")
+    body = _problem(strict.post("/v1/classify", files=_up(data, "v.ply")), 413,
+                    "too-many-vertices")
+    assert body["detail"] == "mesh declares 200000 vertices, the limit is 100000"
 
 
 def test_422_votes_limit(strict):

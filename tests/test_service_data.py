@@ -36,13 +36,10 @@ def client(service_models_dir, tmp_path_factory):
 @pytest.mark.parametrize("path", TEST_MESHES, ids=lambda p: p.name)
 def test_test_meshes_segment(client, path):
     r = client.post("/v1/segment", files={"file": (path.name, path.read_bytes())})
-    assert r.status_code in (200, 400, 413, 422), (r.status_code, r.text[:300])
-    if r.status_code == 200:
-        from remesh.io import load
+    assert r.status_code == 200, (r.status_code, r.text[:300])  # every test mesh remeshes
+    from remesh.io import load
 
-        assert len(r.json()["labels"]) == len(load(path.read_bytes(), "obj")[1])
-    else:
-        assert r.json()["code"] and r.json()["detail"]
+    assert len(r.json()["labels"]) == len(load(path.read_bytes(), "obj")[1])
 
 
 def test_psb_mesh_classify(client):
