@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull
 
+from remesh.batching import pad_face_ids
 from remesh.manifest import parse_index_name
 from remesh.rings import kernel5_rings, zigzag_dilated
 from remesh.topology import face_neighbours
@@ -88,11 +89,6 @@ def level_indices(level_faces: list[np.ndarray], names: list[str]) -> dict[str, 
     return out
 
 
-def _pad_index(a: np.ndarray, f0: int, p0: int) -> np.ndarray:
-    """Re-number local ids from base size ``f0`` to padded base ``p0`` (block layout)."""
-    return (a % f0) + p0 * (a // f0)
-
-
 def synthetic_inputs(
     base_faces: list[int],
     depth: int,
@@ -121,9 +117,9 @@ def synthetic_inputs(
     for i, f0 in enumerate(base_faces):
         _, levels = sphere_levels(f0, depth)
         out["mask"][i, :f0] = 1.0
-        real = _pad_index(np.arange(f0 * 4**depth), f0, p0)
+        real = pad_face_ids(np.arange(f0 * 4**depth), f0, p0)
         out["feats"][i][:, real] = rng.standard_normal((channels, len(real))).astype(np.float32)
         for n, a in level_indices(levels, idx_names).items():
-            rows = _pad_index(np.arange(len(a)), f0, p0)
-            out[n][i, rows] = _pad_index(a, f0, p0)
+            rows = pad_face_ids(np.arange(len(a)), f0, p0)
+            out[n][i, rows] = pad_face_ids(a, f0, p0)
     return {k: v for k, v in out.items() if k in names or k == "feats"}
