@@ -44,7 +44,7 @@ from .data import (
 from .losses import supcon_loss, triplet_loss
 from .networks import MeshNetwork, build_network
 
-__all__ = ["TrainConfig", "train", "evaluate", "DEFAULT_ARCH", "KEY_METRIC"]
+__all__ = ["TrainConfig", "train", "validate", "DEFAULT_ARCH", "KEY_METRIC"]
 
 log = logging.getLogger(__name__)
 
@@ -154,7 +154,7 @@ def _batches(cfg: TrainConfig, ds: MeshDataset, rng: np.random.Generator) -> lis
 
 
 @torch.no_grad()
-def evaluate(net: MeshNetwork, ds: MeshDataset, batch_size: int = 8) -> dict[str, float]:
+def validate(net: MeshNetwork, ds: MeshDataset, batch_size: int = 8) -> dict[str, float]:
     """Validation metrics, voted over the remeshings of each shape by the service's rule
     (``remesh.metrics.vote``: the mean class probability).
 
@@ -315,7 +315,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         }
         if seen:
             row["train_acc"] = hits / seen
-        row.update(evaluate(net, va, cfg.batch_size) if len(va) else {})
+        row.update(validate(net, va, cfg.batch_size) if len(va) else {})
         row["seconds"] = round(time.time() - t0, 2)
         history.append(row)
         log.info("epoch %d: %s", epoch + 1, {k: round(v, 4) for k, v in row.items()})
