@@ -90,3 +90,10 @@ def test_importing_every_module_pulls_in_nothing_forbidden(package):
 def test_cli_parser_is_torch_free():
     mods = _modules_after("from subdivnet.cli import build_parser\nbuild_parser()")
     assert "torch" not in mods and "matplotlib" not in mods
+
+
+def test_no_service_module_over_300_lines():
+    """The serving half stays readable: a file per stage, none over 300 lines."""
+    sizes = {str(p.relative_to(ROOT)): len(p.read_text().splitlines())
+             for p in (ROOT / "service").rglob("*.py")}
+    assert len(sizes) > 10 and {k: n for k, n in sizes.items() if n > 300} == {}
