@@ -19,7 +19,7 @@ from .gallery import open_store
 from .metrics import ServiceMetrics
 from .middleware import AccessLogMiddleware, BodyLimitMiddleware
 from .registry import ModelRegistry
-from .routers import galleries, inference, meta
+from .routers import galleries, meta, tasks
 from .runtime import Runtime
 
 __all__ = ["create_app"]
@@ -55,7 +55,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     install_handlers(app)
-    app.include_router(inference.router)
+    app.include_router(tasks.router)
     app.include_router(galleries.router)
     app.include_router(meta.router)
     # the last added runs first: the access log sees the body limit's 413s too

@@ -1,5 +1,6 @@
-"""HTTP routers, one per endpoint group: inference, galleries, meta (models, health, metrics)."""
+"""HTTP routers, one per endpoint group: tasks (classify, segment, embed), galleries, meta
+(models, health, metrics)."""
 
-from . import galleries, inference, meta
+from . import galleries, meta, tasks
 
-__all__ = ["inference", "galleries", "meta"]
+__all__ = ["tasks", "galleries", "meta"]
