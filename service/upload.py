@@ -3,10 +3,12 @@
 Every limit on an upload is checked here, each at one point of the request path:
 
 * :func:`file_type_of` — the format, from the whitelist ``FORMATS`` (``remesh.io``'s list);
-* :func:`check_upload` — bytes, and the face / vertex counts the header declares (O(1), before
-  any parsing; run by :func:`service.jobs.make_job`, so an oversize mesh never takes a worker);
-* :func:`parse_upload` — in the worker: parse (``remesh.io.load``, face order kept), refuse an
-  empty result, check the exact counts.
+* :func:`check_upload` — bytes, and the face / vertex counts a header declares (PLY, OFF, binary
+  STL: O(1), so it runs on the event loop; :func:`service.jobs.make_job` calls it, so such an
+  oversize mesh never takes a worker);
+* :func:`parse_upload` — in the worker: an OBJ's ``v`` / ``f`` lines counted (it has no header,
+  and counting is O(bytes): kept off the event loop), then parse (``remesh.io.load``, face order
+  kept), refuse an empty result, check the exact counts.
 
 ``UploadLimits`` carries the three numbers from ``Settings`` into the worker process.
 """
@@ -39,7 +41,7 @@ __all__ = [
     "UploadLimits",
     "file_type_of",
     "header_counts",
-    "declared_counts",
+    "obj_line_counts",
     "check_upload",
     "parse_upload",
     "parse_json_object",
@@ -119,26 +121,26 @@ def header_counts(data: bytes, file_type: str) -> tuple[int, int]:
     return 0, 0
 
 
-def declared_counts(data: bytes, file_type: str) -> tuple[int, int]:
-    """``(vertices, faces)`` the upload declares: :func:`header_counts`, and for OBJ (no
-    header) a count of its ``v`` / ``f`` lines."""
-    if file_type == "obj":
-        return data.count(b"\nv "), data.count(b"\nf ")
-    return header_counts(data, file_type)
+def obj_line_counts(data: bytes) -> tuple[int, int]:
+    """``(vertices, faces)`` an OBJ declares: its ``v`` / ``f`` lines (O(bytes))."""
+    return data.count(b"\nv "), data.count(b"\nf ")
 
 
 def check_upload(data: bytes, file_type: str, limits: UploadLimits) -> None:
-    """The checks before any parsing: bytes, then the declared counts."""
+    """The O(1) checks before any parsing: bytes, then the counts a header declares."""
     limits.check_bytes(len(data))
-    limits.check_counts(*declared_counts(data, file_type), verb="declares")
+    limits.check_counts(*header_counts(data, file_type), verb="declares")
 
 
 def parse_upload(data: bytes, file_type: str, limits: UploadLimits
                  ) -> tuple[np.ndarray, np.ndarray]:
     """Parse a checked upload: ``(V [V,3] f64, F [F_in,3] i64)`` in the file's face order;
-    :class:`EmptyMeshError` when no triangle is left, the exact counts checked."""
+    an OBJ's line counts checked first, :class:`EmptyMeshError` when no triangle is left, the
+    exact counts checked."""
     from remesh.io import load
 
+    if file_type == "obj":
+        limits.check_counts(*obj_line_counts(data), verb="declares")
     vertices, faces = load(data, file_type)
     if len(faces) == 0 or len(vertices) == 0:
         raise EmptyMeshError(f"the {file_type} file holds no triangles")

@@ -295,6 +295,13 @@ def test_413_faces(strict):
              "too-many-faces")
 
 
+def test_413_faces_of_an_obj(strict):
+    """OBJ has no header: its face lines are counted in the worker, before parsing."""
+    body = _problem(strict.post("/v1/classify", files=_up(mesh_bytes("obj"), "s.obj")), 413,
+                    "too-many-faces")
+    assert body["detail"] == "mesh declares 1280 faces, the limit is 500"
+
+
 def test_413_vertices_declared_by_the_header(strict):
     """A header declaring more vertices than allowed is refused by that count (before parsing),
     with the error that names vertices."""

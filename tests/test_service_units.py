@@ -285,12 +285,13 @@ def test_header_counts_goldens():
     assert header_counts(b"ply\nformat ascii 1.0\nelement vertex 9\nelement face 99\n"
                          b"end_header\n", "ply") == (9, 99)
     with pytest.raises(me.TooManyFacesError, match="declares 1280 faces, the limit is 1000"):
-        check_upload(mesh_bytes("obj"), "obj", UploadLimits(max_faces=1000))
+        check_upload(mesh_bytes("off"), "off", UploadLimits(max_faces=1000))
     with pytest.raises(me.TooManyVerticesError, match="declares 642 vertices, the limit is 600"):
         check_upload(mesh_bytes("ply"), "ply", UploadLimits(max_vertices=600))
     with pytest.raises(me.TooLargeError, match="bytes"):
         check_upload(mesh_bytes("ply"), "ply", UploadLimits(max_bytes=1000))
-    check_upload(mesh_bytes("obj"), "obj", UploadLimits(max_faces=1280, max_vertices=642))
+    check_upload(mesh_bytes("ply"), "ply", UploadLimits(max_faces=1280, max_vertices=642))
+    check_upload(mesh_bytes("obj"), "obj", UploadLimits(max_faces=1))  # OBJ: no header
 
 
 def test_parse_upload_checks_exact_counts_and_empty():
@@ -302,10 +303,15 @@ def test_parse_upload_checks_exact_counts_and_empty():
     data = mesh_bytes("obj")
     v, f = parse_upload(data, "obj", UploadLimits())
     assert (len(v), len(f)) == (642, 1280)
-    with pytest.raises(me.TooManyFacesError, match="has 1280 faces"):
+    with pytest.raises(me.TooManyFacesError, match="declares 1280 faces"):  # its f lines
         parse_upload(data, "obj", UploadLimits(max_faces=1279))
-    with pytest.raises(me.TooManyVerticesError, match="has 642 vertices"):
+    with pytest.raises(me.TooManyVerticesError, match="declares 642 vertices"):
         parse_upload(data, "obj", UploadLimits(max_vertices=641))
+    ply = mesh_bytes("ply")
+    with pytest.raises(me.TooManyFacesError, match="has 1280 faces"):  # exact, after parsing
+        parse_upload(ply, "ply", UploadLimits(max_faces=1279))
+    with pytest.raises(me.TooManyVerticesError, match="has 642 vertices"):
+        parse_upload(ply, "ply", UploadLimits(max_vertices=641))
     with pytest.raises(me.EmptyMeshError):
         parse_upload(b"v 0 0 0\nv 1 0 0\n", "obj", UploadLimits())
 
@@ -327,7 +333,7 @@ def test_make_job_timeout_rule(service_models_dir):
     off = make_job(e, "classify", data, "obj")
     assert (off.remesh_timeout_s, off.limits) == (OFFLINE_REMESH_TIMEOUT_S, UploadLimits())
     with pytest.raises(me.TooManyFacesError):
-        make_job(e, "classify", data, "obj", Settings(max_faces=100))
+        make_job(e, "classify", mesh_bytes("ply"), "ply", Settings(max_faces=100))
 
 
 # --- every input kind, votes padded across base sizes ----------------------------------------
