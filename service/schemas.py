@@ -8,6 +8,7 @@ from pydantic import BaseModel, Field
 
 __all__ = [
     "Score",
+    "Report",
     "ClassifyResponse",
     "SegmentResponse",
     "EmbedResponse",
@@ -29,10 +30,21 @@ class Score(BaseModel):
     score: float
 
 
+class Report(BaseModel):
+    """What was done to the upload (``service.jobs.JobReport``)."""
+
+    input_faces: int = Field(description="faces of the upload (polygons fan-triangulated)")
+    input_vertices: int
+    base_faces: list[int] = Field(description="base size reached by each remeshing")
+    steps: list[str] = Field(description="repair / simplification steps of the first remeshing")
+    seeds: list[int] = Field(description="the remeshings' seeds (votes)")
+    rotations: int = Field(description="test-time rotations per remeshing")
+
+
 class _Answer(BaseModel):
     model: str = Field(description="id of the model that answered")
     timings: dict[str, float] = Field(default_factory=dict, description="seconds per stage")
-    report: dict[str, Any] = Field(default_factory=dict, description="what the remesher did")
+    report: Report = Field(description="what the remesher did")
 
 
 class ClassifyResponse(_Answer):

@@ -75,3 +75,14 @@ def test_one_format_list():
                  if isinstance(e, ast.Constant) and isinstance(e.value, str)}
         return len(words & FORMATS) >= 4
     assert _where(pred) == ["remesh/cli.py", "remesh/io.py"]
+
+
+def test_the_report_schema_is_the_job_report():
+    """The HTTP ``report`` (pydantic) and the worker's ``JobReport`` (dataclass) name the same
+    fields, so no field is silently dropped from, or missing in, a response."""
+    from dataclasses import fields
+
+    from service.jobs import JobReport
+    from service.schemas import Report
+
+    assert list(Report.model_fields) == [f.name for f in fields(JobReport)]
