@@ -282,6 +282,7 @@ def test_open_parts_reconstructed_when_asked() -> None:
 def test_random_damage_gives_closed_manifold_or_mesh_error() -> None:
     rng = np.random.default_rng(7)
     bases = [meshgen.icosphere(2), meshgen.torus(16, 8), meshgen.cube()]
+    refused = 0
     for trial in range(40):
         v, f = bases[trial % len(bases)]
         f = f.copy()
@@ -299,9 +300,13 @@ def test_random_damage_gives_closed_manifold_or_mesh_error() -> None:
         try:
             r = repair(v, f, NO_RECON)
         except MeshError:
+            refused += 1
             continue
         _assert_closed(r, parts=None)
         assert r.area_kept > 0.9
+    # every part kept and open parts doubled: none of them needs the reconstruction any more
+    # (10 of 40 were refused when only the largest component was kept)
+    assert refused == 0, f"{refused} of 40 damaged meshes refused"
 
 
 def test_typed_errors() -> None:
@@ -379,5 +384,8 @@ def test_test_meshes_all() -> None:
     root = DATA / "test_meshes"
     if not root.is_dir():
         pytest.skip(f"{root} not present")
-    for p in sorted(root.glob("*.obj")):
-        _check_test_mesh(p)
+    outcomes = {p.stem: _check_test_mesh(p) for p in sorted(root.glob("*.obj"))}
+    assert len(outcomes) == 16
+    failed = {k: v for k, v in outcomes.items() if v not in ("repaired", "reconstructed")}
+    assert failed == {}  # every one repairs (each returns an error text otherwise)
+    assert outcomes["cow"] == "repaired" and outcomes["woody"] == "reconstructed"

@@ -21,9 +21,9 @@ from service_fixtures import (
 )
 
 from remesh.io import load
+from service.answers import part_colors
 from service.app import create_app
 from service.config import Settings
-from service.pipeline import part_colors
 
 PROBLEM = "application/problem+json"
 
@@ -230,14 +230,21 @@ def test_422_base_size_unreachable(client):
              "base-size-unreachable")
 
 
-def test_422_cannot_remesh(client):
-    """Two disjoint triangles: no closed manifold, a typed 422, never a 500."""
-    data = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 5 5 5\nv 6 5 5\nv 5 6 5\nf 1 2 3\nf 4 5 6\n"
-    r = client.post("/v1/classify", files=_up(data, "m.obj"))
-    assert r.status_code in (200, 422), r.text
-    if r.status_code == 422:
-        assert r.json()["code"] in {"non-manifold", "remesh-failed", "base-size-unreachable",
-                                    "empty-mesh"}
+_TWO_TRIANGLES = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 5 5 5\nv 6 5 5\nv 5 6 5\nf 1 2 3\nf 4 5 6\n"
+
+
+def test_200_two_open_triangles_are_both_kept(client):
+    """Two disjoint triangles (open, no closed manifold): each is kept as its own part, doubled
+    into a closed shell on its triangle; the report lists both parts and what was done."""
+    r = client.post("/v1/classify", files=_up(_TWO_TRIANGLES, "m.obj"))
+    assert r.status_code == 200, r.text
+    report = r.json()["report"]
+    assert report["input_faces"] == 2 and report["area_kept"] == [1.0]
+    parts = report["parts"][0]
+    assert [p["strategy"] for p in parts] == ["doubled", "doubled"]
+    assert all(p["kept"] and p["faces_in"] == 1 for p in parts)
+    assert not any("dropped" in step for step in report["steps"])
+    assert any(step.startswith("part 0 (1 faces): doubled") for step in report["steps"])
 
 
 def test_422_missing_file(client):
@@ -281,6 +288,24 @@ def test_413_chunked_body_without_length(strict):
 def test_413_faces(strict):
     _problem(strict.post("/v1/classify", files=_up(mesh_bytes("ply"), "s.ply")), 413,
              "too-many-faces")
+
+
+def test_413_faces_of_an_obj(strict):
+    """OBJ has no header: its face lines are counted in the worker, before parsing."""
+    body = _problem(strict.post("/v1/classify", files=_up(mesh_bytes("obj"), "s.obj")), 413,
+                    "too-many-faces")
+    assert body["detail"] == "mesh declares 1280 faces, the limit is 500"
+
+
+def test_413_vertices_declared_by_the_header(strict):
+    """A header declaring more vertices than allowed is refused by that count (before parsing),
+    with the error that names vertices."""
+    data = (b"ply\nformat ascii 1.0\nelement vertex 200000\nproperty float x\n"
+            b"property float y\nproperty float z\nelement face 1\n"
+            b"property list uchar int vertex_indices\nend_header\n0 0 0\n")
+    body = _problem(strict.post("/v1/classify", files=_up(data, "v.ply")), 413,
+                    "too-many-vertices")
+    assert body["detail"] == "mesh declares 200000 vertices, the limit is 100000"
 
 
 def test_422_votes_limit(strict):
