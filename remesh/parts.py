@@ -202,7 +202,10 @@ def minimum_faces(genus: int) -> int:
 
 def part_budget(area: np.ndarray, genus: np.ndarray, base_faces: int) -> np.ndarray:
     """``[P]`` even base-face targets: ``base_faces`` shared by ``area [P]``, at least
-    :func:`minimum_faces` of each part's genus. A single part gets exactly ``base_faces``."""
+    :func:`minimum_faces` of each part's genus. A single part gets exactly ``base_faces`` (its
+    genus is the decimation's business, as for any one-part mesh)."""
+    if len(area) == 1:
+        return np.array([base_faces], dtype=np.int64)
     share = np.asarray(area, dtype=np.float64) / float(np.sum(area))
     t = 2 * np.round(0.5 * base_faces * share).astype(np.int64)
     floor = np.array([minimum_faces(int(g)) for g in genus], dtype=np.int64)

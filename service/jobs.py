@@ -89,6 +89,12 @@ class JobReport:
     base_faces: list[int]
     #: repair / simplification steps of the first remeshing
     steps: list[str]
+    #: share of the upload's surface area each remeshing represents
+    area_kept: list[float]
+    #: each remeshing's parts (faces in, area fraction, strategy, kept or dropped and why, ...)
+    parts: list[list[dict[str, Any]]]
+    #: watertight reconstruction used (first remeshing)
+    reconstructed: bool
     seeds: list[int]
     #: test-time rotations per remeshing
     rotations: int
@@ -163,6 +169,9 @@ def _run_job(job: Job) -> JobResult:
         input_vertices=int(len(vertices)),
         base_faces=[s.base_faces for s in summaries],
         steps=list(summaries[0].steps) if summaries else [],
+        area_kept=[round(s.area_kept, 6) for s in summaries],
+        parts=[list(s.parts) for s in summaries],
+        reconstructed=bool(summaries and summaries[0].reconstructed),
         seeds=list(job.seeds),
         rotations=rotations,
     )

@@ -32,6 +32,16 @@ class RemeshSummary:
     steps: tuple[str, ...]
     #: seconds per remesher stage
     timings: dict[str, float]
+    #: share of the surface area of the upload that the remesh represents
+    area_kept: float = 1.0
+    #: watertight reconstruction used
+    reconstructed: bool = False
+    #: one row per part (:data:`PART_FIELDS`): kept parts first, then the dropped ones
+    parts: tuple[dict[str, Any], ...] = ()
+
+
+#: the fields of a report's part rows that the service answers with
+PART_FIELDS = ("faces_in", "area_fraction", "strategy", "kept", "reason", "genus", "base_faces")
 
 
 def remesh_summary(report: dict[str, Any]) -> RemeshSummary:
@@ -41,6 +51,12 @@ def remesh_summary(report: dict[str, Any]) -> RemeshSummary:
         base_faces=int(report.get("base_faces", 0)),
         steps=tuple(str(s) for s in report.get("steps", [])),
         timings={str(k): float(v) for k, v in report.get("timings", {}).items()},
+        area_kept=float(report.get("area_kept", 1.0)),
+        reconstructed=bool(report.get("reconstructed", False)),
+        parts=tuple(
+            {k: p.get(k, 0 if k == "base_faces" else None) for k in PART_FIELDS}
+            for p in report.get("parts", [])
+        ),
     )
 
 

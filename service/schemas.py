@@ -30,6 +30,21 @@ class Score(BaseModel):
     score: float
 
 
+class Part(BaseModel):
+    """One part of the upload (a component after cleaning) and what became of it."""
+
+    faces_in: int = Field(description="its faces after cleaning")
+    area_fraction: float = Field(description="its share of the upload's surface area")
+    strategy: str = Field(
+        description="closed | holes filled | doubled (an open sheet glued to a reversed copy) "
+        "| reconstructed (watertight) | dropped"
+    )
+    kept: bool
+    reason: str | None = Field(None, description="why it was dropped")
+    genus: int | None = None
+    base_faces: int = Field(0, description="faces of its base mesh (0: dropped)")
+
+
 class Report(BaseModel):
     """What was done to the upload (``service.jobs.JobReport``)."""
 
@@ -37,6 +52,9 @@ class Report(BaseModel):
     input_vertices: int
     base_faces: list[int] = Field(description="base size reached by each remeshing")
     steps: list[str] = Field(description="repair / simplification steps of the first remeshing")
+    area_kept: list[float] = Field(description="share of the surface area each remeshing keeps")
+    parts: list[list[Part]] = Field(description="each remeshing's parts, kept first")
+    reconstructed: bool = Field(description="watertight reconstruction used")
     seeds: list[int] = Field(description="the remeshings' seeds (votes)")
     rotations: int = Field(description="test-time rotations per remeshing")
 
