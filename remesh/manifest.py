@@ -111,6 +111,9 @@ class Manifest:
     #: test-time rotations: every remeshing is run in the first ``rotations`` of the 24
     #: ``remesh.features.CUBE_ROTATIONS`` and the outputs are averaged (1: as uploaded only)
     rotations: int = 1
+    #: score calibration fitted on the validation split (``subdivnet evaluate --calibrate``):
+    #: ``temperature``, ``ood_threshold`` (energy), and the figures measured while fitting
+    calibration: dict[str, Any] = field(default_factory=dict)
     schema_version: int = MANIFEST_SCHEMA_VERSION
 
     def __post_init__(self) -> None:
@@ -129,6 +132,9 @@ class Manifest:
             raise ManifestError(f"rotations must be in 1..24, got {self.rotations}")
         if self.task == "segment" and self.label_ids and len(self.label_ids) != len(self.labels):
             raise ManifestError("label_ids and labels differ in length")
+        t = self.calibration.get("temperature", 1.0) if isinstance(self.calibration, dict) else 0
+        if not isinstance(t, int | float) or not t > 0:
+            raise ManifestError(f"calibration temperature must be a positive number, got {t!r}")
 
     @property
     def index_inputs(self) -> list[IndexSpec]:

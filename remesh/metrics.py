@@ -8,10 +8,21 @@ where each shape queries all others and a retrieved shape is relevant when its c
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-__all__ = ["confusion_matrix", "softmax", "vote", "retrieval_metrics"]
+__all__ = [
+    "confusion_matrix",
+    "softmax",
+    "vote",
+    "retrieval_metrics",
+    "expected_calibration_error",
+    "fit_temperature",
+    "energy",
+    "Calibration",
+]
 
 
 def confusion_matrix(y_true: Sequence[int], y_pred: Sequence[int], n_classes: int) -> np.ndarray:
@@ -51,6 +62,85 @@ def vote(probabilities: np.ndarray | Iterable[np.ndarray]) -> np.ndarray:
     if total is None or total.ndim < 1:
         raise ValueError("need at least one vote of class probabilities [..., K]")
     return total / n
+
+
+def expected_calibration_error(
+    probabilities: np.ndarray, labels: Sequence[int], bins: int = 15
+) -> float:
+    """ECE (Guo et al. 2017): over ``bins`` equal-width bins of the top probability, the mean
+    gap between confidence and accuracy, weighted by the bin's share of the samples.
+    ``probabilities [N, K]``, ``labels [N]`` class indices."""
+    p = np.asarray(probabilities, dtype=np.float64)
+    y = np.asarray(labels, dtype=np.int64)
+    if p.ndim != 2 or len(p) != len(y) or len(y) == 0:
+        raise ValueError(f"need probabilities [N, K] and labels [N], got {p.shape}, {y.shape}")
+    conf = p.max(axis=1)
+    right = (p.argmax(axis=1) == y).astype(np.float64)
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    which = np.clip(np.searchsorted(edges, conf, side="left") - 1, 0, bins - 1)
+    n = np.bincount(which, minlength=bins).astype(np.float64)
+    gap = np.abs(np.bincount(which, conf, bins) - np.bincount(which, right, bins))
+    return float(gap.sum() / len(y)) if n.sum() else 0.0
+
+
+def fit_temperature(logits: np.ndarray, labels: Sequence[int]) -> float:
+    """Temperature scaling (Guo et al. 2017): the ``T > 0`` minimising the mean negative
+    log-likelihood of ``softmax(logits / T)`` (``logits [N, K]``, ``labels [N]``), searched on
+    ``log T`` in ``[log 0.05, log 20]`` (a bounded 1-D problem: convex in ``1 / T``)."""
+    from scipy.optimize import minimize_scalar
+
+    z = np.asarray(logits, dtype=np.float64)
+    y = np.asarray(labels, dtype=np.int64)
+    if z.ndim != 2 or len(z) != len(y) or len(y) == 0:
+        raise ValueError(f"need logits [N, K] and labels [N], got {z.shape}, {y.shape}")
+
+    def nll(log_t: float) -> float:
+        a = z / np.exp(log_t)
+        m = a.max(axis=1)
+        lse = m + np.log(np.exp(a - m[:, None]).sum(axis=1))
+        return float(np.mean(lse - a[np.arange(len(y)), y]))
+
+    res = minimize_scalar(nll, bounds=(np.log(0.05), np.log(20.0)), method="bounded",
+                          options={"xatol": 1e-4})  # fmt: skip
+    return float(np.exp(res.x))
+
+
+def energy(logits: np.ndarray, temperature: float = 1.0) -> np.ndarray:
+    """Free energy ``-T logsumexp(logits / T)`` over the last axis (Liu et al. 2020, "Energy-
+    based out-of-distribution detection"): low on inputs like the training data, high on
+    others."""
+    a = np.asarray(logits, dtype=np.float64) / temperature
+    m = a.max(axis=-1)
+    return -temperature * (m + np.log(np.exp(a - m[..., None]).sum(axis=-1)))
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A model's calibration (``manifest.calibration``): scores are ``softmax(logits / T)``;
+    an input is in distribution when the mean energy of its model inputs is at most
+    ``ood_threshold`` (set on validation so that ``false_alarm_rate`` of it is flagged)."""
+
+    temperature: float = 1.0
+    ood_threshold: float | None = None
+
+    @classmethod
+    def from_manifest(cls, calibration: dict[str, Any] | None) -> Calibration:
+        c = calibration or {}
+        t = float(c.get("temperature", 1.0))
+        if not t > 0:
+            raise ValueError(f"calibration temperature must be > 0, got {t}")
+        thr = c.get("ood_threshold")
+        return cls(t, None if thr is None else float(thr))
+
+    def probabilities(self, logits: np.ndarray, axis: int = -1) -> np.ndarray:
+        return softmax(np.asarray(logits, dtype=np.float64) / self.temperature, axis=axis)
+
+    def in_distribution(self, logits: np.ndarray, axis: int = -1) -> bool | None:
+        """None without a threshold; else whether the mean energy is at most the threshold."""
+        if self.ood_threshold is None:
+            return None
+        e = energy(np.moveaxis(np.asarray(logits), axis, -1), self.temperature)
+        return bool(float(np.mean(e)) <= self.ood_threshold)
 
 
 def retrieval_metrics(embeddings: np.ndarray, labels: Sequence[int],

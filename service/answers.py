@@ -8,6 +8,12 @@ inputs: remeshings x rotations; training validation and ``subdivnet evaluate`` c
 * segment: per-face ``[B*R, K, F]`` -> each input's probabilities taken to the *uploaded* faces
   through its ``input_to_remeshed [F_in]`` -> voted label per uploaded face (and a coloured mesh);
 * embed: ``[B*R, E]`` -> the mean, L2-normalised.
+
+Scores are calibrated by the model's temperature (``manifest.calibration``, fitted on its
+validation split by ``subdivnet evaluate --calibrate``): ``softmax(logits / T)``. ``confidence``
+is the voted top probability (segment: its mean over the uploaded faces); ``in_distribution``
+says whether the mean energy ``-T logsumexp(logits / T)`` of the model inputs is at most the
+threshold set on validation (None when the model has no threshold).
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from remesh.manifest import Manifest
-from remesh.metrics import softmax, vote
+from remesh.metrics import Calibration, vote
 
 from .inference import per_mesh_faces
 
@@ -44,6 +50,13 @@ class ClassifyAnswer:
     scores: list[dict[str, Any]]
     #: label -> how many remeshings put it first (labels with none left out)
     votes: dict[str, int]
+    #: the calibrated top probability (``scores[0]["score"]``)
+    confidence: float = 0.0
+    #: the input looks like the training data (energy below the validation threshold); None
+    #: for a model without a threshold
+    in_distribution: bool | None = None
+    #: offline tools only (``Job.raw``): the raw logits ``[B*R, K]``
+    logits: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -56,6 +69,12 @@ class SegmentAnswer:
     probabilities: list[list[float]] | None = None
     #: the upload coloured by part (``ply`` or ``glb`` bytes), when asked for
     mesh: bytes | None = None
+    #: mean over the uploaded faces of the calibrated top probability
+    confidence: float = 0.0
+    #: see :class:`ClassifyAnswer`
+    in_distribution: bool | None = None
+    #: offline tools only (``Job.raw``): raw logits on the uploaded faces ``[B*R, F_in, K]``
+    logits: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -72,10 +91,12 @@ def as_dict(obj: Any) -> dict[str, Any]:
     return {f.name: v for f in fields(obj) if (v := getattr(obj, f.name)) is not None}
 
 
-def classify(manifest: Manifest, logits: np.ndarray, top_k: int, rotations: int = 1
-             ) -> ClassifyAnswer:
+def classify(manifest: Manifest, logits: np.ndarray, top_k: int, rotations: int = 1,
+             raw: bool = False) -> ClassifyAnswer:
     """``logits [B*R, K]`` (B remeshings, R rotations of each, remeshing-major)."""
-    probs = softmax(np.asarray(logits).reshape(len(logits), -1), axis=1)  # [B*R, K]
+    cal = Calibration.from_manifest(manifest.calibration)
+    z = np.asarray(logits).reshape(len(logits), -1)
+    probs = cal.probabilities(z, axis=1)  # [B*R, K]
     mean = vote(probs)  # [K]
     best = int(mean.argmax())
     firsts = probs.reshape(-1, rotations, probs.shape[1]).mean(axis=1).argmax(axis=1)  # [B]
@@ -87,19 +108,23 @@ def classify(manifest: Manifest, logits: np.ndarray, top_k: int, rotations: int 
         label_index=best,
         scores=[{"label": labels[int(i)], "score": float(mean[i])} for i in order],
         votes={labels[int(i)]: int(c) for i, c in enumerate(counts) if c},
+        confidence=float(mean[best]),
+        in_distribution=cal.in_distribution(z, axis=1),
+        logits=z.astype(np.float32) if raw else None,
     )
 
 
 def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchies: list[Any],
             vertices: np.ndarray, faces: np.ndarray, probabilities: bool = False,
-            fmt: str = "json") -> SegmentAnswer:
+            fmt: str = "json", raw: bool = False) -> SegmentAnswer:
     """Per-face labels on the uploaded ``faces [F_in, 3]``; ``hierarchies`` has one entry per
     model input (a remeshing repeated for each of its rotations)."""
     k = len(manifest.labels)
+    cal = Calibration.from_manifest(manifest.calibration)
     per_mesh = per_mesh_faces(logits, k, [int(h.base_faces) for h in hierarchies], padded_base)
+    maps = [np.asarray(h.input_to_remeshed, dtype=np.int64) for h in hierarchies]
     face_probs = vote(  # [F_in, K]
-        softmax(own.T, axis=1)[np.asarray(h.input_to_remeshed, dtype=np.int64)]
-        for h, own in zip(hierarchies, per_mesh, strict=True)
+        cal.probabilities(own.T, axis=1)[i2r] for i2r, own in zip(maps, per_mesh, strict=True)
     )
     channel = face_probs.argmax(axis=1)  # [F_in]
     ids = np.asarray(manifest.label_ids if manifest.label_ids else range(k), dtype=np.int64)
@@ -113,6 +138,11 @@ def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchie
         label_names={str(int(ids[i])): name for i, name in enumerate(manifest.labels)},
         probabilities=np.round(face_probs, 5).tolist() if probabilities else None,
         mesh=mesh,
+        confidence=float(face_probs.max(axis=1).mean()),
+        # energy per remeshed face, averaged over the faces of every input
+        in_distribution=cal.in_distribution(np.concatenate([own.T for own in per_mesh]), axis=1),
+        logits=np.stack([own.T[i2r] for i2r, own in zip(maps, per_mesh, strict=True)]).astype(
+            np.float32) if raw else None,
     )
 
 

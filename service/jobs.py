@@ -57,6 +57,8 @@ class Job:
     probabilities: bool = False
     #: embed: which output holds the embedding
     embedding_output: str | None = None
+    #: offline tools (calibration): the answer carries the raw logits (never over HTTP)
+    raw: bool = False
 
 
 def make_job(entry: ModelEntry, task: str, data: bytes, file_type: str,
@@ -67,7 +69,7 @@ def make_job(entry: ModelEntry, task: str, data: bytes, file_type: str,
     Limits and the remesher's budget come from ``settings`` (a served request:
     ``Settings.remesh_timeout_s``, below the pool's hard ``request_timeout_s``); without
     settings (offline tools) the default limits and :data:`OFFLINE_REMESH_TIMEOUT_S`.
-    ``options``: ``seeds, top_k, fmt, probabilities`` of :class:`Job`."""
+    ``options``: ``seeds, top_k, fmt, probabilities, raw`` of :class:`Job`."""
     if settings is None:
         limits, timeout_s = UploadLimits(), OFFLINE_REMESH_TIMEOUT_S
     else:
@@ -156,11 +158,11 @@ def _run_job(job: Job) -> JobResult:
     first = out.outputs[m.outputs[0].name]
     answer: answers.Answer
     if job.task == "classify":
-        answer = answers.classify(m, first, job.top_k, rotations)
+        answer = answers.classify(m, first, job.top_k, rotations, raw=job.raw)
     elif job.task == "segment":
         t3 = time.perf_counter()
         answer = answers.segment(m, first, out.padded_base, per_input, vertices, faces,
-                                 job.probabilities, job.fmt)
+                                 job.probabilities, job.fmt, raw=job.raw)
         timings["export"] = time.perf_counter() - t3
     else:
         answer = answers.embed(out.outputs[job.embedding_output or m.outputs[0].name])

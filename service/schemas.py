@@ -69,6 +69,11 @@ class ClassifyResponse(_Answer):
     label: str
     scores: list[Score] = Field(description="top-k classes, mean probability over the votes")
     votes: dict[str, int] = Field(default_factory=dict, description="argmax count per class")
+    confidence: float = Field(description="calibrated top probability (temperature-scaled)")
+    in_distribution: bool | None = Field(
+        default=None, description="false: the upload looks unlike the training data (energy "
+        "above the threshold set on validation); absent for a model without a threshold",
+    )
 
 
 class SegmentResponse(_Answer):
@@ -76,6 +81,11 @@ class SegmentResponse(_Answer):
     label_names: dict[str, str] = Field(description="label id -> part name")
     probabilities: list[list[float]] | None = Field(
         default=None, description="[F_in, K] per-face probabilities, in label_names order"
+    )
+    confidence: float = Field(description="mean calibrated top probability over the faces")
+    in_distribution: bool | None = Field(
+        default=None, description="as for classify: false when the upload looks unlike the "
+        "training data",
     )
 
 
