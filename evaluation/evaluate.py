@@ -13,6 +13,12 @@ Folder layouts (as in ``../shared/data``):
 
 ``--split FILE --subset val`` restricts the evaluated (query) shapes to a split list of
 ``splits/``; retrieval still searches the whole folder. Meshes that fail are listed in the result.
+
+``--turn axis|so3`` turns every input by a random rotation (seeded by the shape id) before the
+upload, as real uploads come in any orientation. ``--calibrate`` (classify / segment, on the
+validation subset) fits the temperature and the out-of-distribution threshold
+(:mod:`evaluation.calibration`) and writes them into the model's ``manifest.json``; the result
+reports the expected calibration error (ECE) before and after.
 """
 
 from __future__ import annotations
@@ -56,6 +62,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--rotations", type=int, default=None,
                    help="test-time rotations per remeshing (default: the manifest's)")
+    p.add_argument("--turn", default="none", choices=("none", "axis", "so3"),
+                   help="turn each input by a random rotation (seeded by its id) before upload")
+    p.add_argument("--calibrate", action="store_true",
+                   help="fit temperature + OOD threshold on these shapes, write the manifest")
     p.add_argument("--out", type=Path, default=None, help="write results JSON (+ PNG) here")
     p.set_defaults(handler=_main)
 
@@ -82,19 +92,22 @@ def read_dataset(folder: Path) -> tuple[str, list[Sample]]:
     raise FileNotFoundError(f"{folder} has neither labels.csv nor face_labels/")
 
 
-def _predict(entry: Any, sample: Sample, votes: int) -> dict:
-    """Worker: one answer per seed for one shape (never raises: errors are returned)."""
+def _predict(entry: Any, sample: Sample, votes: int, turn: str = "none") -> dict:
+    """Worker: one answer per seed for one shape (never raises: errors are returned), with the
+    raw logits of every model input (classify / segment) for calibration."""
     from remesh.errors import MeshError
     from service.jobs import make_job, run_job
 
+    from .calibration import turned_upload
+
     m, task = entry.manifest, entry.task
-    data = sample.path.read_bytes()
-    per_seed = []
+    per_seed, logits, ood = [], [], []
     t0 = time.monotonic()
     try:
+        data, ext = turned_upload(sample.path, turn, sample.id)
         for seed in range(votes):
-            job = make_job(entry, task, data, sample.path.suffix[1:].lower(), seeds=(seed,),
-                           top_k=len(m.labels) or 1, probabilities=task == "segment")
+            job = make_job(entry, task, data, ext, seeds=(seed,), top_k=len(m.labels) or 1,
+                           probabilities=task == "segment", raw=task != "embed")
             ans = run_job(job).answer
             if task == "classify":
                 scores = {s["label"]: s["score"] for s in ans.scores}
@@ -103,16 +116,23 @@ def _predict(entry: Any, sample: Sample, votes: int) -> dict:
                 per_seed.append(np.asarray(ans.probabilities, dtype=np.float32))
             else:
                 per_seed.append(np.asarray(ans.embedding, dtype=np.float32))
+            if task != "embed":
+                logits.append(ans.logits)
+                ood.append(ans.in_distribution)
     except MeshError as e:
         return {"id": sample.id, "error": f"{type(e).__name__}: {e}"}
-    return {"id": sample.id, "outputs": per_seed, "seconds": time.monotonic() - t0}
+    out = {"id": sample.id, "outputs": per_seed, "seconds": time.monotonic() - t0}
+    if logits:
+        out["logits"] = np.concatenate(logits)  # [votes * R, K] or [votes * R, F_in, K]
+        out["in_distribution"] = ood
+    return out
 
 
 def _classification(samples, results, labels) -> dict[str, Any]:
     from remesh.metrics import confusion_matrix, vote
 
     index = {name: i for i, name in enumerate(labels)}
-    y, single, voted = [], [], []
+    y, single, voted, top5 = [], [], [], []
     for s in samples:
         r = results.get(s.id)
         if r is None or "outputs" not in r or s.label not in index:
@@ -121,11 +141,16 @@ def _classification(samples, results, labels) -> dict[str, Any]:
         y.append(index[s.label])
         single.append(int(scores[0].argmax()))
         voted.append(int(vote(scores).argmax()))
+        top5.append(index[s.label] in np.argsort(-vote(scores))[:5])
     y, single, voted = map(np.asarray, (y, single, voted))
     cm = confusion_matrix(y, voted, len(labels))
+    per_class = {name: float(cm[i, i] / cm[i].sum()) for i, name in enumerate(labels)
+                 if cm[i].sum()}  # fmt: skip
     return {
         "accuracy": float(np.mean(single == y)) if len(y) else float("nan"),
         "accuracy_voted": float(np.mean(voted == y)) if len(y) else float("nan"),
+        "top5_voted": float(np.mean(top5)) if len(y) else float("nan"),
+        "per_class_accuracy_voted": per_class,
         "evaluated": int(len(y)),
         "confusion_matrix": cm.tolist(),
         "labels": list(labels),
@@ -203,9 +228,11 @@ def _confusion_png(cm: list[list[int]], labels: list[str], path: Path, title: st
 
 def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[str] | None = None,
              limit: int | None = None, workers: int = 2, progress: bool = True,
-             rotations: int | None = None) -> dict[str, Any]:
+             rotations: int | None = None, turn: str = "none",
+             calibrate: bool = False) -> dict[str, Any]:
     """Run the model on the folder; returns the figures (see the module docstring).
-    ``rotations`` overrides the manifest's test-time rotations (``Manifest.rotations``)."""
+    ``rotations`` overrides the manifest's test-time rotations (``Manifest.rotations``);
+    ``turn`` turns the inputs; ``calibrate`` fits and writes the manifest's calibration."""
     import dataclasses
 
     from tqdm import tqdm
@@ -233,14 +260,14 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     with ProcessPoolExecutor(max(1, workers), mp_context=ctx, initializer=init_worker,
                              initargs=(1, {entry.name: str(entry.path)}, True)) as pool:
         run_entry = dataclasses.replace(entry, manifest=manifest)
-        futs = [pool.submit(_predict, run_entry, s, votes) for s in todo]
+        futs = [pool.submit(_predict, run_entry, s, votes, turn) for s in todo]
         for fut in tqdm(as_completed(futs), total=len(futs), desc=f"evaluate {entry.name}",
                         disable=not progress):
             r = fut.result()
             r["label_ids"] = list(entry.manifest.label_ids)
             results[r["id"]] = r
     out: dict[str, Any] = {"model": entry.name, "task": task, "data": str(data_dir),
-                           "votes": votes, "rotations": manifest.rotations,
+                           "votes": votes, "rotations": manifest.rotations, "turn": turn,
                            "shapes": len(queries)}
     if task == "classify":
         out.update(_classification(queries, results, entry.manifest.labels))
@@ -248,10 +275,48 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
         out.update(_segmentation(queries, results))
     else:
         out.update(_retrieval(todo, results, {s.id for s in queries}))
+    if task != "embed":
+        flags = [f for s in queries for f in results.get(s.id, {}).get("in_distribution", [])]
+        if flags and flags[0] is not None:  # the manifest's threshold, as served
+            out["flagged_out_of_distribution"] = float(np.mean([not f for f in flags]))
+        if calibrate:
+            out["calibration"] = _calibrate(model_dir, entry, queries, results)
     out["failed"] = {i: r["error"] for i, r in results.items() if "error" in r}
     secs = [r["seconds"] for r in results.values() if "seconds" in r]
     out["median_seconds_per_shape"] = float(np.median(secs)) if secs else None
     return out
+
+
+def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], results: dict) -> dict:
+    """Fit the calibration on the evaluated shapes' logits and write it into the manifest."""
+    import dataclasses
+
+    from remesh.manifest import Manifest
+
+    from .calibration import fit_calibration
+
+    m = entry.manifest
+    logits, targets = [], []
+    index = {name: i for i, name in enumerate(m.labels)}
+    channel = {int(lid): i for i, lid in enumerate(m.label_ids)}
+    for s in queries:
+        r = results.get(s.id, {})
+        if "logits" not in r:
+            continue
+        if entry.task == "classify":
+            if s.label not in index:
+                continue
+            targets.append(index[s.label])
+        else:
+            truth = np.loadtxt(s.face_labels, dtype=np.int64).reshape(-1)
+            targets.append(np.array([channel.get(int(t), -1) for t in truth]))
+        logits.append(r["logits"])
+    cal = fit_calibration(entry.task, logits, targets)
+    path = model_dir / "manifest.json"
+    Manifest.load(path)  # still valid before we touch it
+    dataclasses.replace(Manifest.load(path), calibration=cal).save(path)
+    log.info("calibration written to %s: %s", path, cal)
+    return cal
 
 
 def _task_of(model_dir: Path) -> str:
@@ -265,13 +330,15 @@ def _main(args: argparse.Namespace) -> int:
     if args.split is not None:
         subset = {str(i) for i in json.loads(args.split.read_text())[args.subset]}
     res = evaluate(args.model, args.data, args.votes, subset, args.limit, args.workers,
-                   rotations=args.rotations)
+                   rotations=args.rotations, turn=args.turn, calibrate=args.calibrate)
     summary = {k: v for k, v in res.items()
-               if k not in ("confusion_matrix", "per_mesh_accuracy_voted")}
+               if k not in ("confusion_matrix", "per_mesh_accuracy_voted",
+                            "per_class_accuracy_voted")}
     print(json.dumps(summary, indent=1))  # noqa: T201 - the command's output
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / f"{res['model']}_eval.json").write_text(json.dumps(res, indent=1))
+        tag = "" if args.turn == "none" else f"_turn-{args.turn}"
+        (args.out / f"{res['model']}_eval{tag}.json").write_text(json.dumps(res, indent=1))
         if res["task"] == "classify":
             _confusion_png(res["confusion_matrix"], res["labels"],
                            args.out / f"{res['model']}_confusion.png",

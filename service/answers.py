@@ -122,10 +122,10 @@ def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchie
     k = len(manifest.labels)
     cal = Calibration.from_manifest(manifest.calibration)
     per_mesh = per_mesh_faces(logits, k, [int(h.base_faces) for h in hierarchies], padded_base)
-    maps = [np.asarray(h.input_to_remeshed, dtype=np.int64) for h in hierarchies]
-    face_probs = vote(  # [F_in, K]
-        cal.probabilities(own.T, axis=1)[i2r] for i2r, own in zip(maps, per_mesh, strict=True)
-    )
+    # [B*R, F_in, K]: each input's logits taken to the uploaded faces
+    z = np.stack([own.T[np.asarray(h.input_to_remeshed, dtype=np.int64)]
+                  for h, own in zip(hierarchies, per_mesh, strict=True)])  # fmt: skip
+    face_probs = vote(cal.probabilities(zi, axis=1) for zi in z)  # [F_in, K]
     channel = face_probs.argmax(axis=1)  # [F_in]
     ids = np.asarray(manifest.label_ids if manifest.label_ids else range(k), dtype=np.int64)
     mesh = None
@@ -139,10 +139,9 @@ def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchie
         probabilities=np.round(face_probs, 5).tolist() if probabilities else None,
         mesh=mesh,
         confidence=float(face_probs.max(axis=1).mean()),
-        # energy per remeshed face, averaged over the faces of every input
-        in_distribution=cal.in_distribution(np.concatenate([own.T for own in per_mesh]), axis=1),
-        logits=np.stack([own.T[i2r] for i2r, own in zip(maps, per_mesh, strict=True)]).astype(
-            np.float32) if raw else None,
+        # energy per uploaded face, averaged over the faces and the inputs
+        in_distribution=cal.in_distribution(z, axis=-1),
+        logits=z.astype(np.float32) if raw else None,
     )
 
 

@@ -39,3 +39,47 @@ def test_retrieval_perfect_and_golden():
     assert m["nn"] == 0.0 and m["first_tier"] == 0.0 and m["second_tier"] == 1.0
     assert m["map"] == pytest.approx(0.5)  # relevant at rank 2: precision 1/2
     assert m["dcg"] == pytest.approx(1 / np.log2(3))
+
+
+def test_ece_golden_values() -> None:
+    from remesh.metrics import expected_calibration_error
+
+    # two samples in bin 0.9-0.967 (conf 0.95, one right) and one in 0.6 (conf 0.6, right):
+    p = np.array([[0.95, 0.05], [0.95, 0.05], [0.4, 0.6]])
+    y = np.array([0, 1, 1])
+    # bins: |0.95 - 0.5| * 2/3 + |0.6 - 1.0| * 1/3
+    assert expected_calibration_error(p, y) == pytest.approx(0.45 * 2 / 3 + 0.4 / 3)
+    perfect = np.array([[1.0, 0.0], [0.0, 1.0]])
+    assert expected_calibration_error(perfect, np.array([0, 1])) == 0.0
+
+
+def test_fit_temperature_recovers_the_generating_temperature() -> None:
+    from remesh.metrics import expected_calibration_error, fit_temperature, softmax
+
+    rng = np.random.default_rng(0)
+    z = rng.normal(0.0, 3.0, size=(4000, 6))
+    true_t = 2.5  # labels drawn from softmax(z / 2.5): the logits are over-confident
+    p = softmax(z / true_t, axis=1)
+    y = np.array([rng.choice(6, p=row) for row in p])
+    t = fit_temperature(z, y)
+    assert t == pytest.approx(true_t, rel=0.1)
+    before = expected_calibration_error(softmax(z, axis=1), y)
+    after = expected_calibration_error(softmax(z / t, axis=1), y)
+    assert after < 0.03 < before
+
+
+def test_energy_and_calibration_flag() -> None:
+    from remesh.metrics import Calibration, energy
+
+    z = np.array([[10.0, 0.0, 0.0], [0.1, 0.0, 0.0]])
+    e = energy(z)
+    assert e[0] < e[1]  # a confident input has the lower energy
+    np.testing.assert_allclose(e, -np.log(np.exp(z).sum(axis=1)))
+    cal = Calibration.from_manifest(
+        {"temperature": 2.0, "ood_threshold": float(energy(z[:1], 2.0)[0])}
+    )
+    assert cal.in_distribution(z[:1]) is True and cal.in_distribution(z[1:]) is False
+    assert Calibration.from_manifest({}).in_distribution(z) is None
+    np.testing.assert_allclose(cal.probabilities(z).sum(axis=1), 1.0)
+    with pytest.raises(ValueError):
+        Calibration.from_manifest({"temperature": 0.0})

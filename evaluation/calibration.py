@@ -1,0 +1,94 @@
+"""Score calibration of a classifier or segmenter, fitted on its validation answers.
+
+Temperature scaling (Guo et al. 2017) fits one ``T`` on the raw logits of every model input
+(each remeshing of each validation shape; for a segmenter every uploaded face) by the negative
+log-likelihood. The out-of-distribution score is the free energy ``-T logsumexp(logits / T)``
+(Liu et al. 2020), averaged as the service does (over the model inputs; a segmenter: over the
+uploaded faces too); its threshold is the ``1 - FALSE_ALARM`` quantile of the validation shapes,
+so that share of validation answers is flagged. The fitted values go into ``manifest.json``
+(``calibration``); ``service.answers`` applies them through ``remesh.metrics.Calibration``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from remesh.metrics import energy, expected_calibration_error, fit_temperature, softmax, vote
+
+__all__ = ["FALSE_ALARM", "fit_calibration", "turned_upload"]
+
+#: share of validation shapes the out-of-distribution threshold flags
+FALSE_ALARM = 0.05
+#: faces sampled per segmentation mesh for the temperature fit (all of them for the ECE)
+_FACES_PER_MESH = 2000
+
+
+def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarray]) -> dict:
+    """``logits[i]``: the raw logits of validation shape ``i`` (classify ``[R, K]``; segment
+    ``[R, F_in, K]``), ``targets[i]`` its class index (classify) or per-face channel ids
+    ``[F_in]`` (segment, -1 for faces without a label). Returns the manifest's ``calibration``:
+    ``temperature``, ``ood_threshold``, ``false_alarm_rate`` and the ECE (15 bins) of the voted
+    answers before and after scaling, with the number of shapes and samples used."""
+    if task not in ("classify", "segment") or not logits:
+        raise ValueError(f"calibration needs classify/segment answers, got {task!r}")
+    rng = np.random.default_rng(0)
+    fit_z, fit_y, all_z, all_y = [], [], [], []
+    for z, y in zip(logits, targets, strict=True):
+        z = np.asarray(z, dtype=np.float64)
+        if task == "classify":
+            fit_z.append(z)
+            fit_y.append(np.full(len(z), int(y)))
+        else:
+            y = np.asarray(y, dtype=np.int64)
+            ok = np.flatnonzero(y >= 0)
+            pick = rng.choice(ok, min(len(ok), _FACES_PER_MESH), replace=False)
+            fit_z.append(z[:, pick].reshape(-1, z.shape[-1]))
+            fit_y.append(np.tile(y[pick], len(z)))
+        all_z.append(z)
+        all_y.append(y)
+    t = fit_temperature(np.concatenate(fit_z), np.concatenate(fit_y))
+    ece = {}
+    for name, temp in (("before", 1.0), ("after", t)):
+        probs, ys = [], []
+        for z, y in zip(all_z, all_y, strict=True):
+            p = vote(softmax(zi / temp, axis=-1) for zi in z)  # the service's answer
+            if task == "classify":
+                probs.append(p[None])
+                ys.append(np.array([int(y)]))
+            else:
+                probs.append(p[y >= 0])
+                ys.append(y[y >= 0])
+        ece[name] = expected_calibration_error(np.concatenate(probs), np.concatenate(ys))
+    scores = np.array([float(np.mean(energy(z, t))) for z in all_z])
+    threshold = float(np.quantile(scores, 1.0 - FALSE_ALARM))
+    return {
+        "temperature": round(t, 6),
+        "ood_threshold": round(threshold, 6),
+        "ood_score": "energy",
+        "false_alarm_rate": float(np.mean(scores > threshold)),
+        "ece_before": round(ece["before"], 6),
+        "ece_after": round(ece["after"], 6),
+        "shapes": len(logits),
+        "fit_samples": int(sum(len(y) for y in fit_y)),
+    }
+
+
+def turned_upload(path: Any, turn: str, key: str) -> tuple[bytes, str]:
+    """The upload bytes of ``path`` turned by a random rotation of kind ``turn`` (``none``,
+    ``axis``, ``so3``: ``remesh.features.random_rotation``) seeded by ``key`` (the shape id), so
+    every run turns a shape the same way. ``none``: the file as it is. The turned mesh is sent
+    as binary PLY with the faces in the file's order (per-face labels stay valid)."""
+    import zlib
+
+    from remesh.features import random_rotation
+    from remesh.io import export_bytes, load
+
+    data = path.read_bytes()
+    ext = path.suffix[1:].lower()
+    if turn == "none":
+        return data, ext
+    vertices, faces = load(data, ext)
+    rot = random_rotation(np.random.default_rng(zlib.crc32(key.encode())), turn)
+    return export_bytes(vertices @ rot.T, faces, "ply"), "ply"
