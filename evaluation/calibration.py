@@ -1,8 +1,10 @@
 """Score calibration of a classifier or segmenter, fitted on its validation answers.
 
-Temperature scaling (Guo et al. 2017) fits one ``T`` on the raw logits of every model input
-(each remeshing of each validation shape; for a segmenter every uploaded face) by the negative
-log-likelihood. The out-of-distribution score is the free energy ``-T logsumexp(logits / T)``
+Temperature scaling (Guo et al. 2017) fits one ``T`` by the negative log-likelihood of the
+*voted* answer (``remesh.metrics.fit_temperature`` on ``[R, N, K]``: the mean of
+``softmax(logits / T)`` over the remeshings, as the service answers; for a segmenter on a sample
+of every mesh's uploaded faces). The out-of-distribution score is the free energy
+``-T logsumexp(logits / T)``
 (Liu et al. 2020), averaged as the service does (over the model inputs; a segmenter: over the
 uploaded faces too); its threshold is the ``1 - FALSE_ALARM`` quantile of the validation shapes,
 so that share of validation answers is flagged. The fitted values go into ``manifest.json``
@@ -38,17 +40,17 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
     for z, y in zip(logits, targets, strict=True):
         z = np.asarray(z, dtype=np.float64)
         if task == "classify":
-            fit_z.append(z)
-            fit_y.append(np.full(len(z), int(y)))
+            fit_z.append(z[:, None, :])  # [R, 1, K]
+            fit_y.append(np.array([int(y)]))
         else:
             y = np.asarray(y, dtype=np.int64)
             ok = np.flatnonzero(y >= 0)
             pick = rng.choice(ok, min(len(ok), _FACES_PER_MESH), replace=False)
-            fit_z.append(z[:, pick].reshape(-1, z.shape[-1]))
-            fit_y.append(np.tile(y[pick], len(z)))
+            fit_z.append(z[:, pick])  # [R, n, K]
+            fit_y.append(y[pick])
         all_z.append(z)
         all_y.append(y)
-    t = fit_temperature(np.concatenate(fit_z), np.concatenate(fit_y))
+    t = fit_temperature(np.concatenate(fit_z, axis=1), np.concatenate(fit_y))
     ece = {}
     for name, temp in (("before", 1.0), ("after", t)):
         probs, ys = [], []
@@ -62,7 +64,7 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
                 ys.append(y[y >= 0])
         ece[name] = expected_calibration_error(np.concatenate(probs), np.concatenate(ys))
     scores = np.array([float(np.mean(energy(z, t))) for z in all_z])
-    threshold = float(np.quantile(scores, 1.0 - FALSE_ALARM))
+    threshold = float(np.quantile(scores, 1.0 - FALSE_ALARM, method="higher"))
     return {
         "temperature": round(t, 6),
         "ood_threshold": round(threshold, 6),

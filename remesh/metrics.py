@@ -85,20 +85,24 @@ def expected_calibration_error(
 
 def fit_temperature(logits: np.ndarray, labels: Sequence[int]) -> float:
     """Temperature scaling (Guo et al. 2017): the ``T > 0`` minimising the mean negative
-    log-likelihood of ``softmax(logits / T)`` (``logits [N, K]``, ``labels [N]``), searched on
-    ``log T`` in ``[log 0.05, log 20]`` (a bounded 1-D problem: convex in ``1 / T``)."""
+    log-likelihood of ``softmax(logits / T)``, searched on ``log T`` in ``[log 0.05, log 20]``.
+
+    ``logits [N, K]``, or ``[R, N, K]`` for ``R`` votes of each sample: then the likelihood is
+    that of the voted answer (:func:`vote`, the mean probability, as the service answers); a
+    vote of several remeshings is less sure than each of them, so a ``T`` fitted on single
+    votes over-corrects it. ``labels [N]``."""
     from scipy.optimize import minimize_scalar
 
     z = np.asarray(logits, dtype=np.float64)
+    z = z[None] if z.ndim == 2 else z
     y = np.asarray(labels, dtype=np.int64)
-    if z.ndim != 2 or len(z) != len(y) or len(y) == 0:
-        raise ValueError(f"need logits [N, K] and labels [N], got {z.shape}, {y.shape}")
+    if z.ndim != 3 or z.shape[1] != len(y) or len(y) == 0:
+        raise ValueError(f"need logits [N, K] or [R, N, K], labels [N]; got {z.shape}, {y.shape}")
+    rows = np.arange(len(y))
 
     def nll(log_t: float) -> float:
-        a = z / np.exp(log_t)
-        m = a.max(axis=1)
-        lse = m + np.log(np.exp(a - m[:, None]).sum(axis=1))
-        return float(np.mean(lse - a[np.arange(len(y)), y]))
+        p = softmax(z / np.exp(log_t), axis=-1).mean(axis=0)  # [N, K]
+        return float(-np.mean(np.log(np.maximum(p[rows, y], 1e-300))))
 
     res = minimize_scalar(nll, bounds=(np.log(0.05), np.log(20.0)), method="bounded",
                           options={"xatol": 1e-4})  # fmt: skip

@@ -83,3 +83,23 @@ def test_energy_and_calibration_flag() -> None:
     np.testing.assert_allclose(cal.probabilities(z).sum(axis=1), 1.0)
     with pytest.raises(ValueError):
         Calibration.from_manifest({"temperature": 0.0})
+
+
+def test_fit_temperature_of_the_voted_answer() -> None:
+    """With several votes per sample, T minimises the NLL of the mean probability (what the
+    service answers), and one vote gives the plain fit."""
+    from remesh.metrics import fit_temperature, softmax
+
+    rng = np.random.default_rng(1)
+    base = rng.normal(0.0, 3.0, size=(500, 5))
+    y = base.argmax(axis=1)
+    y[:100] = rng.integers(0, 5, 100)  # some wrong: a finite temperature
+    z = base[None] + rng.normal(0.0, 2.0, size=(4, 500, 5))  # four noisy votes
+
+    def nll(t: float) -> float:
+        p = softmax(z / t, axis=-1).mean(axis=0)
+        return float(-np.mean(np.log(p[np.arange(500), y])))
+
+    t = fit_temperature(z, y)
+    assert nll(t) <= min(nll(0.9 * t), nll(1.1 * t))
+    assert fit_temperature(z[:1], y) == pytest.approx(fit_temperature(z[0], y))
