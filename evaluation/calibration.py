@@ -3,21 +3,37 @@
 Temperature scaling (Guo et al. 2017) fits one ``T`` by the negative log-likelihood of the
 *voted* answer (``remesh.metrics.fit_temperature`` on ``[R, N, K]``: the mean of
 ``softmax(logits / T)`` over the remeshings, as the service answers; for a segmenter on a sample
-of every mesh's uploaded faces). The out-of-distribution score is the free energy
-``-T logsumexp(logits / T)``
-(Liu et al. 2020), averaged as the service does (over the model inputs; a segmenter: over the
-uploaded faces too); its threshold is the ``1 - FALSE_ALARM`` quantile of the validation shapes,
-so that share of validation answers is flagged. The fitted values go into ``manifest.json``
+of every mesh's uploaded faces). The out-of-distribution score is the squared Mahalanobis
+distance of the penultimate features (``model_export.features_output``) to a Gaussian of the
+training shapes' features (Lee et al. 2018; shrunk covariance), averaged over the model inputs
+as the service does; for a model without the features output, the free energy
+``-T logsumexp(logits / T)`` (Liu et al. 2020). The threshold is the ``1 - FALSE_ALARM``
+quantile of the validation shapes, so at most that share of validation answers is flagged.
+Measured on psb-classifier (validation 95th percentile vs a lone triangle, a sphere, a box,
+noise blobs): the energy flagged only the blobs, the Mahalanobis distance all of them. The
+fitted values go into ``manifest.json``
 (``calibration``); ``service.answers`` applies them through ``remesh.metrics.Calibration``.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from remesh.metrics import energy, expected_calibration_error, fit_temperature, softmax, vote
+from remesh.manifest import sha256_file
+from remesh.metrics import (
+    energy,
+    expected_calibration_error,
+    fit_temperature,
+    gaussian_fit,
+    load_stats,
+    mahalanobis,
+    save_stats,
+    softmax,
+    vote,
+)
 
 __all__ = ["FALSE_ALARM", "fit_calibration", "turned_upload"]
 
@@ -27,12 +43,19 @@ FALSE_ALARM = 0.05
 _FACES_PER_MESH = 2000
 
 
-def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarray]) -> dict:
+def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarray],
+                    features: list[np.ndarray | None] | None = None,
+                    train_features: list[np.ndarray] | None = None,
+                    model_dir: Any = None) -> dict:
     """``logits[i]``: the raw logits of validation shape ``i`` (classify ``[R, K]``; segment
     ``[R, F_in, K]``), ``targets[i]`` its class index (classify) or per-face channel ids
     ``[F_in]`` (segment, -1 for faces without a label). Returns the manifest's ``calibration``:
     ``temperature``, ``ood_threshold``, ``false_alarm_rate`` and the ECE (15 bins) of the voted
-    answers before and after scaling, with the number of shapes and samples used."""
+    answers before and after scaling, with the number of shapes and samples used.
+
+    With the pooled penultimate ``features[i] [R, C]`` of the validation shapes and those of the
+    training shapes (``train_features``), the score is the Mahalanobis distance to a Gaussian of
+    the training features, saved as ``model_dir/ood.npz``; else the energy of the logits."""
     if task not in ("classify", "segment") or not logits:
         raise ValueError(f"calibration needs classify/segment answers, got {task!r}")
     rng = np.random.default_rng(0)
@@ -63,12 +86,23 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
                 probs.append(p[y >= 0])
                 ys.append(y[y >= 0])
         ece[name] = expected_calibration_error(np.concatenate(probs), np.concatenate(ys))
-    scores = np.array([float(np.mean(energy(z, t))) for z in all_z])
+    extra: dict[str, Any] = {"ood_score": "energy"}
+    if features and train_features and all(f is not None for f in features):
+        mean, precision = gaussian_fit(np.concatenate(train_features))
+        stats = Path(model_dir) / "ood.npz"
+        save_stats(stats, mean, precision)
+        mean, precision = load_stats(str(stats))  # as the service will read them (float32)
+        scores = np.array([float(np.mean(mahalanobis(f, mean, precision))) for f in features])
+        extra = {"ood_score": "mahalanobis", "ood_stats": stats.name,
+                 "ood_stats_sha256": sha256_file(stats),
+                 "train_shapes": len(train_features)}  # fmt: skip
+    else:
+        scores = np.array([float(np.mean(energy(z, t))) for z in all_z])
     threshold = float(np.quantile(scores, 1.0 - FALSE_ALARM, method="higher"))
     return {
         "temperature": round(t, 6),
         "ood_threshold": round(threshold, 6),
-        "ood_score": "energy",
+        **extra,
         "false_alarm_rate": float(np.mean(scores > threshold)),
         "ece_before": round(ece["before"], 6),
         "ece_after": round(ece["after"], 6),

@@ -101,7 +101,7 @@ def _predict(entry: Any, sample: Sample, votes: int, turn: str = "none") -> dict
     from .calibration import turned_upload
 
     m, task = entry.manifest, entry.task
-    per_seed, logits, ood = [], [], []
+    per_seed, logits, ood, feats = [], [], [], []
     t0 = time.monotonic()
     try:
         data, ext = turned_upload(sample.path, turn, sample.id)
@@ -119,12 +119,15 @@ def _predict(entry: Any, sample: Sample, votes: int, turn: str = "none") -> dict
             if task != "embed":
                 logits.append(ans.logits)
                 ood.append(ans.in_distribution)
+                feats.append(ans.features)
     except MeshError as e:
         return {"id": sample.id, "error": f"{type(e).__name__}: {e}"}
     out = {"id": sample.id, "outputs": per_seed, "seconds": time.monotonic() - t0}
     if logits:
         out["logits"] = np.concatenate(logits)  # [votes * R, K] or [votes * R, F_in, K]
         out["in_distribution"] = ood
+        if feats and all(f is not None for f in feats):
+            out["features"] = np.concatenate(feats)  # [votes * R, C]
     return out
 
 
@@ -229,16 +232,14 @@ def _confusion_png(cm: list[list[int]], labels: list[str], path: Path, title: st
 def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[str] | None = None,
              limit: int | None = None, workers: int = 2, progress: bool = True,
              rotations: int | None = None, turn: str = "none",
-             calibrate: bool = False) -> dict[str, Any]:
+             calibrate: bool = False, train_ids: set[str] | None = None) -> dict[str, Any]:
     """Run the model on the folder; returns the figures (see the module docstring).
     ``rotations`` overrides the manifest's test-time rotations (``Manifest.rotations``);
-    ``turn`` turns the inputs; ``calibrate`` fits and writes the manifest's calibration."""
+    ``turn`` turns the inputs; ``calibrate`` fits and writes the manifest's calibration (the
+    feature statistics on ``train_ids``, temperature and threshold on the evaluated shapes)."""
     import dataclasses
 
-    from tqdm import tqdm
-
     from service.registry import ModelRegistry
-    from service.worker import init_worker
 
     entry = ModelRegistry.load(model_dir.parent).resolve(
         _task_of(model_dir), name=model_dir.name
@@ -255,17 +256,8 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     queries = [s for s in samples if subset_ids is None or s.id in subset_ids][:limit]
     # retrieval: the database is the whole folder; classify / segment: only the queries
     todo = samples if task == "embed" and limit is None else queries
-    results: dict[str, dict] = {}
-    ctx = get_context("spawn")
-    with ProcessPoolExecutor(max(1, workers), mp_context=ctx, initializer=init_worker,
-                             initargs=(1, {entry.name: str(entry.path)}, True)) as pool:
-        run_entry = dataclasses.replace(entry, manifest=manifest)
-        futs = [pool.submit(_predict, run_entry, s, votes, turn) for s in todo]
-        for fut in tqdm(as_completed(futs), total=len(futs), desc=f"evaluate {entry.name}",
-                        disable=not progress):
-            r = fut.result()
-            r["label_ids"] = list(entry.manifest.label_ids)
-            results[r["id"]] = r
+    run_entry = dataclasses.replace(entry, manifest=manifest)
+    results = _run(run_entry, todo, votes, turn, workers, progress)
     out: dict[str, Any] = {"model": entry.name, "task": task, "data": str(data_dir),
                            "votes": votes, "rotations": manifest.rotations, "turn": turn,
                            "shapes": len(queries)}
@@ -280,15 +272,41 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
         if flags and flags[0] is not None:  # the manifest's threshold, as served
             out["flagged_out_of_distribution"] = float(np.mean([not f for f in flags]))
         if calibrate:
-            out["calibration"] = _calibrate(model_dir, entry, queries, results)
+            if not train_ids:
+                raise ValueError("--calibrate needs the split's training shapes (--split)")
+            train = [s for s in samples if s.id in train_ids]
+            fit = _run(run_entry, train, 1, "none", workers, progress)
+            out["calibration"] = _calibrate(model_dir, entry, queries, results, train, fit)
     out["failed"] = {i: r["error"] for i, r in results.items() if "error" in r}
     secs = [r["seconds"] for r in results.values() if "seconds" in r]
     out["median_seconds_per_shape"] = float(np.median(secs)) if secs else None
     return out
 
 
-def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], results: dict) -> dict:
-    """Fit the calibration on the evaluated shapes' logits and write it into the manifest."""
+def _run(entry: Any, samples: list[Sample], votes: int, turn: str, workers: int,
+         progress: bool) -> dict[str, dict]:
+    """``_predict`` on every sample in a spawned worker pool: ``{id: result}``."""
+    from tqdm import tqdm
+
+    from service.worker import init_worker
+
+    results: dict[str, dict] = {}
+    ctx = get_context("spawn")
+    with ProcessPoolExecutor(max(1, workers), mp_context=ctx, initializer=init_worker,
+                             initargs=(1, {entry.name: str(entry.path)}, True)) as pool:
+        futs = [pool.submit(_predict, entry, s, votes, turn) for s in samples]
+        for fut in tqdm(as_completed(futs), total=len(futs), desc=f"evaluate {entry.name}",
+                        disable=not progress):
+            r = fut.result()
+            r["label_ids"] = list(entry.manifest.label_ids)
+            results[r["id"]] = r
+    return results
+
+
+def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], results: dict,
+               train: list[Sample], train_results: dict) -> dict:
+    """Fit the calibration (feature statistics on ``train``, temperature and threshold on the
+    evaluated ``queries``) and write it into the model's manifest and ``ood.npz``."""
     import dataclasses
 
     from remesh.manifest import Manifest
@@ -296,7 +314,7 @@ def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], results: dict
     from .calibration import fit_calibration
 
     m = entry.manifest
-    logits, targets = [], []
+    logits, targets, features = [], [], []
     index = {name: i for i, name in enumerate(m.labels)}
     channel = {int(lid): i for i, lid in enumerate(m.label_ids)}
     for s in queries:
@@ -311,7 +329,10 @@ def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], results: dict
             truth = np.loadtxt(s.face_labels, dtype=np.int64).reshape(-1)
             targets.append(np.array([channel.get(int(t), -1) for t in truth]))
         logits.append(r["logits"])
-    cal = fit_calibration(entry.task, logits, targets)
+        features.append(r.get("features"))
+    train_features = [r["features"] for s in train
+                      if (r := train_results.get(s.id, {})).get("features") is not None]
+    cal = fit_calibration(entry.task, logits, targets, features, train_features, model_dir)
     path = model_dir / "manifest.json"
     Manifest.load(path)  # still valid before we touch it
     dataclasses.replace(Manifest.load(path), calibration=cal).save(path)
@@ -329,8 +350,12 @@ def _main(args: argparse.Namespace) -> int:
     subset = None
     if args.split is not None:
         subset = {str(i) for i in json.loads(args.split.read_text())[args.subset]}
+    train_ids = None
+    if args.calibrate and args.split is not None:
+        train_ids = {str(i) for i in json.loads(args.split.read_text())["train"]}
     res = evaluate(args.model, args.data, args.votes, subset, args.limit, args.workers,
-                   rotations=args.rotations, turn=args.turn, calibrate=args.calibrate)
+                   rotations=args.rotations, turn=args.turn, calibrate=args.calibrate,
+                   train_ids=train_ids)
     summary = {k: v for k, v in res.items()
                if k not in ("confusion_matrix", "per_mesh_accuracy_voted",
                             "per_class_accuracy_voted")}

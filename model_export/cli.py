@@ -54,6 +54,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--rotate; 1: none)",
     )
     e.set_defaults(handler=_export)
+    f = sub.add_parser(
+        "add-features",
+        help="add the penultimate-features output (for out-of-distribution scores) to an "
+        "exported model; updates its manifest.json",
+    )
+    f.add_argument("model", help="model folder (model.onnx + manifest.json)")
+    f.set_defaults(handler=_add_features)
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -62,6 +69,13 @@ def _train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(**{name: getattr(args, name) for name, _, _ in config_fields()})
     best = train(cfg)
     log.info("best validation metrics: %s", json.dumps(best))
+    return 0
+
+
+def _add_features(args: argparse.Namespace) -> int:
+    from .features_output import expose_features
+
+    print(f"{args.model}: features {expose_features(args.model)}")  # noqa: T201 - the output
     return 0
 
 

@@ -242,6 +242,10 @@ def export_checkpoint(
     labels = list(ckpt["labels"])
     n_out = getattr(net, "embedding_dim", 0) if net.task == "embed" else len(labels)
     ins, outs = tensor_specs(net, n_out)
+    if net.task != "embed":  # the out-of-distribution score of classify / segment answers
+        from .features_output import FEATURES, add_features_output
+
+        outs.append(TensorSpec(FEATURES, "float32", add_features_output(onnx_path, net.task)))
     remesh_cfg = dict(ckpt.get("remesh") or {})
     base = int(remesh_cfg.get("base_faces", RemeshConfig().base_faces))
     growth = float(remesh_cfg.get("max_base_growth", RemeshConfig().max_base_growth))

@@ -21,7 +21,11 @@ __all__ = [
     "expected_calibration_error",
     "fit_temperature",
     "energy",
+    "mahalanobis",
+    "gaussian_fit",
     "Calibration",
+    "load_stats",
+    "save_stats",
 ]
 
 
@@ -118,33 +122,95 @@ def energy(logits: np.ndarray, temperature: float = 1.0) -> np.ndarray:
     return -temperature * (m + np.log(np.exp(a - m[..., None]).sum(axis=-1)))
 
 
+def mahalanobis(features: np.ndarray, mean: np.ndarray, precision: np.ndarray) -> np.ndarray:
+    """``[N]`` squared Mahalanobis distances of ``features [N, C]`` to a Gaussian of the
+    training features (``mean [C]``, ``precision [C, C]``; Lee et al. 2018)."""
+    d = np.asarray(features, dtype=np.float64) - mean
+    return np.einsum("nc,cd,nd->n", d, precision, d)
+
+
+def gaussian_fit(features: np.ndarray, shrinkage: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """``(mean [C], precision [C, C])`` of ``features [N, C]``; the covariance is shrunk toward
+    its mean variance (``(1 - s) S + s tr(S) / C I``), so it stays invertible with fewer
+    samples than channels."""
+    x = np.asarray(features, dtype=np.float64)
+    if x.ndim != 2 or len(x) < 2:
+        raise ValueError(f"need features [N >= 2, C], got {x.shape}")
+    mean = x.mean(axis=0)
+    cov = np.cov(x, rowvar=False)
+    c = cov.shape[0]
+    cov = (1 - shrinkage) * cov + shrinkage * np.trace(cov) / c * np.eye(c)
+    return mean, np.linalg.inv(cov)
+
+
+_STATS: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+
 @dataclass(frozen=True)
 class Calibration:
     """A model's calibration (``manifest.calibration``): scores are ``softmax(logits / T)``;
-    an input is in distribution when the mean energy of its model inputs is at most
-    ``ood_threshold`` (set on validation so that ``false_alarm_rate`` of it is flagged)."""
+    an input is in distribution when its out-of-distribution score is at most
+    ``ood_threshold`` (set on validation so that ``false_alarm_rate`` of it is flagged). The
+    score (``ood_score``) is ``mahalanobis``, the mean over the model inputs of the squared
+    Mahalanobis distance of their penultimate features to the training features (statistics in
+    the model folder's ``ood_stats`` file), or ``energy``, the mean energy of the logits."""
 
     temperature: float = 1.0
     ood_threshold: float | None = None
+    ood_score: str = "energy"
+    #: ``(mean [C], precision [C, C])`` of the training features (mahalanobis)
+    stats: tuple[np.ndarray, np.ndarray] | None = None
 
     @classmethod
-    def from_manifest(cls, calibration: dict[str, Any] | None) -> Calibration:
+    def from_manifest(cls, calibration: dict[str, Any] | None, model_dir: Any = None
+                      ) -> Calibration:  # fmt: skip
         c = calibration or {}
         t = float(c.get("temperature", 1.0))
         if not t > 0:
             raise ValueError(f"calibration temperature must be > 0, got {t}")
         thr = c.get("ood_threshold")
-        return cls(t, None if thr is None else float(thr))
+        score = str(c.get("ood_score", "energy"))
+        stats = None
+        if score == "mahalanobis" and thr is not None:
+            if model_dir is None or not c.get("ood_stats"):
+                raise ValueError("a mahalanobis calibration needs its model folder and stats")
+            stats = load_stats(f"{model_dir}/{c['ood_stats']}")
+        elif score not in ("energy", "mahalanobis"):
+            raise ValueError(f"unknown ood_score {score!r}")
+        return cls(t, None if thr is None else float(thr), score, stats)
 
     def probabilities(self, logits: np.ndarray, axis: int = -1) -> np.ndarray:
         return softmax(np.asarray(logits, dtype=np.float64) / self.temperature, axis=axis)
 
-    def in_distribution(self, logits: np.ndarray, axis: int = -1) -> bool | None:
-        """None without a threshold; else whether the mean energy is at most the threshold."""
+    def score(self, logits: np.ndarray, features: np.ndarray | None) -> float:
+        """The out-of-distribution score of one answer: ``logits [N, ..., K]`` and pooled
+        ``features [N, C]`` of its ``N`` model inputs."""
+        if self.ood_score == "mahalanobis":
+            if features is None or self.stats is None:
+                raise ValueError("the mahalanobis score needs the model's features output")
+            return float(np.mean(mahalanobis(features, *self.stats)))
+        return float(np.mean(energy(logits, self.temperature)))
+
+    def in_distribution(self, logits: np.ndarray, features: np.ndarray | None = None
+                        ) -> bool | None:  # fmt: skip
+        """None without a threshold; else whether the score is at most the threshold."""
         if self.ood_threshold is None:
             return None
-        e = energy(np.moveaxis(np.asarray(logits), axis, -1), self.temperature)
-        return bool(float(np.mean(e)) <= self.ood_threshold)
+        return bool(self.score(logits, features) <= self.ood_threshold)
+
+
+def load_stats(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(mean, precision)`` from an ``.npz`` written by :func:`save_stats` (cached)."""
+    if path not in _STATS:
+        with np.load(path) as z:
+            _STATS[path] = (z["mean"].astype(np.float64), z["precision"].astype(np.float64))
+    return _STATS[path]
+
+
+def save_stats(path: Any, mean: np.ndarray, precision: np.ndarray) -> None:
+    """Write the Gaussian of the training features (float32) for :func:`load_stats`."""
+    np.savez(path, mean=mean.astype(np.float32), precision=precision.astype(np.float32))
+    _STATS.pop(str(path), None)
 
 
 def retrieval_metrics(embeddings: np.ndarray, labels: Sequence[int],

@@ -12,8 +12,9 @@ inputs: remeshings x rotations; training validation and ``subdivnet evaluate`` c
 Scores are calibrated by the model's temperature (``manifest.calibration``, fitted on its
 validation split by ``subdivnet evaluate --calibrate``): ``softmax(logits / T)``. ``confidence``
 is the voted top probability (segment: its mean over the uploaded faces); ``in_distribution``
-says whether the mean energy ``-T logsumexp(logits / T)`` of the model inputs is at most the
-threshold set on validation (None when the model has no threshold).
+says whether the out-of-distribution score (``remesh.metrics.Calibration``: the Mahalanobis
+distance of the penultimate features to the training features) is at most the threshold set on
+validation (None when the model has no threshold).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from remesh.batching import unpad_faces
 from remesh.manifest import Manifest
 from remesh.metrics import Calibration, vote
 
@@ -57,6 +59,8 @@ class ClassifyAnswer:
     in_distribution: bool | None = None
     #: offline tools only (``Job.raw``): the raw logits ``[B*R, K]``
     logits: np.ndarray | None = None
+    #: offline tools only: the penultimate features ``[B*R, C]``
+    features: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -75,6 +79,8 @@ class SegmentAnswer:
     in_distribution: bool | None = None
     #: offline tools only (``Job.raw``): raw logits on the uploaded faces ``[B*R, F_in, K]``
     logits: np.ndarray | None = None
+    #: offline tools only: the decoder's features, averaged over the faces ``[B*R, C]``
+    features: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -92,9 +98,12 @@ def as_dict(obj: Any) -> dict[str, Any]:
 
 
 def classify(manifest: Manifest, logits: np.ndarray, top_k: int, rotations: int = 1,
-             raw: bool = False) -> ClassifyAnswer:
-    """``logits [B*R, K]`` (B remeshings, R rotations of each, remeshing-major)."""
-    cal = Calibration.from_manifest(manifest.calibration)
+             raw: bool = False, features: np.ndarray | None = None,
+             model_dir: Any = None) -> ClassifyAnswer:
+    """``logits [B*R, K]`` (B remeshings, R rotations of each, remeshing-major); ``features
+    [B*R, C]`` the penultimate features (the out-of-distribution score), ``model_dir`` the
+    model's folder (its calibration statistics)."""
+    cal = Calibration.from_manifest(manifest.calibration, model_dir)
     z = np.asarray(logits).reshape(len(logits), -1)
     probs = cal.probabilities(z, axis=1)  # [B*R, K]
     mean = vote(probs)  # [K]
@@ -109,18 +118,27 @@ def classify(manifest: Manifest, logits: np.ndarray, top_k: int, rotations: int 
         scores=[{"label": labels[int(i)], "score": float(mean[i])} for i in order],
         votes={labels[int(i)]: int(c) for i, c in enumerate(counts) if c},
         confidence=float(mean[best]),
-        in_distribution=cal.in_distribution(z, axis=1),
+        in_distribution=cal.in_distribution(z, features),
         logits=z.astype(np.float32) if raw else None,
+        features=None if features is None or not raw else np.asarray(features, np.float32),
     )
 
 
 def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchies: list[Any],
             vertices: np.ndarray, faces: np.ndarray, probabilities: bool = False,
-            fmt: str = "json", raw: bool = False) -> SegmentAnswer:
+            fmt: str = "json", raw: bool = False, features: np.ndarray | None = None,
+            model_dir: Any = None) -> SegmentAnswer:
     """Per-face labels on the uploaded ``faces [F_in, 3]``; ``hierarchies`` has one entry per
-    model input (a remeshing repeated for each of its rotations)."""
+    model input (a remeshing repeated for each of its rotations); ``features [B*R, F_l, C]``
+    the decoder's per-face features (averaged over each input's real faces for the
+    out-of-distribution score)."""
     k = len(manifest.labels)
-    cal = Calibration.from_manifest(manifest.calibration)
+    cal = Calibration.from_manifest(manifest.calibration, model_dir)
+    pooled = None
+    if features is not None:
+        bases = [int(h.base_faces) for h in hierarchies]
+        per = unpad_faces(np.asarray(features).transpose(0, 2, 1), bases, padded_base)
+        pooled = np.stack([p.mean(axis=1) for p in per])  # [B*R, C]
     per_mesh = per_mesh_faces(logits, k, [int(h.base_faces) for h in hierarchies], padded_base)
     # [B*R, F_in, K]: each input's logits taken to the uploaded faces
     z = np.stack([own.T[np.asarray(h.input_to_remeshed, dtype=np.int64)]
@@ -139,9 +157,9 @@ def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchie
         probabilities=np.round(face_probs, 5).tolist() if probabilities else None,
         mesh=mesh,
         confidence=float(face_probs.max(axis=1).mean()),
-        # energy per uploaded face, averaged over the faces and the inputs
-        in_distribution=cal.in_distribution(z, axis=-1),
+        in_distribution=cal.in_distribution(z, pooled),
         logits=z.astype(np.float32) if raw else None,
+        features=None if pooled is None or not raw else pooled.astype(np.float32),
     )
 
 

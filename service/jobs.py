@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from remesh.errors import MeshError, RemeshFailedError
@@ -156,13 +157,17 @@ def _run_job(job: Job) -> JobResult:
     timings["inference"] = time.perf_counter() - t2
 
     first = out.outputs[m.outputs[0].name]
+    feats_out = out.outputs.get("features")
+    model_dir = str(Path(job.onnx_path).parent)
     answer: answers.Answer
     if job.task == "classify":
-        answer = answers.classify(m, first, job.top_k, rotations, raw=job.raw)
+        answer = answers.classify(m, first, job.top_k, rotations, raw=job.raw,
+                                  features=feats_out, model_dir=model_dir)
     elif job.task == "segment":
         t3 = time.perf_counter()
         answer = answers.segment(m, first, out.padded_base, per_input, vertices, faces,
-                                 job.probabilities, job.fmt, raw=job.raw)
+                                 job.probabilities, job.fmt, raw=job.raw,
+                                 features=feats_out, model_dir=model_dir)
         timings["export"] = time.perf_counter() - t3
     else:
         answer = answers.embed(out.outputs[job.embedding_output or m.outputs[0].name])
