@@ -115,3 +115,33 @@ def test_tensor_specs_symbolic(deeplab) -> None:
     assert by["ring3"].shape == ["B", "F_3", 9] and by["ring3"].dtype == "int64"
     assert by["dil18_0"].shape == ["B", "F_0", 3]
     assert outs[0].name == "logits" and outs[0].shape == ["B", 4, "F_3"]
+
+
+@pytest.mark.parametrize("arch", ["vgg", "deeplab"])
+def test_features_output_is_the_input_of_the_last_linear(arch, vgg, deeplab, tmp_path) -> None:
+    """The added ``features`` output is what the network's final linear layer reads (checked
+    against torch by a forward hook), the first output is unchanged, adding it twice is a
+    no-op."""
+    import shutil
+
+    from model_export.features_output import FEATURES, add_features_output
+
+    net, path = vgg if arch == "vgg" else deeplab
+    task = "classify" if arch == "vgg" else "segment"
+    copy = tmp_path / "model.onnx"
+    shutil.copy(path, copy)
+    shape = add_features_output(copy, task)
+    assert add_features_output(copy, task) == shape  # already there: unchanged
+    linears = [m for m in net.modules() if isinstance(m, torch.nn.Linear)]
+    seen: list[torch.Tensor] = []
+    hook = linears[-1].register_forward_hook(lambda m, i, o: seen.append(i[0].detach()))
+    ex = synthetic_inputs([20, 12], net.depth, net.input_names, seed=3)
+    ref = _torch(net, ex)
+    hook.remove()
+    sess = make_session(copy)
+    out, feats = sess.run([net.output_name, FEATURES], {n: ex[n] for n in net.input_names})
+    np.testing.assert_allclose(out, ref, atol=1e-4)
+    np.testing.assert_allclose(feats.reshape(-1), seen[-1].numpy().reshape(-1), atol=1e-4)
+    assert shape[0] == "B" and feats.shape[0] == 2 and shape[-1] == feats.shape[-1]
+    if task == "segment":
+        assert shape[1].startswith("F_") and feats.shape[1] == 20 * 4 ** int(shape[1][2:])
