@@ -126,3 +126,43 @@ def test_segmenter_known_answers(registry, name) -> None:
     assert labels.shape == truth.shape
     assert (labels == truth).mean() >= HUMAN_KNOWN[name]
     assert set(labels.tolist()) == set(truth.tolist()) == set(range(1, 9))  # every part found
+
+
+def _degenerate() -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Inputs that mean nothing to a model trained on real shapes."""
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(3)
+    box = trimesh.creation.box()
+    rng = np.random.default_rng(0)
+    blob = sphere.vertices * (1 + 0.5 * rng.random((len(sphere.vertices), 1)))
+    return {
+        "one triangle": (np.eye(3), np.array([[0, 1, 2]])),
+        "sphere": (np.asarray(sphere.vertices), np.asarray(sphere.faces)),
+        "box": (np.asarray(box.vertices), np.asarray(box.faces)),
+        "noise blob": (blob, np.asarray(sphere.faces)),
+    }
+
+
+@pytest.mark.parametrize("name", ["psb-classifier", "human-seg"])
+def test_degenerate_inputs_are_flagged_and_real_shapes_are_not(registry, name) -> None:
+    """Calibrated models say when an upload is unlike what they know: a lone triangle, a plain
+    sphere or box and a noise blob come back ``in_distribution: false``."""
+    from remesh.io import export_bytes
+
+    e = registry.resolve(SHIPPED[name], name)
+    cal = e.manifest.calibration
+    assert cal["ood_score"] == "mahalanobis" and cal["false_alarm_rate"] <= 0.05
+    assert cal["ece_after"] <= cal["ece_before"]
+    for what, (v, f) in _degenerate().items():
+        data = export_bytes(v.astype(np.float64), f, "ply")
+        ans = run_job(make_job(e, e.task, data, "ply", seeds=(0, 1))).answer
+        assert ans.in_distribution is False, (name, what)
+        assert 0.0 < ans.confidence <= 1.0
+
+
+@needs_data
+def test_real_shapes_are_in_distribution(registry) -> None:
+    flags = [_answer(registry, "psb-classifier", DATA / "psb" / "meshes" / f"{i}.off")
+             .in_distribution for i in PSB_KNOWN]
+    assert sum(flags) >= len(flags) - 1  # at most one false alarm among nine known shapes
