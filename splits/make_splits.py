@@ -22,11 +22,16 @@ SEED = 0
 HERE = Path(__file__).resolve().parent
 
 
-def psb_split(data: Path, n_val: int = 4) -> dict:
+def _by_class(labels_csv: Path) -> dict[str, list[str]]:
     by_class: dict[str, list[str]] = defaultdict(list)
-    with open(data / "psb" / "labels.csv", newline="") as f:
+    with open(labels_csv, newline="") as f:
         for row in csv.DictReader(f):
             by_class[row["class"]].append(row["id"])
+    return by_class
+
+
+def psb_split(data: Path, n_val: int = 4) -> dict:
+    by_class = _by_class(data / "psb" / "labels.csv")
     rng = random.Random(SEED)
     train, val = [], []
     for cls in sorted(by_class):
@@ -54,10 +59,7 @@ def human_seg_by_source(data: Path, source: str = "adobe") -> dict:
 
 
 def shapedb_split(data: Path, val_share: float = 0.25) -> dict:
-    by_class: dict[str, list[str]] = defaultdict(list)
-    with open(data / "shapedb" / "labels.csv", newline="") as f:
-        for row in csv.DictReader(f):
-            by_class[row["class"]].append(row["id"])
+    by_class = _by_class(data / "shapedb" / "labels.csv")
     rng = random.Random(SEED)
     train, val = [], []
     for cls in sorted(by_class):
