@@ -37,9 +37,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _maps_collapse as _mc
-from . import _maps_kernels as _mk
-from . import _maps_query as _mq
+from .decimation import collapse as _mc
+from .decimation import kernels as _mk
+from .decimation import query as _mq
 from .errors import (
     BaseSizeUnreachableError,
     NonManifoldError,
@@ -177,7 +177,7 @@ def _grow(a: np.ndarray) -> np.ndarray:
 
 
 def _init_state(V: np.ndarray, F: np.ndarray, target_faces: int, seed: int, record: bool) -> dict:
-    """Kernel state (layout in ``remesh._maps_kernels``): mesh, heap, control, chart buffers."""
+    """Kernel state (layout: ``remesh.decimation.kernels``): mesh, heap, control, charts."""
     n_v, n_f = len(V), len(F)
     P = V.copy()
     Fc = F.copy()

@@ -3,9 +3,9 @@
 Quadrics are stored as 10 floats ``[a2, ab, ac, ad, b2, bc, bd, c2, cd, d2]`` of the symmetric
 4x4 matrix ``sum w * [n; d][n; d]^T`` of the planes ``n . x + d = 0``.
 
-Numba caches each jitted entry point (``_maps_collapse.run``, ``_maps_query.locate``, ...) by its
+Numba caches each jitted entry point (``collapse.run``, ``query.locate``, ...) by its
 own file only; the helpers it calls are compiled into that cache. After editing this file, also
-touch ``_maps_collapse.py`` and ``_maps_query.py`` (or clear ``remesh/__pycache__``).
+touch ``collapse.py`` and ``query.py`` (or clear ``remesh/decimation/__pycache__``).
 """
 
 from __future__ import annotations

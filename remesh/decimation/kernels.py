@@ -5,7 +5,7 @@ All state lives in arrays owned by the caller, so the collapse loop runs in boun
 
 ``st [20] int64`` counters: 0 heap size, 1 live faces, 2 collapses done, 3 collapses since the
 last heap refill, 4 refill rounds, 5 before-chart records, 6 after-chart records, 8..17
-rejections by reason (``remesh._maps_collapse.REJECT_REASONS``).
+rejections by reason (``remesh.decimation.collapse.REJECT_REASONS``).
 ``fp [8] f64``: lam (edge-length term), sigma (order perturbation), quality floor, relative
 quality factor, normal dot floor, zero, stretch floor, relative stretch factor.
 ``ip [6] int64``: target faces, valence cap, record (0/1), max refill rounds, fallback chart
@@ -13,9 +13,9 @@ quality factor, normal dot floor, zero, stretch floor, relative stretch factor.
 ``rng [1] uint64``: xorshift state (seeded by the caller).
 Heap entries: ``hc [cap]`` cost, ``hv [cap, 4]`` = (a, b, stamp of a, stamp of b).
 
-Numba caches each jitted entry point (``_maps_collapse.run``, ``_maps_query.locate``, ...) by its
+Numba caches each jitted entry point (``collapse.run``, ``query.locate``, ...) by its
 own file only; the helpers it calls are compiled into that cache. After editing this file, also
-touch ``_maps_collapse.py`` and ``_maps_query.py`` (or clear ``remesh/__pycache__``).
+touch ``collapse.py`` and ``query.py`` (or clear ``remesh/decimation/__pycache__``).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._maps_geom import (
+from .geometry import (
     best_point,
     cholesky_solve,
     lscm_coeffs,

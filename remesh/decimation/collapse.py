@@ -1,6 +1,6 @@
 """Numba collapse loop of the self-parameterization (private to ``remesh.maps``).
 
-State layout: see ``remesh._maps_kernels``. Chart records: collapse ``c`` owns before-records
+State layout: see ``remesh.decimation.kernels``. Chart records: collapse ``c`` owns before-records
 ``b_ptr[c]:b_ptr[c+1]`` and after-records ``a_ptr[c]:a_ptr[c+1]``; record ``r`` names a face
 slot (``*_face[r]``) and the UVs of its 3 corners in the slot's corner order (``*_uv[r]`` =
 ``u0 v0 u1 v1 u2 v2``). A before-record describes the face as it was just before collapse ``c``,
@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._maps_geom import best_point, lscm_coeffs, signed_area2, stretch, tri_normal, tri_quality
-from ._maps_kernels import (
+from .geometry import best_point, lscm_coeffs, signed_area2, stretch, tri_normal, tri_quality
+from .kernels import (
     BUDGET,
     DONE,
     HEAP_FULL,
