@@ -24,11 +24,12 @@ from pathlib import Path
 from typing import Any
 
 from .config import RemeshConfig
+from .io import SUPPORTED_FORMATS
 
 __all__ = ["register", "remesh_dataset", "expand_inputs", "remesh_one"]
 
 log = logging.getLogger(__name__)
-_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb", ".gltf")
+_SUFFIXES = tuple(f".{ext}" for ext in SUPPORTED_FORMATS)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

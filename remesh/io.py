@@ -121,14 +121,20 @@ def _scene_order(scene: trimesh.Scene, data: bytes, file_type: str) -> list[str]
     )
 
 
+def binary_stl_triangles(data: bytes) -> int | None:
+    """The triangle count of a binary STL (80-byte header, count, 50 bytes a triangle), or None
+    when ``data`` is not one (too short, ASCII ``solid``, or a size that does not match)."""
+    if len(data) < 84 or data[:256].lstrip()[:5].lower() == b"solid":
+        return None
+    n = int.from_bytes(data[80:84], "little")
+    return n if len(data) == 84 + 50 * n else None
+
+
 def _looks_like(data: bytes, file_type: str) -> bool:
     """Cheap magic check, so garbage that trimesh would load as an empty mesh is a parse error."""
     head = data[:256].lstrip()
     if file_type == "stl":
-        if head[:5].lower() == b"solid":
-            return True
-        n = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
-        return n >= 0 and len(data) == 84 + 50 * n
+        return head[:5].lower() == b"solid" or binary_stl_triangles(data) is not None
     if file_type == "glb":
         return data[:4] == b"glTF"
     if file_type == "gltf":

@@ -29,7 +29,7 @@ from remesh.errors import (
     TooManyVerticesError,
     UnsupportedFormatError,
 )
-from remesh.io import SUPPORTED_FORMATS
+from remesh.io import SUPPORTED_FORMATS, binary_stl_triangles
 
 from .errors import BadParameterError
 
@@ -112,10 +112,8 @@ def header_counts(data: bytes, file_type: str) -> tuple[int, int]:
             if len(nums) < 2:
                 nums = tokens[1].split()
             return max(0, int(nums[0])), max(0, int(nums[1]))
-        if file_type == "stl" and len(data) >= 84 and not head.lstrip().startswith(b"solid"):
-            n = int.from_bytes(data[80:84], "little")
-            if 84 + 50 * n == len(data):
-                return 3 * n if n else 0, n
+        if file_type == "stl" and (n := binary_stl_triangles(data)) is not None:
+            return 3 * n, n
     except (ValueError, IndexError):  # malformed headers are the parser's business
         pass
     return 0, 0

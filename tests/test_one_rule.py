@@ -67,14 +67,14 @@ def test_one_padding_and_block_split():
 
 def test_one_format_list():
     """Tuples / lists / sets of the mesh format names (with or without the dot) stand in
-    ``remesh/io.py`` only; ``remesh/cli.py`` keeps a copy until the remesh/ regrouping."""
+    ``remesh/io.py`` only."""
     def pred(n: ast.AST) -> bool:
         if not isinstance(n, ast.Tuple | ast.List | ast.Set):
             return False
         words = {e.value.lstrip(".") for e in n.elts
                  if isinstance(e, ast.Constant) and isinstance(e.value, str)}
         return len(words & FORMATS) >= 4
-    assert _where(pred) == ["remesh/cli.py", "remesh/io.py"]
+    assert _where(pred) == ["remesh/io.py"]
 
 
 def test_the_report_schema_is_the_job_report():
