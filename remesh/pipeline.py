@@ -28,7 +28,7 @@ from .repair import RepairResult, local_mesh, repair
 from .simplify import simplify
 from .subdivide import remesh_surface
 
-__all__ = ["RemeshResult", "remesh_mesh", "remesh_bytes", "warmup", "STAGES"]
+__all__ = ["RemeshResult", "remesh_mesh", "remesh_repaired", "remesh_bytes", "warmup", "STAGES"]
 
 log = logging.getLogger(__name__)
 
@@ -93,6 +93,25 @@ def remesh_mesh(
         )
 
     rep = clock.run("repair", lambda: repair(vertices, faces, config))
+    return remesh_repaired(rep, vertices, faces, config, _clock=clock)
+
+
+def remesh_repaired(
+    rep: RepairResult,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    config: RemeshConfig | None = None,
+    *,
+    _clock: _Clock | None = None,
+) -> RemeshResult:
+    """:func:`remesh_mesh` after its repair: ``rep = repair(vertices, faces, config)`` done once
+    and reused for several seeds (only simplify / decimate / subdivide depend on the seed).
+    ``vertices, faces`` are the uploaded mesh (``input_to_remeshed`` refers to them); the report's
+    ``timings`` hold no ``repair`` entry unless ``_clock`` timed it."""
+    config = config or RemeshConfig()
+    clock = _clock or _Clock(config.timeout_s)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
     param, rows = _decimate_parts(rep, config, clock)
     done = [r for r in rows if r["kept"]]
     if len(done) < len(rows):

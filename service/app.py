@@ -19,7 +19,7 @@ from .gallery import open_store
 from .metrics import ServiceMetrics
 from .middleware import AccessLogMiddleware, BodyLimitMiddleware
 from .registry import ModelRegistry
-from .routers import galleries, meta, tasks
+from .routers import galleries, meta, tasks, web
 from .runtime import Runtime
 
 __all__ = ["create_app"]
@@ -52,12 +52,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         description="Classify, segment (labels on the uploaded faces) and embed meshes; "
         "search shape galleries. Errors are application/problem+json.",
         lifespan=lifespan,
+        docs_url=None,  # served from the package's own assets: routers/web.py
+        redoc_url=None,
     )
     app.state.settings = settings
     install_handlers(app)
     app.include_router(tasks.router)
     app.include_router(galleries.router)
     app.include_router(meta.router)
+    app.include_router(web.router)
+    app.mount("/static", web.static_files(), name="static")
     # the last added runs first: the access log sees the body limit's 413s too
     app.add_middleware(BodyLimitMiddleware, max_upload_bytes=settings.max_upload_bytes)
     app.add_middleware(AccessLogMiddleware, metrics=metrics)

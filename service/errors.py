@@ -38,6 +38,7 @@ __all__ = [
     "OverloadedError",
     "RequestTimeoutError",
     "WorkerCrashedError",
+    "CoordinateRangeError",
     "HTTP_STATUS",
     "http_status",
     "PROBLEM_JSON",
@@ -97,6 +98,13 @@ class BadParameterError(ServiceError):
     code = "bad-parameter"
 
 
+class CoordinateRangeError(me.MeshError):
+    """Vertex coordinates that are not finite or so large that geometry overflows (a mesh
+    scaled by 1e300, one stray vertex at 1e30): refused before the remesher sees them."""
+
+    code = "coordinate-range"
+
+
 class OverloadedError(ServiceError):
     """Every worker is busy and the queue is full."""
 
@@ -136,6 +144,7 @@ HTTP_STATUS: dict[type[Exception], int] = {
     me.ModelInputError: 422,
     me.IndexRangeError: 422,
     me.RemeshTimeoutError: 504,
+    CoordinateRangeError: 422,
     # the service
     ServiceError: 500,
     UnauthorizedError: 401,

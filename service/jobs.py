@@ -21,7 +21,7 @@ from remesh.manifest import Manifest
 
 from . import answers
 from .inference import model_features, run_model
-from .remeshing import REMESH_STAGES, remesh_seeds
+from .remeshing import REMESH_STAGES, preview_geometry, remesh_seeds
 from .upload import UploadLimits, check_upload, parse_upload
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -57,6 +57,8 @@ class Job:
     probabilities: bool = False
     #: embed: which output holds the embedding
     embedding_output: str | None = None
+    #: also return a preview mesh of at most this many faces (gallery adds; 0: none)
+    preview_faces: int = 0
 
 
 def make_job(entry: ModelEntry, task: str, data: bytes, file_type: str,
@@ -67,7 +69,7 @@ def make_job(entry: ModelEntry, task: str, data: bytes, file_type: str,
     Limits and the remesher's budget come from ``settings`` (a served request:
     ``Settings.remesh_timeout_s``, below the pool's hard ``request_timeout_s``); without
     settings (offline tools) the default limits and :data:`OFFLINE_REMESH_TIMEOUT_S`.
-    ``options``: ``seeds, top_k, fmt, probabilities`` of :class:`Job`."""
+    ``options``: ``seeds, top_k, fmt, probabilities, preview_faces`` of :class:`Job`."""
     if settings is None:
         limits, timeout_s = UploadLimits(), OFFLINE_REMESH_TIMEOUT_S
     else:
@@ -106,6 +108,8 @@ class JobResult:
     report: JobReport
     #: seconds per stage: load, repair ... hierarchy, remesh (their sum), features, inference
     timings: dict[str, float] = field(default_factory=dict)
+    #: a small remeshed mesh (``remeshing.preview_geometry``) when the job asked for one
+    preview: bytes | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The response body: the answer's fields, ``timings`` and ``report``."""
@@ -175,4 +179,6 @@ def _run_job(job: Job) -> JobResult:
         seeds=list(job.seeds),
         rotations=rotations,
     )
-    return JobResult(answer, report, timings)
+    preview = (preview_geometry(hierarchies[0], job.preview_faces)
+               if job.preview_faces and hierarchies else None)
+    return JobResult(answer, report, timings, preview)

@@ -2,8 +2,9 @@
 
 * Admission: at most ``capacity = workers + max_queue`` jobs are admitted at once; one more is
   refused at once with :class:`OverloadedError` (503 + Retry-After), so nothing piles up.
-* Hard timeout: a job not done after ``timeout_s`` is answered with :class:`RequestTimeoutError`
-  (504); its pool is killed (SIGKILL to every worker) and replaced by a fresh one. Other jobs
+* Deadline: ``timeout_s`` counts from admission, queue wait included: a job that gets no worker
+  within it answers 503 without running; a running job not done by it is answered with
+  :class:`RequestTimeoutError` (504); its pool is killed (SIGKILL to every worker) and replaced by a fresh one. Other jobs
   that were running on the killed pool are resubmitted once to the new one.
 * A worker that dies (segfault, OOM kill) breaks its pool: the pool is replaced and the jobs on it
   are retried once; a job that breaks the pool twice is refused (:class:`WorkerCrashedError`).
@@ -130,23 +131,39 @@ class WorkerPool:
                 self.retry_after_s,
             )
 
-    async def run(self, fn: Callable[..., Any], *args: Any, timeout_s: float | None = None) -> Any:
-        """Run ``fn(*args)`` in a worker; admission, hard timeout and crash handling as above.
+    async def run(self, fn: Callable[..., Any], *args: Any, timeout_s: float | None = None,
+                  fit: Callable[[float], tuple] | None = None) -> Any:
+        """Run ``fn(*args)`` in a worker; admission, deadline and crash handling as above.
 
-        Admitted jobs wait here (the bounded queue) until one of ``workers`` slots is free, so
-        the hard timeout measures running time only: a long queue never kills a worker.
+        The request's deadline (``timeout_s``, default the pool's) starts at admission: a job
+        still waiting for one of ``workers`` slots when it passes is answered 503 without
+        running, and a running job is stopped (504) at it, so no request outlives its limit
+        however long the queue. ``fit(seconds_left)``, when given, returns the arguments for
+        the time that is left (e.g. a smaller remesh budget).
         """
         self.admit()
         self.in_flight += 1
+        limit = timeout_s or self.timeout_s
+        deadline = time.monotonic() + limit
         if self._slots is None:
             self._slots = asyncio.Semaphore(self.workers)
         try:
-            async with self._slots:
-                self.running += 1
-                try:
-                    return await self._run(fn, args, timeout_s or self.timeout_s)
-                finally:
-                    self.running -= 1
+            try:
+                await asyncio.wait_for(self._slots.acquire(), timeout=limit)
+            except TimeoutError:
+                raise OverloadedError(
+                    f"waited {limit:.1f} s for a worker (the request limit); retry later",
+                    self.retry_after_s) from None
+            self.running += 1
+            try:
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    raise OverloadedError("the request limit passed while it waited for a "
+                                          "worker; retry later", self.retry_after_s)
+                return await self._run(fn, fit(left) if fit else args, left)
+            finally:
+                self.running -= 1
+                self._slots.release()
         finally:
             self.in_flight -= 1
 

@@ -20,6 +20,7 @@ from remesh.manifest import Manifest, ManifestError, sha256_file
 
 from .errors import BadParameterError, ModelNotFoundError
 from .inference import open_session
+from .legend import legend
 
 __all__ = ["ModelEntry", "ModelRegistry", "feature_version"]
 
@@ -81,6 +82,7 @@ class ModelEntry:
             "architecture": m.architecture,
             "metrics": dict(m.metrics),
             "sha256": m.sha256,
+            **({"legend": legend(m)} if m.task == "segment" else {}),
         }
 
 

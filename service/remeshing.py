@@ -1,5 +1,5 @@
 """Stage 2, remesh: the parsed upload -> one :class:`~remesh.hierarchy.MeshHierarchy` per seed,
-through ``remesh.pipeline.remesh_mesh`` with the configuration the model was trained with.
+through one ``remesh.repair.repair`` and ``remesh.pipeline.remesh_repaired`` per seed, with the configuration the model was trained with.
 
 The remesher's report crosses into the service in one place, :func:`remesh_summary`, which reads
 the fields the service answers with into a typed :class:`RemeshSummary`.
@@ -15,7 +15,10 @@ import numpy as np
 from remesh.config import RemeshConfig
 from remesh.manifest import Manifest
 
-__all__ = ["REMESH_STAGES", "RemeshSummary", "remesh_summary", "remesh_config", "remesh_seeds"]
+__all__ = [
+    "REMESH_STAGES", "RemeshSummary", "remesh_summary", "remesh_config", "remesh_seeds",
+    "preview_geometry",
+]
 
 #: the remesher's stages summed into the "remesh" timing
 REMESH_STAGES = ("simplify", "decimate", "subdivide", "hierarchy")
@@ -80,14 +83,50 @@ def remesh_config(manifest: Manifest, seed: int = 0, timeout_s: float | None = N
 def remesh_seeds(vertices: np.ndarray, faces: np.ndarray, manifest: Manifest,
                  seeds: tuple[int, ...], timeout_s: float, max_input_faces: int
                  ) -> tuple[list[Any], list[RemeshSummary]]:
-    """One remeshing per seed: ``(hierarchies, summaries)`` in seed order."""
-    from remesh.pipeline import remesh_mesh
+    """One remeshing per seed: ``(hierarchies, summaries)`` in seed order.
 
+    The upload is repaired once (repair does not depend on the seed) and every seed's seeded
+    steps (simplify / decimate / subdivide) start from that repair, all within one
+    ``timeout_s`` budget; each summary's timings carry the one repair's time."""
+    import time
+
+    from remesh.errors import RemeshTimeoutError
+    from remesh.pipeline import remesh_repaired
+    from remesh.repair import repair
+
+    if not seeds:
+        return [], []
+    deadline = time.monotonic() + timeout_s
+    first = remesh_config(manifest, seed=seeds[0], timeout_s=timeout_s,
+                          max_input_faces=max_input_faces)
+    t0 = time.monotonic()
+    rep = repair(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64), first)
+    repair_s = time.monotonic() - t0
     hierarchies, summaries = [], []
-    for seed in seeds:
-        cfg = remesh_config(manifest, seed=seed, timeout_s=timeout_s,
-                            max_input_faces=max_input_faces)
-        res = remesh_mesh(vertices, faces, cfg)
+    for i, seed in enumerate(seeds):
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise RemeshTimeoutError(f"remeshing exceeded its {timeout_s:.1f} s budget "
+                                     f"(before seed {seed})")
+        cfg = remesh_config(manifest, seed=seed, timeout_s=left, max_input_faces=max_input_faces)
+        res = remesh_repaired(rep, vertices, faces, cfg)
         hierarchies.append(res.hierarchy)
-        summaries.append(remesh_summary(res.report))
+        report = dict(res.report)
+        report["timings"] = {"repair": repair_s if i == 0 else 0.0, **report.get("timings", {})}
+        summaries.append(remesh_summary(report))
     return hierarchies, summaries
+
+
+def preview_geometry(h: Any, max_faces: int) -> bytes:
+    """A small mesh of a remeshing for a gallery preview: the finest level of hierarchy ``h``
+    with at most ``max_faces`` faces (the base mesh if every level is larger), packed by
+    :func:`service.upload.pack_geometry`."""
+    from .upload import pack_geometry
+
+    level = 0
+    for d, f in enumerate(h.faces):
+        if len(f) <= max_faces:
+            level = d
+    faces = np.asarray(h.faces[level], dtype=np.int64)
+    n = int(faces.max()) + 1 if len(faces) else 0
+    return pack_geometry(np.asarray(h.vertices)[:n], faces)

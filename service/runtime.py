@@ -4,6 +4,7 @@ store and metrics. No web framework here: routes read the upload, call one metho
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import functools
 import logging
 import time
@@ -14,10 +15,13 @@ from typing import Any
 from .config import Settings
 from .errors import BadParameterError
 from .gallery import GalleryStore
-from .jobs import make_job, run_job
+from .gallery.previews import PREVIEW_FACES, PreviewStore
+from .jobs import JobResult, make_job, run_job
+from .legend import face_shares, glb_with_extras, legend
 from .metrics import ServiceMetrics
 from .pool import WorkerPool
 from .registry import ModelEntry, ModelRegistry
+from .upload import UploadLimits, check_upload, mesh_geometry
 from .worker import warm_jobs
 
 __all__ = ["Runtime"]
@@ -33,6 +37,7 @@ class Runtime:
         self.settings = settings
         self.registry = registry
         self.store = store
+        self.previews = PreviewStore(settings.gallery_dir / "previews")
         self.metrics = metrics
         models = {e.name: str(e.path) for e in registry.entries.values()}
         self.pool = WorkerPool(
@@ -65,15 +70,36 @@ class Runtime:
 
     @property
     def ready(self) -> bool:
-        return self.pool.ready
+        return self.pool.ready and bool(self.registry.entries)
+
+    @property
+    def not_ready_reason(self) -> str:
+        """Why ``/readyz`` answers 503 (empty when ready)."""
+        if not self.registry.entries:
+            return (f"no models: {self.settings.models_dir} holds no */manifest.json "
+                    "(set SUBDIVNET_MODELS_DIR to a folder of models)")
+        return "" if self.pool.ready else "workers are warming up"
 
     # --- inference ----------------------------------------------------------------------------
+    async def _job(self, task: str, entry: ModelEntry, data: bytes, file_type: str,
+                   **kw: Any) -> JobResult:
+        job = make_job(entry, task, data, file_type, self.settings, **kw)  # limits checked
+        # the remesher's budget shrinks by the time the job waited for a worker
+        result = await self.pool.run(run_job, job, fit=lambda left: (dataclasses.replace(
+            job, remesh_timeout_s=min(job.remesh_timeout_s, 0.8 * left)),))
+        self.metrics.observe_stages(result.timings)
+        return result
+
     async def _run(self, task: str, entry: ModelEntry, data: bytes, file_type: str,
                    **kw: Any) -> dict[str, Any]:
-        job = make_job(entry, task, data, file_type, self.settings, **kw)  # limits checked
-        result = await self.pool.run(run_job, job)
-        self.metrics.observe_stages(result.timings)
+        result = await self._job(task, entry, data, file_type, **kw)
         return {**result.to_dict(), "model": entry.name}
+
+    async def mesh(self, data: bytes, file_type: str) -> bytes:
+        """The upload as the service parses it (``upload.mesh_geometry``), for the viewer."""
+        limits = UploadLimits.from_settings(self.settings)
+        check_upload(data, file_type, limits)
+        return await self.pool.run(mesh_geometry, data, file_type, limits)
 
     async def classify(self, data: bytes, file_type: str, model: str | None, votes: int = 1,
                        top_k: int = 5) -> dict[str, Any]:
@@ -91,8 +117,14 @@ class Runtime:
                       probabilities: bool = False, votes: int = 1) -> dict[str, Any]:
         self._check_votes(votes)
         entry = self.registry.resolve("segment", model)
-        return await self._run("segment", entry, data, file_type, fmt=fmt,
-                               probabilities=probabilities, seeds=tuple(range(votes)))
+        out = await self._run("segment", entry, data, file_type, fmt=fmt,
+                              probabilities=probabilities, seeds=tuple(range(votes)))
+        if "mesh" in out:  # a coloured mesh: its legend goes with it
+            out["legend"] = face_shares(out["labels"], legend(entry.manifest))
+            if fmt == "glb":
+                out["mesh"] = glb_with_extras(out["mesh"], {"legend": out["legend"],
+                                                            "model": entry.name})
+        return out
 
     async def embed(self, data: bytes, file_type: str, model: str | None) -> dict[str, Any]:
         entry = self.registry.resolve("embed", model)
@@ -128,6 +160,7 @@ class Runtime:
 
     async def delete_gallery(self, name: str) -> None:
         await self._store("delete_gallery", name)
+        self.previews.drop(name)
 
     async def add_shape(self, gallery: str, shape_id: str, data: bytes, file_type: str,
                         metadata: dict[str, Any] | None) -> dict[str, Any]:
@@ -135,10 +168,18 @@ class Runtime:
         from .gallery.base import check_shape_id
 
         check_shape_id(shape_id)
-        emb = await self.embed(data, file_type, self._gallery_model(info))
-        await self._store("add", gallery, shape_id, emb["embedding"], metadata or {})
-        return {"id": shape_id, "gallery": gallery, "model": emb["model"],
+        entry = self.registry.resolve("embed", self._gallery_model(info))
+        res = await self._job("embed", entry, data, file_type, preview_faces=PREVIEW_FACES)
+        await self._store("add", gallery, shape_id, res.answer.embedding, metadata or {})
+        if res.preview is not None:
+            self.previews.put(gallery, shape_id, res.preview)
+        return {"id": shape_id, "gallery": gallery, "model": entry.name,
                 "metadata": metadata or {}}
+
+    async def get_preview(self, gallery: str, shape_id: str) -> bytes:
+        """A stored shape's preview mesh (``upload.pack_geometry`` bytes); 404 without one."""
+        await self._store("get", gallery, shape_id)  # 404 for an unknown gallery or shape
+        return self.previews.get(gallery, shape_id)
 
     async def get_shape(self, gallery: str, shape_id: str, embedding: bool) -> dict[str, Any]:
         s = await self._store("get", gallery, shape_id)
@@ -147,11 +188,14 @@ class Runtime:
 
     async def delete_shape(self, gallery: str, shape_id: str) -> None:
         await self._store("delete", gallery, shape_id)
+        self.previews.delete(gallery, shape_id)
 
     async def search(self, gallery: str, k: int, shape_id: str | None, data: bytes | None,
-                     file_type: str | None, flt: dict[str, Any] | None) -> dict[str, Any]:
+                     file_type: str | None, flt: dict[str, Any] | None,
+                     include_query: bool = False) -> dict[str, Any]:
         """Top-k by an uploaded mesh (embedded with the gallery's model) or a stored id; a
-        search by id is one store call (one thread hop)."""
+        search by id is one store call (one thread hop) and leaves the query shape itself out
+        of the hits unless ``include_query``."""
         k = max(0, min(k, self.settings.max_top_k))
         query: list[float] | None = None
         if data is not None and file_type is not None:
@@ -164,7 +208,11 @@ class Runtime:
             g = self.store.get_gallery(gallery)
             q = query if query is not None else self.store.get(gallery, str(shape_id)).embedding
             t0 = time.perf_counter()  # the search alone
-            found = self.store.search(gallery, q, k, flt)
+            if query is not None or include_query:
+                found = self.store.search(gallery, q, k, flt)
+            else:  # one more, then the query shape itself left out
+                found = [h for h in self.store.search(gallery, q, k + 1, flt)
+                         if h.id != shape_id][:k]
             return g, found, time.perf_counter() - t0
 
         loop = asyncio.get_running_loop()

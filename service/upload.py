@@ -31,13 +31,17 @@ from remesh.errors import (
 )
 from remesh.io import SUPPORTED_FORMATS
 
-from .errors import BadParameterError
+from .errors import BadParameterError, CoordinateRangeError
 
 if TYPE_CHECKING:  # pragma: no cover
     from .config import Settings
 
 __all__ = [
     "FORMATS",
+    "MAX_COORDINATE",
+    "check_coordinates",
+    "mesh_geometry",
+    "pack_geometry",
     "UploadLimits",
     "file_type_of",
     "header_counts",
@@ -145,7 +149,41 @@ def parse_upload(data: bytes, file_type: str, limits: UploadLimits
     if len(faces) == 0 or len(vertices) == 0:
         raise EmptyMeshError(f"the {file_type} file holds no triangles")
     limits.check_counts(len(vertices), len(faces))
+    check_coordinates(vertices)
     return vertices, faces
+
+
+#: the largest coordinate magnitude accepted: far beyond any real unit (1e12 m is 7 au), far
+#: below where squared distances and areas overflow float64 (about 1e154)
+MAX_COORDINATE = 1e12
+
+
+def check_coordinates(vertices: np.ndarray) -> None:
+    """:class:`~service.errors.CoordinateRangeError` (422) naming the first bad vertex when a
+    coordinate is not finite or its magnitude exceeds :data:`MAX_COORDINATE`."""
+    v = np.asarray(vertices, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(v).all(axis=1) | (np.abs(v) > MAX_COORDINATE).any(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise CoordinateRangeError(
+            f"{int(bad.sum())} of {len(v)} vertices have coordinates that are not finite or "
+            f"exceed {MAX_COORDINATE:g} in magnitude (vertex {i}: {v[i].tolist()}); "
+            "rescale the mesh or remove stray vertices")
+
+
+def mesh_geometry(data: bytes, file_type: str, limits: UploadLimits) -> bytes:
+    """The parsed upload for a viewer, in the face order every answer uses: little-endian
+    ``uint32 V, uint32 F, float32 [V, 3], uint32 [F, 3]`` (runs in a worker)."""
+    return pack_geometry(*parse_upload(data, file_type, limits))
+
+
+def pack_geometry(vertices: np.ndarray, faces: np.ndarray) -> bytes:
+    """``vertices [V, 3], faces [F, 3]`` -> ``uint32 V, uint32 F, float32 [V, 3], uint32 [F, 3]``
+    (little-endian): the viewer's mesh format (uploads and gallery previews)."""
+    head = np.array([len(vertices), len(faces)], dtype="<u4")
+    return (head.tobytes() + np.asarray(vertices, dtype="<f4").tobytes()
+            + np.asarray(faces, dtype="<u4").tobytes())
 
 
 def parse_json_object(text: str | None, what: str) -> dict[str, Any] | None:

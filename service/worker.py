@@ -17,17 +17,40 @@ from .jobs import Job, make_job, run_job
 if TYPE_CHECKING:  # pragma: no cover
     from .registry import ModelEntry
 
-__all__ = ["init_worker", "warm_worker", "warm_jobs"]
+__all__ = ["init_worker", "exit_with_parent", "warm_worker", "warm_jobs"]
 
 log = logging.getLogger(__name__)
 
 
+#: how often a worker checks that the process that started it is still alive
+PARENT_POLL_S = 0.5
+
+
 def init_worker(threads: int = 1, models: dict[str, str] | None = None, warm: bool = True,
                 jobs: tuple[Job, ...] = ()) -> None:
-    """Worker initializer: thread count, then (``warm``) :func:`warm_worker`."""
+    """Worker initializer: exit with the parent (:func:`exit_with_parent`), thread count, then
+    (``warm``) :func:`warm_worker`."""
+    exit_with_parent()
     set_threads(threads)
     if warm:
         warm_worker(models or {}, jobs)
+
+
+def exit_with_parent(poll_s: float = PARENT_POLL_S) -> None:
+    """Exit this process when its parent dies (a ``kill -9`` of the server gives no chance to
+    stop the pool: its workers are re-parented and would live on with the models loaded). A
+    daemon thread compares ``os.getppid()`` with the parent at start-up."""
+    import threading
+    import time
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def warm_worker(models: dict[str, str], jobs: tuple[Job, ...] = ()) -> int:

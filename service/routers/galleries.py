@@ -72,6 +72,16 @@ async def get_shape(request: Request, gallery: str, shape_id: str,
     return await runtime(request).get_shape(gallery, shape_id, embedding)
 
 
+@router.get("/{gallery}/shapes/{shape_id}/preview", response_class=Response, responses={200: {
+    "content": {"application/octet-stream": {}},
+    "description": "uint32 V, uint32 F, float32 [V, 3], uint32 [F, 3], little-endian"}})
+async def get_preview(request: Request, gallery: str, shape_id: str) -> Response:
+    """A small preview mesh of a stored shape (kept when it was added), for hit thumbnails."""
+    data = await runtime(request).get_preview(gallery, shape_id)
+    return Response(data, media_type="application/octet-stream",
+                    headers={"Cache-Control": "max-age=300"})
+
+
 @router.delete("/{gallery}/shapes/{shape_id}", status_code=204, dependencies=_WRITE)
 async def delete_shape(request: Request, gallery: str, shape_id: str) -> Response:
     await runtime(request).delete_shape(gallery, shape_id)
@@ -87,8 +97,9 @@ async def search(
     id: str | None = Query(None, description="query by a stored shape's id"),
     k: int = Query(10, ge=0, description="hits to return"),
     filter: str | None = Query(None, description='metadata filter, JSON: {"class": "Chair"}'),
+    include_query: bool = Query(False, description="by id: keep the query shape in the hits"),
 ) -> dict:
     """Top-k most similar shapes (cosine), by an uploaded mesh or a stored id."""
     flt = parse_json_object(filter, "filter")
     data, ft = (await read_upload(request, file, file_type)) if file is not None else (None, None)
-    return await runtime(request).search(gallery, k, id, data, ft, flt)
+    return await runtime(request).search(gallery, k, id, data, ft, flt, include_query)

@@ -34,7 +34,7 @@ async def readyz(request: Request) -> Response | dict:
     """Readiness: models validated and every worker warm (numba kernels, sessions)."""
     rt = runtime(request)
     if not rt.ready:
-        return problem_response(503, "not-ready", "workers are warming up", "/readyz",
+        return problem_response(503, "not-ready", rt.not_ready_reason, "/readyz",
                                 {"Retry-After": str(rt.settings.retry_after_s)})
     return {"status": "ready", "models": rt.registry.names(), "workers": rt.pool.workers,
             "in_flight": rt.pool.in_flight}

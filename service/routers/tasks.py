@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from typing import Literal
 
 from fastapi import APIRouter, File, Form, Query, Request, UploadFile
@@ -52,15 +53,29 @@ async def segment(
     votes: int = Query(1, ge=1, description="remeshings with different seeds, averaged"),
 ) -> dict | Response:
     """A part label for every face of the uploaded mesh, in its face order (polygons
-    fan-triangulated in place); or that mesh coloured by part (PLY per-face, GLB crisp)."""
+    fan-triangulated in place); or that mesh coloured by part (PLY per-face, GLB crisp), its
+    legend (id, name, colour, share of the faces) in the ``X-Legend`` header (JSON) and, for
+    GLB, in ``asset.extras.legend``."""
     data, ft = await read_upload(request, file, file_type)
     out = await runtime(request).segment(data, ft, model, format, probabilities, votes)
     if format != "json":
         return Response(out["mesh"], media_type=_MESH_TYPES[format], headers={
             "Content-Disposition": f'attachment; filename="segmentation.{format}"',
             "X-Model": out["model"],
+            "X-Legend": json.dumps(out["legend"]),
         })
     return out
+
+
+@router.post("/mesh", response_class=Response, responses={200: {
+    "content": {"application/octet-stream": {}},
+    "description": "uint32 V, uint32 F, float32 [V, 3], uint32 [F, 3], little-endian"}})
+async def mesh(request: Request, file: UploadFile = _UPLOAD,
+               file_type: str | None = _TYPE) -> Response:
+    """The uploaded mesh as the service reads it (polygons fan-triangulated in place, the face
+    order of every per-face answer), packed for viewers such as the page at ``/``."""
+    data, ft = await read_upload(request, file, file_type)
+    return Response(await runtime(request).mesh(data, ft), media_type="application/octet-stream")
 
 
 @router.post("/embed", response_model=EmbedResponse)
