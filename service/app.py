@@ -39,6 +39,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if not settings.api_key:
             logging.getLogger(__name__).warning("no SUBDIVNET_API_KEY: gallery writes are open")
         rt = Runtime(settings, registry, open_store(settings), metrics)
+        if not registry.entries:
+            logging.getLogger(__name__).error("%s: /readyz answers 503", rt.not_ready[1])
         app.state.runtime = rt
         await rt.start()
         try:

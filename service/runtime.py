@@ -73,12 +73,12 @@ class Runtime:
         return self.pool.ready and bool(self.registry.entries)
 
     @property
-    def not_ready_reason(self) -> str:
-        """Why ``/readyz`` answers 503 (empty when ready)."""
+    def not_ready(self) -> tuple[str, str]:
+        """``(code, reason)`` of ``/readyz``'s 503 (``("", "")`` when ready)."""
         if not self.registry.entries:
-            return (f"no models: {self.settings.models_dir} holds no */manifest.json "
-                    "(set SUBDIVNET_MODELS_DIR to a folder of models)")
-        return "" if self.pool.ready else "workers are warming up"
+            return ("no-models", f"no models: {self.settings.models_dir} holds no "
+                    "<model>/manifest.json; set SUBDIVNET_MODELS_DIR to a folder of models")
+        return ("", "") if self.pool.ready else ("not-ready", "workers are warming up")
 
     # --- inference ----------------------------------------------------------------------------
     async def _job(self, task: str, entry: ModelEntry, data: bytes, file_type: str,

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -14,9 +13,8 @@ from pathlib import Path
 
 import httpx
 import pytest
+from live_server import ROOT, free_port, kill, start, wait_ready
 from service_fixtures import mesh_bytes
-
-ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_service_never_imports_torch(service_models_dir, tmp_path):
@@ -28,6 +26,7 @@ from service.config import Settings
 import service.cli, service.gallery.qdrant, service.pool, service.routers
 from service.registry import ModelRegistry
 from service.jobs import make_job, run_job
+from live_server import ROOT, free_port, kill, start, wait_ready
 from service_fixtures import mesh_bytes
 reg = ModelRegistry.load({str(service_models_dir)!r})
 app = create_app(Settings(models_dir={str(service_models_dir)!r}, gallery_dir={str(tmp_path)!r}))
@@ -43,56 +42,18 @@ print("LOADED", bad)
     assert "LOADED []" in r.stdout
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _start(env: dict, port: int) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "subdivnet.cli", "serve", "--port", str(port)], env=env, cwd=ROOT,
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True,
-    )
-
-
-def _wait_ready(url: str, proc: subprocess.Popen, timeout: float = 180) -> None:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if proc.poll() is not None:
-            raise AssertionError(f"server exited: {proc.stderr.read().decode()[-2000:]}")
-        try:
-            if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.3)
-    raise AssertionError("server not ready")
-
-
-def _kill(proc: subprocess.Popen) -> None:
-    """SIGKILL the server, then its process group (its worker processes)."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=30)
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
-
-
 @pytest.mark.timeout(600)
 def test_crash_keeps_acknowledged_writes(service_models_dir, tmp_path):
-    port = _free_port()
+    port = free_port()
     url = f"http://127.0.0.1:{port}"
     env = dict(os.environ, SUBDIVNET_MODELS_DIR=str(service_models_dir),
                SUBDIVNET_GALLERY_DIR=str(tmp_path / "gallery"), SUBDIVNET_WORKERS="1",
                SUBDIVNET_API_KEY="k", SUBDIVNET_MAX_QUEUE="8")
     head = {"X-API-Key": "k"}
-    proc = _start(env, port)
+    proc = start(env, port)
     acked: list[str] = []
     try:
-        _wait_ready(url, proc)
+        wait_ready(url, proc)
         assert httpx.post(f"{url}/v1/galleries", json={"name": "g"}, headers=head).status_code \
             == 201
         data = mesh_bytes("obj", subdivisions=2)
@@ -119,17 +80,17 @@ def test_crash_keeps_acknowledged_writes(service_models_dir, tmp_path):
         t0 = time.monotonic()
         while len(acked) < 8 and time.monotonic() - t0 < 120:
             time.sleep(0.05)
-        _kill(proc)  # writes are in flight right now
+        kill(proc)  # writes are in flight right now
         stop.set()
         for t in threads:
             t.join(timeout=60)
         assert len(acked) >= 8
     finally:
-        _kill(proc)
+        kill(proc)
 
-    proc = _start(env, port)
+    proc = start(env, port)
     try:
-        _wait_ready(url, proc)
+        wait_ready(url, proc)
         info = httpx.get(f"{url}/v1/galleries/g").json()
         assert info["count"] >= len(acked)
         for sid in acked:
@@ -138,7 +99,7 @@ def test_crash_keeps_acknowledged_writes(service_models_dir, tmp_path):
             w, i = sid[1:].split("-")
             assert r.json()["metadata"] == {"w": int(w), "i": int(i)}
     finally:
-        _kill(proc)
+        kill(proc)
 
 
 def test_serve_refuses_manifest_mismatch(service_models_dir, tmp_path):
@@ -153,7 +114,73 @@ def test_serve_refuses_manifest_mismatch(service_models_dir, tmp_path):
     env = dict(os.environ, SUBDIVNET_MODELS_DIR=str(bad),
                SUBDIVNET_GALLERY_DIR=str(tmp_path / "g"))
     r = subprocess.run([sys.executable, "-m", "subdivnet.cli", "serve", "--port",
-                        str(_free_port())], env=env, cwd=ROOT, capture_output=True, text=True,
+                        str(free_port())], env=env, cwd=ROOT, capture_output=True, text=True,
                        timeout=120)
     assert r.returncode != 0
     assert "ONNX inputs" in r.stderr and "tiny_segment" in r.stderr
+
+
+def _children(pid: int) -> list[int]:
+    """Process ids whose parent is ``pid`` (from /proc)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc (Linux)")
+def test_workers_exit_when_the_server_is_killed(service_models_dir, tmp_path):
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    env = dict(os.environ, SUBDIVNET_MODELS_DIR=str(service_models_dir),
+               SUBDIVNET_GALLERY_DIR=str(tmp_path / "g"), SUBDIVNET_WORKERS="2")
+    proc = start(env, port)
+    try:
+        wait_ready(url, proc)
+        workers = [p for p in _children(proc.pid)
+                   if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()]
+        assert len(workers) >= 2, workers
+        proc.send_signal(signal.SIGKILL)  # the server alone: no chance to stop its pool
+        proc.wait(timeout=30)
+        t0 = time.monotonic()
+        while any(_alive(p) for p in workers) and time.monotonic() - t0 < 15:
+            time.sleep(0.1)
+        assert not [p for p in workers if _alive(p)], "workers outlived the killed server"
+    finally:
+        kill(proc)
+
+
+def test_serve_without_models_says_why(tmp_path):
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    env = dict(os.environ, SUBDIVNET_MODELS_DIR=str(tmp_path / "none"),
+               SUBDIVNET_GALLERY_DIR=str(tmp_path / "g"), SUBDIVNET_WORKERS="1")
+    proc = start(env, port)
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 120:
+            try:
+                r = httpx.get(f"{url}/readyz", timeout=2)
+                break
+            except httpx.HTTPError:
+                time.sleep(0.3)
+        assert r.status_code == 503
+        assert r.json()["code"] == "no-models"
+        assert str(tmp_path / "none") in r.json()["detail"]
+    finally:
+        kill(proc)
+    assert "no models" in proc.stderr.read().decode()

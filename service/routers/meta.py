@@ -31,10 +31,12 @@ async def healthz() -> dict:
 @router.get("/readyz", response_model=None,
             responses={503: {"description": "workers not warm yet"}})
 async def readyz(request: Request) -> Response | dict:
-    """Readiness: models validated and every worker warm (numba kernels, sessions)."""
+    """Readiness: models loaded and validated, every worker warm (numba kernels, sessions);
+    503 with the reason (``no-models`` or ``not-ready``) otherwise."""
     rt = runtime(request)
     if not rt.ready:
-        return problem_response(503, "not-ready", rt.not_ready_reason, "/readyz",
+        code, reason = rt.not_ready
+        return problem_response(503, code, reason, "/readyz",
                                 {"Retry-After": str(rt.settings.retry_after_s)})
     return {"status": "ready", "models": rt.registry.names(), "workers": rt.pool.workers,
             "in_flight": rt.pool.in_flight}
