@@ -1,9 +1,9 @@
-"""``subdivnet serve`` and ``subdivnet gallery add DIR`` (bulk indexing with a progress bar)."""
+"""``subdivnet serve`` and ``subdivnet gallery list | add | remove | delete | search``
+(``add``: bulk indexing with a progress bar and a preview per shape)."""
 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 from pathlib import Path
 from typing import Any
@@ -14,26 +14,70 @@ log = logging.getLogger(__name__)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("serve", help="serve the HTTP API on the bundled models")
-    p.add_argument("--host", default="127.0.0.1")
-    p.add_argument("--port", type=int, default=8000)
-    p.add_argument("--log-level", default=None, help="uvicorn log level (default: settings)")
+    from .config import settings_help
+
+    p = sub.add_parser(
+        "serve", help="serve the HTTP API, the viewer page (/) and the docs (/docs)",
+        description="Serve the HTTP API on the models of SUBDIVNET_MODELS_DIR (default: the "
+        "bundled ones); open http://HOST:PORT/ for the viewer, /docs for the API.",
+        epilog=settings_help(), formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default: %(default)s)")
+    p.add_argument("--port", type=int, default=8000, help="port (default: %(default)s)")
+    p.add_argument("--log-level", default=None,
+                   help="uvicorn log level (default: SUBDIVNET_LOG_LEVEL)")
     p.set_defaults(handler=_serve)
 
-    g = sub.add_parser("gallery", help="manage shape galleries offline")
-    gsub = g.add_subparsers(dest="gallery_command", required=True)
+    g = sub.add_parser(
+        "gallery", help="manage shape galleries: list | add | remove | delete | search",
+        description="Shape galleries in the settings' store (SUBDIVNET_GALLERY_DIR, "
+        "SUBDIVNET_GALLERY_BACKEND). Exit status: 0 done, 1 some files failed, 2 bad path, "
+        "name or id (nothing changed).")
+    gsub = g.add_subparsers(dest="gallery_command", required=True, metavar="COMMAND")
+    _gallery_parsers(gsub)
+
+
+def _gallery_parsers(gsub: argparse._SubParsersAction) -> None:
+    """One parser per gallery command; each sets ``handler`` (``service.gallery.commands``)."""
+    from .gallery import commands as c
+
+    ls = gsub.add_parser("list", help="galleries with their model and size")
+    ls.set_defaults(handler=c.gallery_list)
+
     a = gsub.add_parser(
-        "add", help="embed every mesh of a folder into a gallery",
-        description="Embed every mesh under DIR (id: file stem) into the settings' gallery store. "
-        "A running server on the same SQLite store picks the new shapes up on its next call; "
-        "Qdrant local mode locks its folder (stop the server, or use a Qdrant server).")
-    a.add_argument("dir", type=Path, help="folder of meshes (searched recursively)")
-    a.add_argument("--gallery", default="default", help="gallery name (created if missing)")
-    a.add_argument("--model", default=None, help="embedding model (default: the default)")
+        "add", help="embed mesh files or folders of meshes into a gallery",
+        description="Embed every mesh given (files, or folders searched recursively; id: the "
+        "file stem) into a gallery, with a progress bar; a small preview of each is kept for "
+        "the viewer. A running server on the same SQLite store picks the new shapes up on its "
+        "next call; Qdrant local mode locks its folder (stop the server, or use a Qdrant server).")
+    a.add_argument("paths", type=Path, nargs="+", metavar="PATH",
+                   help="mesh files and / or folders of meshes")
+    a.add_argument("--gallery", default="default", help="gallery name, created if missing "
+                   "(default: %(default)s)")
+    a.add_argument("--model", default=None, help="embedding model (default: the default one)")
     a.add_argument("--metadata", type=Path, default=None,
-                   help="CSV with an `id` column; other columns become metadata")
-    a.add_argument("--workers", type=int, default=None, help="processes (default: settings)")
-    a.set_defaults(handler=_gallery_add)
+                   help="CSV with an `id` column (the file stem); other columns become metadata "
+                   "(e.g. id,class)")
+    a.add_argument("--workers", type=int, default=None,
+                   help="processes (default: SUBDIVNET_WORKERS)")
+    a.set_defaults(handler=c.gallery_add)
+
+    rm = gsub.add_parser("remove", help="remove shapes from a gallery by id")
+    rm.add_argument("ids", nargs="+", metavar="ID")
+    rm.add_argument("--gallery", required=True)
+    rm.set_defaults(handler=c.gallery_remove)
+
+    d = gsub.add_parser("delete", help="delete a gallery and all its shapes")
+    d.add_argument("name")
+    d.set_defaults(handler=c.gallery_delete)
+
+    s = gsub.add_parser("search", help="the shapes most similar to a mesh file or a stored id")
+    q = s.add_mutually_exclusive_group(required=True)
+    q.add_argument("file", type=Path, nargs="?", help="query mesh file")
+    q.add_argument("--id", help="query by a stored shape's id (left out of the hits)")
+    s.add_argument("--gallery", required=True)
+    s.add_argument("-k", type=int, default=10, help="hits (default: %(default)s)")
+    s.set_defaults(handler=c.gallery_search)
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -45,25 +89,19 @@ def _serve(args: argparse.Namespace) -> int:
     settings = Settings()
     logging.getLogger().setLevel(settings.log_level)
     app = create_app(settings)
-    uvicorn.run(app, host=args.host, port=args.port, log_level=(args.log_level or "info").lower(),
+    level = (args.log_level or settings.log_level).lower()
+    uvicorn.run(app, host=args.host, port=args.port, log_level=level,
                 access_log=False, timeout_graceful_shutdown=10)
     return 0
 
 
-def _read_metadata(path: Path | None) -> dict[str, dict[str, Any]]:
-    if path is None:
-        return {}
-    import csv
-
-    with open(path, newline="") as fh:
-        return {row.pop("id"): dict(row) for row in csv.DictReader(fh)}
-
-
-def index_folder(folder: Path, gallery: str, model: str | None = None,
+def index_folder(folder: Path | list[Path], gallery: str, model: str | None = None,
                  metadata: dict[str, dict[str, Any]] | None = None,
                  workers: int | None = None) -> dict[str, int]:
-    """Embed every mesh under ``folder`` and upsert it into ``gallery`` (id: the file stem).
-    Uses the settings' store and models; returns counts ``{"added", "failed"}``."""
+    """Embed every mesh of ``folder`` (a folder, a file, or a list of them: :func:`mesh_files`)
+    and upsert it with a preview into ``gallery`` (id: the file stem), created if missing
+    (only once the paths hold meshes). Uses the settings' store and models; returns counts
+    ``{"added", "failed"}``."""
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
     from multiprocessing import get_context
 
@@ -71,58 +109,50 @@ def index_folder(folder: Path, gallery: str, model: str | None = None,
 
     from remesh.errors import MeshError
 
-    from .config import Settings
-    from .errors import GalleryNotFoundError
-    from .gallery import open_store
-    from .gallery.base import check_model
+    from .gallery.base import check_name
+    from .gallery.commands import gallery_entry, mesh_files, open_all
+    from .gallery.previews import PREVIEW_FACES
     from .jobs import Job, make_job, run_job
-    from .registry import ModelRegistry
-    from .upload import FORMATS
     from .worker import init_worker
 
-    settings = Settings()
-    registry = ModelRegistry.load(settings.models_dir)
-    store = open_store(settings)
+    files = mesh_files(folder if isinstance(folder, list) else [folder])
+    check_name(gallery)
+    settings, registry, store, previews = open_all()
     metadata = metadata or {}
     try:
-        try:
-            info = store.get_gallery(gallery)
-        except GalleryNotFoundError:
-            entry = registry.resolve("embed", model)
-            store.create_gallery(gallery, entry.embedding_dim, entry.name, entry.manifest.sha256)
-        else:  # an existing gallery is filled only by its own model and version
-            entry = registry.resolve("embed", model or info.model or None)
-            check_model(info, entry.name, entry.manifest.sha256)
-        files = sorted(p for p in folder.rglob("*")
-                       if p.is_file() and p.suffix.lower().lstrip(".") in FORMATS)
+        entry = gallery_entry(store, registry, gallery, model, create=True)
         counts = {"added": 0, "failed": 0}
         n = workers or settings.workers
 
         def job(p: Path) -> Job | None:
             try:
                 return make_job(entry, "embed", p.read_bytes(), p.suffix.lower().lstrip("."),
-                                settings)
+                                settings, preview_faces=PREVIEW_FACES)
             except MeshError as e:  # over a limit: refused before any work
                 failed(p, e)
                 return None
 
         def failed(p: Path, e: Exception) -> None:  # one bad file does not stop the run
-            log.warning("%s: %s", p.name, e)
+            log.warning("%s: %s", p, e)
             counts["failed"] += 1
 
         def collect(fut: Future, p: Path) -> None:
             try:
-                emb = fut.result().answer.embedding
+                res = fut.result()
             except Exception as e:
                 failed(p, e)
                 return
-            store.add(gallery, p.stem, emb, {"file": p.name, **metadata.get(p.stem, {})})
+            store.add(gallery, p.stem, res.answer.embedding,
+                      {"file": p.name, **metadata.get(p.stem, {})})
+            if res.preview is not None:
+                previews.put(gallery, p.stem, res.preview)
             counts["added"] += 1
 
         with ProcessPoolExecutor(n, mp_context=get_context(settings.start_method),
                                  initializer=init_worker,
                                  initargs=(settings.ort_threads, {entry.name: str(entry.path)})
-                                 ) as ex, tqdm(total=len(files), desc=f"gallery {gallery}") as bar:
+                                 ) as ex, tqdm(total=len(files), desc=f"gallery {gallery}",
+                                               unit="mesh") as bar:
             pending: dict[Future, Path] = {}
             for p in files:  # at most 2 jobs per worker in flight: bounded memory
                 if (j := job(p)) is None:
@@ -140,16 +170,3 @@ def index_folder(folder: Path, gallery: str, model: str | None = None,
         return counts
     finally:
         store.close()
-
-
-def _gallery_add(args: argparse.Namespace) -> int:
-    from .errors import ServiceError
-
-    try:
-        counts = index_folder(args.dir, args.gallery, args.model, _read_metadata(args.metadata),
-                              args.workers)
-    except ServiceError as e:  # unknown model, a gallery of another model version, ...
-        log.error("gallery %s: %s (%s)", args.gallery, e, e.code)
-        return 2
-    log.info("gallery %s: %s", args.gallery, json.dumps(counts))
-    return 0 if counts["added"] or not counts["failed"] else 1

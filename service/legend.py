@@ -21,7 +21,7 @@ def legend(manifest: Manifest) -> list[dict[str, Any]]:
     """``[{"id", "name", "color": "#rrggbb"}]`` in the model's label order."""
     k = len(manifest.labels)
     ids = list(manifest.label_ids) if manifest.label_ids else list(range(k))
-    return [{"id": int(i), "name": name, "color": "#%02x%02x%02x" % tuple(int(c) for c in rgb)}
+    return [{"id": int(i), "name": name, "color": "#" + "".join(f"{int(c):02x}" for c in rgb)}
             for i, name, rgb in zip(ids, manifest.labels, part_colors(k)[:, :3], strict=True)]
 
 

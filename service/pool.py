@@ -4,8 +4,9 @@
   refused at once with :class:`OverloadedError` (503 + Retry-After), so nothing piles up.
 * Deadline: ``timeout_s`` counts from admission, queue wait included: a job that gets no worker
   within it answers 503 without running; a running job not done by it is answered with
-  :class:`RequestTimeoutError` (504); its pool is killed (SIGKILL to every worker) and replaced by a fresh one. Other jobs
-  that were running on the killed pool are resubmitted once to the new one.
+  :class:`RequestTimeoutError` (504); its pool is killed (SIGKILL to every worker) and replaced
+  by a fresh one. Other jobs that were running on the killed pool are resubmitted once to the
+  new one.
 * A worker that dies (segfault, OOM kill) breaks its pool: the pool is replaced and the jobs on it
   are retried once; a job that breaks the pool twice is refused (:class:`WorkerCrashedError`).
 

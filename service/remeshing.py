@@ -1,5 +1,6 @@
-"""Stage 2, remesh: the parsed upload -> one :class:`~remesh.hierarchy.MeshHierarchy` per seed,
-through one ``remesh.repair.repair`` and ``remesh.pipeline.remesh_repaired`` per seed, with the configuration the model was trained with.
+"""Stage 2, remesh: the parsed upload -> one :class:`~remesh.hierarchy.MeshHierarchy` per seed:
+one ``remesh.repair.repair``, then ``remesh.pipeline.remesh_repaired`` per seed, with the
+configuration the model was trained with.
 
 The remesher's report crosses into the service in one place, :func:`remesh_summary`, which reads
 the fields the service answers with into a typed :class:`RemeshSummary`.

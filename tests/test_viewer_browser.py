@@ -89,7 +89,8 @@ def body_20k(server) -> Path:
     trimesh.Trimesh(v, f, process=False).export(path)
     # warm the path once (the timing below is a warm server's)
     with httpx.Client(base_url=server[0], timeout=120) as c:
-        assert c.post("/v1/segment", files={"file": ("b.obj", path.read_bytes())}).status_code == 200
+        r = c.post("/v1/segment", files={"file": ("b.obj", path.read_bytes())})
+        assert r.status_code == 200, r.text
     return path
 
 
