@@ -31,8 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     g = sub.add_parser(
         "gallery", help="manage shape galleries: list | add | remove | delete | search",
         description="Shape galleries in the settings' store (SUBDIVNET_GALLERY_DIR, "
-        "SUBDIVNET_GALLERY_BACKEND). Exit status: 0 done, 1 some files failed, 2 bad path, "
-        "name or id (nothing changed).")
+        "SUBDIVNET_GALLERY_BACKEND). Exit status: 0 done, 1 no file could be added, 2 bad "
+        "path, name or id (nothing changed).")
     gsub = g.add_subparsers(dest="gallery_command", required=True, metavar="COMMAND")
     _gallery_parsers(gsub)
 

@@ -372,8 +372,18 @@ def test_gallery_flow(client):
     assert "embedding" not in client.get("/v1/galleries/shapes/shapes/ring").json()
 
     hits = client.post("/v1/galleries/shapes/search?id=ring&k=2").json()["hits"]
+    assert sorted(h["id"] for h in hits) == ["ball", "egg"]  # the query itself left out
+    hits = client.post("/v1/galleries/shapes/search?id=ring&k=2&include_query=true").json()[
+        "hits"]
     assert hits[0]["id"] == "ring" and hits[0]["score"] == pytest.approx(1.0, abs=1e-5)
     assert len(hits) == 2
+    r = client.get("/v1/galleries/shapes/shapes/ring/preview")
+    assert r.status_code == 200 and r.headers["content-type"] == "application/octet-stream"
+    nv, nf = np.frombuffer(r.content[:8], dtype="<u4")
+    assert 0 < nf <= 2000 and len(r.content) == 8 + 12 * nv + 12 * nf
+    faces = np.frombuffer(r.content[8 + 12 * nv:], dtype="<u4")
+    assert faces.max() == nv - 1
+    _problem(client.get("/v1/galleries/shapes/shapes/ghost/preview"), 404, "shape-not-found")
     r = client.post("/v1/galleries/shapes/search?k=3",
                     files=_up(mesh_bytes("obj", "torus"), "q.obj"))
     assert r.status_code == 200, r.text
@@ -389,6 +399,7 @@ def test_gallery_flow(client):
     assert client.delete("/v1/galleries/shapes/shapes/egg").status_code == 204
     _problem(client.get("/v1/galleries/shapes/shapes/egg"), 404, "shape-not-found")
     _problem(client.delete("/v1/galleries/shapes/shapes/egg"), 404, "shape-not-found")
+    _problem(client.get("/v1/galleries/shapes/shapes/egg/preview"), 404, "shape-not-found")
     assert client.delete("/v1/galleries/shapes").status_code == 204
     _problem(client.get("/v1/galleries/shapes"), 404, "gallery-not-found")
 

@@ -62,6 +62,8 @@ def test_gallery_api_on_qdrant(service_models_dir, tmp_path, backend):
                        data={"id": sid, "metadata": json.dumps({"kind": kind})})
             assert r.status_code == 201, r.text
         hits = c.post("/v1/galleries/q/search?id=ring&k=2").json()["hits"]
+        assert [h["id"] for h in hits] == ["ball"]  # the query itself left out
+        hits = c.post("/v1/galleries/q/search?id=ring&k=2&include_query=1").json()["hits"]
         assert [h["id"] for h in hits][0] == "ring" and hits[0]["metadata"] == {"kind": "torus"}
         flt = json.dumps({"kind": "sphere"})
         assert [h["id"] for h in c.post(f"/v1/galleries/q/search?id=ring&filter={flt}").json()[
@@ -103,7 +105,7 @@ def test_gallery_of_another_model_version_is_refused(service_models_dir, tmp_pat
             assert r.headers["content-type"].startswith("application/problem+json")
             body = r.json()
             assert body["code"] == "gallery-model-mismatch" and "000000000000" in body["detail"]
-        r = c.post("/v1/galleries/g/search?id=ball&k=1")
+        r = c.post("/v1/galleries/g/search?id=ball&k=1&include_query=true")
         assert r.status_code == 200 and r.json()["hits"][0]["id"] == "ball"
         assert c.get("/v1/galleries/g").json()["count"] == 1
     folder = tmp_path / "meshes"
@@ -119,3 +121,59 @@ def test_gallery_of_another_model_version_is_refused(service_models_dir, tmp_pat
         assert store.get_gallery("g").count == 2
     finally:
         store.close()
+
+
+def _cli(capsys, *argv: str) -> tuple[int, object]:
+    """Run ``subdivnet gallery ...``; ``(exit status, the JSON it printed or None)``."""
+    capsys.readouterr()
+    rc = main(["gallery", *argv])
+    out = capsys.readouterr().out
+    return rc, (json.loads(out) if out.strip() else None)
+
+
+@pytest.fixture
+def cli_env(service_models_dir, tmp_path, monkeypatch):
+    monkeypatch.setenv("SUBDIVNET_MODELS_DIR", str(service_models_dir))
+    monkeypatch.setenv("SUBDIVNET_GALLERY_DIR", str(tmp_path / "gallery"))
+    return tmp_path
+
+
+def test_gallery_add_refuses_bad_paths_and_creates_nothing(cli_env, capsys):
+    empty = cli_env / "empty"
+    empty.mkdir()
+    (empty / "notes.txt").write_text("not a mesh")
+    assert _cli(capsys, "add", str(cli_env / "no" / "such"), "--gallery", "x") == (2, None)
+    assert _cli(capsys, "add", str(empty), "--gallery", "x") == (2, None)
+    assert _cli(capsys, "add", str(empty), "--gallery", "bad/name") == (2, None)
+    assert _cli(capsys, "list") == (0, [])
+
+
+def test_gallery_list_add_search_remove_delete(cli_env, capsys):
+    files = []
+    for name, kind in (("ball", "icosphere"), ("ring", "torus"), ("egg", "ellipsoid")):
+        (cli_env / f"{name}.obj").write_bytes(mesh_bytes("obj", kind))
+        files.append(str(cli_env / f"{name}.obj"))
+    rc, out = _cli(capsys, "add", *files, "--gallery", "g", "--workers", "1")
+    assert (rc, out) == (0, {"gallery": "g", "added": 3, "failed": 0})
+    rc, out = _cli(capsys, "list")
+    assert rc == 0
+    assert [(g["name"], g["count"], g["model"]) for g in out] == [("g", 3, "tiny_embed")]
+
+    rc, hits = _cli(capsys, "search", "--id", "ball", "--gallery", "g", "-k", "5")
+    assert rc == 0 and sorted(h["id"] for h in hits) == ["egg", "ring"]  # the query left out
+    rc, hits = _cli(capsys, "search", files[1], "--gallery", "g", "-k", "1")
+    assert rc == 0 and [h["id"] for h in hits] == ["ring"] and hits[0]["score"] > 0.99
+
+    assert _cli(capsys, "remove", "ring", "nope", "--gallery", "g") == (2, None)  # all or none
+    assert _cli(capsys, "remove", "ring", "--gallery", "g") == (0, {"gallery": "g", "removed": 1})
+    store = open_store(Settings())
+    try:
+        assert store.get_gallery("g").count == 2
+    finally:
+        store.close()
+    previews = cli_env / "gallery" / "previews" / "g"
+    assert len(list(previews.iterdir())) == 2  # ring's preview went with it
+    assert _cli(capsys, "delete", "g") == (0, {"deleted": "g"})
+    assert _cli(capsys, "delete", "g") == (2, None)
+    assert not previews.exists()
+    assert _cli(capsys, "search", "--id", "ball", "--gallery", "g") == (2, None)

@@ -7,6 +7,7 @@ import json
 import os
 import shutil
 import time
+from pathlib import Path
 
 import pytest
 from fastapi import FastAPI
@@ -199,19 +200,44 @@ def test_pool_runs_admits_and_refuses():
     asyncio.run(main())
 
 
-def test_pool_timeout_counts_running_time_not_queueing():
-    """Two 1.2 s jobs on one worker with a 2 s limit: the second waits, then runs, no kill."""
+def test_pool_queue_wait_counts_toward_the_deadline():
+    """A 1 s request queued behind a 3 s job is refused (503) when its 1 s have passed in the
+    queue, not answered after 3 s; the running job is not disturbed."""
     async def main():
-        pool = _pool(max_queue=1, timeout_s=2.0)
+        pool = _pool(max_queue=1, timeout_s=1.0)
         pool.start()
         try:
-            await pool.run(abs, 0)
-            a = asyncio.create_task(pool.run(time.sleep, 1.2))
-            b = asyncio.create_task(pool.run(time.sleep, 1.2))
+            await pool.run(abs, 0, timeout_s=120.0)  # worker up (spawn: slow on a busy box)
+            a = asyncio.create_task(pool.run(time.sleep, 3.0, timeout_s=10.0))
             await asyncio.sleep(0.1)
-            assert (pool.in_flight, pool.running, pool.queue_depth) == (2, 1, 1)
-            await asyncio.gather(a, b)
-            assert pool.restarts == 0
+            t0 = time.monotonic()
+            with pytest.raises(OverloadedError, match="waited 1.0 s"):
+                await pool.run(abs, 1)
+            assert 0.9 < time.monotonic() - t0 < 2.0
+            assert await a is None and pool.restarts == 0
+        finally:
+            pool.close()
+
+    asyncio.run(main())
+
+
+def test_pool_gives_a_queued_job_only_the_time_left():
+    """A job that waited 1 s of its 3 s limit runs with 2 s left: ``fit`` sees them, and the
+    job is stopped at the request's deadline (504), 3 s after admission."""
+    async def main():
+        pool = _pool(max_queue=1, timeout_s=3.0)
+        pool.start()
+        try:
+            await pool.run(abs, 0, timeout_s=120.0)  # worker up (spawn: slow on a busy box)
+            a = asyncio.create_task(pool.run(time.sleep, 1.0))
+            await asyncio.sleep(0.05)
+            t0 = time.monotonic()
+            seen = []
+            with pytest.raises(RequestTimeoutError):
+                await pool.run(time.sleep, 30, fit=lambda left: (seen.append(left) or 30,))
+            assert 1.5 < seen[0] < 2.1
+            assert 2.5 < time.monotonic() - t0 < 4.0
+            assert await a is None
         finally:
             pool.close()
 
@@ -433,3 +459,12 @@ def test_manifest_rotations_validated(tmp_path):
             dataclasses.replace(m, rotations=bad)
     d["rotations"] = 24
     assert Manifest.from_dict(d).rotations == 24
+
+
+def test_tests_never_open_the_users_gallery(hermetic_settings):
+    """The default settings inside the test session point at the session's temporary store."""
+    from service.config import Settings
+
+    got = Settings().gallery_dir.resolve()
+    assert got == hermetic_settings.resolve()
+    assert not str(got).startswith(str(Path("~/.local/share/subdivnet").expanduser()))

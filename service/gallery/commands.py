@@ -1,7 +1,8 @@
-"""The ``subdivnet gallery`` commands (``list | add | remove | delete | search``), on the
-settings' store, without a server. Each handler returns the exit status: 0 done, 1 some files
-failed (``add``), 2 a bad path, name or id (one error line; nothing changed). Results are JSON
-on stdout; progress and errors go to stderr. The parsers are ``service.cli``'s."""
+"""The ``subdivnet gallery`` commands (``list | add | remove | delete | search``) on the
+settings' store, without a server. Each handler returns the exit status: 0 done (``add``: at
+least one shape added; a file that fails is a warning, and counted), 1 no file could be added,
+2 a bad path, name or id (one error line; nothing changed). Results are JSON on stdout;
+progress and errors go to stderr. The parsers are ``service.cli``'s."""
 
 from __future__ import annotations
 
@@ -55,9 +56,9 @@ def read_metadata(path: Path | None) -> dict[str, dict[str, Any]]:
 def open_all() -> tuple[Any, Any, Any, Any]:
     """``(settings, registry, store, previews)`` of the environment's settings."""
     from ..config import Settings
-    from ..gallery import open_store
-    from ..gallery.previews import PreviewStore
     from ..registry import ModelRegistry
+    from . import open_store
+    from .previews import PreviewStore
 
     settings = Settings()
     return (settings, ModelRegistry.load(settings.models_dir), open_store(settings),
@@ -69,7 +70,7 @@ def gallery_entry(store: Any, registry: Any, gallery: str, model: str | None,
     """The embedding model of ``gallery`` (refused when it was filled by another model or
     version); with ``create``, a missing gallery is created for ``model``."""
     from ..errors import GalleryNotFoundError
-    from ..gallery.base import check_model
+    from .base import check_model
 
     try:
         info = store.get_gallery(gallery)
@@ -108,12 +109,12 @@ def _guarded(fn: Any) -> Any:
 
 @_guarded
 def gallery_add(args: argparse.Namespace) -> int:
-    from ...cli import index_folder
+    from ..cli import index_folder
 
     counts = index_folder(list(args.paths), args.gallery, args.model,
                           read_metadata(args.metadata), args.workers)
     _out({"gallery": args.gallery, **counts})
-    return 0 if not counts["failed"] else 1
+    return 0 if counts["added"] or not counts["failed"] else 1
 
 
 @_guarded
