@@ -111,10 +111,13 @@ class WorkerPool:
         self.ready = True
 
     def close(self) -> None:
+        """Stop the workers now (SIGKILL: a job still running is abandoned) and wait for the
+        executor to release its queues and locks, so nothing is left to the resource tracker
+        (no "leaked semaphore" warnings at exit)."""
         ex, self._executor = self._executor, None
         if ex is not None:
             self._kill(ex)
-            ex.shutdown(wait=False, cancel_futures=True)
+            ex.shutdown(wait=True, cancel_futures=True)
         self.ready = False
 
     # --- jobs ---------------------------------------------------------------------------------

@@ -184,3 +184,28 @@ def test_serve_without_models_says_why(tmp_path):
     finally:
         kill(proc)
     assert "no models" in proc.stderr.read().decode()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_shutdown_is_clean(service_models_dir, tmp_path, sig):
+    """SIGTERM / Ctrl-C after a request: a graceful stop, no leaked-semaphore warning, no
+    worker left."""
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    env = dict(os.environ, SUBDIVNET_MODELS_DIR=str(service_models_dir),
+               SUBDIVNET_GALLERY_DIR=str(tmp_path / "g"), SUBDIVNET_WORKERS="2")
+    proc = start(env, port)
+    try:
+        wait_ready(url, proc)
+        r = httpx.post(f"{url}/v1/classify", files={"file": ("b.obj", mesh_bytes("obj"))},
+                       timeout=120)
+        assert r.status_code == 200
+        workers = _children(proc.pid)
+        proc.send_signal(sig)
+        proc.wait(timeout=60)
+        err = proc.stderr.read().decode()
+    finally:
+        kill(proc)
+    assert "Application shutdown complete" in err
+    assert "leaked" not in err and "Traceback" not in err, err[-3000:]
+    assert not [p for p in workers if _alive(p)]

@@ -99,17 +99,19 @@ def test_coloured_glb_carries_its_legend(client):
     assert sum(e["faces"] for e in header) == pytest.approx(1.0, abs=1e-4)
 
 
-@pytest.mark.parametrize("scale, stray", [(1e300, None), (1.0, 1e30), (1.0, float("nan"))])
-def test_bad_coordinates_are_a_typed_422(client, scale, stray):
+@pytest.mark.parametrize("scale, stray, status, code, says", [
+    (1e300, None, 422, "coordinate-range", "vertex 0"),  # overflows areas and distances
+    (1.0, 1e30, 422, "coordinate-range", "vertex 7"),  # one stray vertex
+    (1.0, float("nan"), 400, "unparsable-mesh", "NaN"),  # the parser's own check
+])
+def test_bad_coordinates_are_a_typed_error(client, scale, stray, status, code, says):
     m = trimesh.creation.icosphere(subdivisions=2)
     v = np.array(m.vertices) * scale
     if stray is not None:
         v[7] = [stray, 0.0, 0.0]
     r = client.post("/v1/classify", files=_up(_obj(v, np.array(m.faces)), "big.obj"))
-    assert r.status_code == 422 and r.headers["content-type"] == PROBLEM, r.text
-    body = r.json()
-    assert body["code"] == "coordinate-range"
-    assert ("vertex 7" if stray is not None else "vertex 0") in body["detail"]
+    assert r.status_code == status and r.headers["content-type"] == PROBLEM, r.text
+    assert r.json()["code"] == code and says in r.json()["detail"]
 
 
 def test_readyz_says_there_are_no_models(tmp_path):
