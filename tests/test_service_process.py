@@ -142,13 +142,25 @@ def _alive(pid: int) -> bool:
     return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
+def _left(pids: list[int], within_s: float = 15.0) -> list[int]:
+    """Those of ``pids`` still alive after up to ``within_s`` seconds."""
+    t0 = time.monotonic()
+    while any(_alive(p) for p in pids) and time.monotonic() - t0 < within_s:
+        time.sleep(0.1)
+    return [p for p in pids if _alive(p)]
+
+
+def _launch(models_dir, tmp_path, workers: int = 2) -> tuple[str, subprocess.Popen]:
+    """``subdivnet serve`` on ``models_dir`` with a store in ``tmp_path``: ``(url, proc)``."""
+    port = free_port()
+    env = dict(os.environ, SUBDIVNET_MODELS_DIR=str(models_dir),
+               SUBDIVNET_GALLERY_DIR=str(tmp_path / "g"), SUBDIVNET_WORKERS=str(workers))
+    return f"http://127.0.0.1:{port}", start(env, port)
+
+
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc (Linux)")
 def test_workers_exit_when_the_server_is_killed(service_models_dir, tmp_path):
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
-    env = dict(os.environ, SUBDIVNET_MODELS_DIR=str(service_models_dir),
-               SUBDIVNET_GALLERY_DIR=str(tmp_path / "g"), SUBDIVNET_WORKERS="2")
-    proc = start(env, port)
+    url, proc = _launch(service_models_dir, tmp_path)
     try:
         wait_ready(url, proc)
         workers = [p for p in _children(proc.pid)
@@ -156,20 +168,13 @@ def test_workers_exit_when_the_server_is_killed(service_models_dir, tmp_path):
         assert len(workers) >= 2, workers
         proc.send_signal(signal.SIGKILL)  # the server alone: no chance to stop its pool
         proc.wait(timeout=30)
-        t0 = time.monotonic()
-        while any(_alive(p) for p in workers) and time.monotonic() - t0 < 15:
-            time.sleep(0.1)
-        assert not [p for p in workers if _alive(p)], "workers outlived the killed server"
+        assert _left(workers) == [], "workers outlived the killed server"
     finally:
         kill(proc)
 
 
 def test_serve_without_models_says_why(tmp_path):
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
-    env = dict(os.environ, SUBDIVNET_MODELS_DIR=str(tmp_path / "none"),
-               SUBDIVNET_GALLERY_DIR=str(tmp_path / "g"), SUBDIVNET_WORKERS="1")
-    proc = start(env, port)
+    url, proc = _launch(tmp_path / "none", tmp_path, workers=1)
     try:
         t0 = time.monotonic()
         while time.monotonic() - t0 < 120:
@@ -190,11 +195,7 @@ def test_serve_without_models_says_why(tmp_path):
 def test_shutdown_is_clean(service_models_dir, tmp_path, sig):
     """SIGTERM / Ctrl-C after a request: a graceful stop, no leaked-semaphore warning, no
     worker left."""
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
-    env = dict(os.environ, SUBDIVNET_MODELS_DIR=str(service_models_dir),
-               SUBDIVNET_GALLERY_DIR=str(tmp_path / "g"), SUBDIVNET_WORKERS="2")
-    proc = start(env, port)
+    url, proc = _launch(service_models_dir, tmp_path)
     try:
         wait_ready(url, proc)
         r = httpx.post(f"{url}/v1/classify", files={"file": ("b.obj", mesh_bytes("obj"))},
@@ -208,4 +209,4 @@ def test_shutdown_is_clean(service_models_dir, tmp_path, sig):
         kill(proc)
     assert "Application shutdown complete" in err
     assert "leaked" not in err and "Traceback" not in err, err[-3000:]
-    assert not [p for p in workers if _alive(p)]
+    assert _left(workers) == []
