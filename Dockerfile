@@ -13,6 +13,8 @@ COPY pyproject.toml README.md ./
 COPY remesh ./remesh
 COPY service ./service
 COPY subdivnet ./subdivnet
+# the bundled models go into the package (subdivnet/models links to models/)
+COPY models ./models
 RUN pip install ".[serve]" && pip check
 
 FROM python:3.11-slim
@@ -20,7 +22,6 @@ ENV PYTHONUNBUFFERED=1 PYTHONDONTWRITEBYTECODE=1 \
     PATH=/opt/venv/bin:$PATH \
     NUMBA_CACHE_DIR=/opt/numba-cache \
     OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
-    SUBDIVNET_MODELS_DIR=/app/models \
     SUBDIVNET_GALLERY_DIR=/data/gallery
 # libgomp: OpenMP runtime used by point-cloud-utils / scipy wheels
 RUN apt-get update && apt-get install -y --no-install-recommends libgomp1 \
@@ -28,12 +29,13 @@ RUN apt-get update && apt-get install -y --no-install-recommends libgomp1 \
     && useradd --create-home --uid 10001 --shell /usr/sbin/nologin subdivnet \
     && mkdir -p /data /opt/numba-cache /app && chown subdivnet:subdivnet /data /opt/numba-cache
 COPY --from=build /opt/venv /opt/venv
-COPY models /app/models
 WORKDIR /app
 USER subdivnet
-# compile (and cache) the numba kernels now, and prove the image never imports torch
+# compile (and cache) the numba kernels now, prove the image never imports torch and finds
+# the bundled models
 RUN python -c "import sys; from remesh.pipeline import warmup; warmup(); \
-import service.app, service.jobs; assert 'torch' not in sys.modules and 'matplotlib' not in sys.modules"
+import service.app, service.jobs; assert 'torch' not in sys.modules and 'matplotlib' not in sys.modules; \
+from service.config import DEFAULT_MODELS_DIR as M; assert (M / 'human-seg' / 'model.onnx').is_file(), M"
 VOLUME ["/data"]
 EXPOSE 8000
 HEALTHCHECK --interval=15s --timeout=4s --start-period=60s --retries=3 \

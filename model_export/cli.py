@@ -29,6 +29,18 @@ _HELP = {
     "weight_decay": "decoupled weight decay (AdamW)",
     "rotate": "augment with random rotations (see --rotate-mode)",
     "rotate_mode": "axis: random multiples of 90 degrees about x, y, z; so3: uniform rotations",
+    "epochs": "passes over the training shapes",
+    "batch_size": "remeshed shapes per optimiser step",
+    "lr": "peak learning rate (Adam / AdamW)",
+    "warmup_epochs": "linear learning-rate warm-up over this many epochs",
+    "label_smoothing": "classify / segment: cross-entropy label smoothing",
+    "seed": "seed of the split, the augmentation and the initial weights",
+    "scale_std": "augment with random anisotropic scaling, N(1, this) per axis",
+    "loss": "embed: supcon (supervised contrastive) | triplet",
+    "temperature": "embed, supcon: softmax temperature",
+    "margin": "embed, triplet: margin",
+    "embedding_dim": "embed: size of the L2-normalised embedding",
+    "name": "model name written into the checkpoint and the manifest (default: the task)",
 }
 
 
@@ -37,10 +49,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a SubdivNet model on remeshed .npz files")
     for name, typ, default in config_fields():
         flag = "--" + name.replace("_", "-")
+        text = _HELP.get(name, "")
+        if default not in ("", None, False) and "default" not in text:
+            text += f" (default: {default})"
         if typ is bool:
-            p.add_argument(flag, action="store_true", default=default, help=_HELP.get(name))
+            p.add_argument(flag, action="store_true", default=default, help=text)
         else:
-            p.add_argument(flag, type=typ, default=default, help=_HELP.get(name))
+            p.add_argument(flag, type=typ, default=default, help=text)
     p.set_defaults(handler=_train)
     e = sub.add_parser("export", help="export a checkpoint to OUTDIR/model.onnx + manifest.json")
     e.add_argument("checkpoint", help="a best.pt written by subdivnet train")

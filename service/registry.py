@@ -11,6 +11,7 @@ The parent process keeps only manifests; each worker process opens one
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -82,8 +83,25 @@ class ModelEntry:
             "architecture": m.architecture,
             "metrics": dict(m.metrics),
             "sha256": m.sha256,
+            "evaluation": self.evaluation(),
             **({"legend": legend(m)} if m.task == "segment" else {}),
         }
+
+    def evaluation(self) -> dict[str, Any]:
+        """The figures of ``subdivnet evaluate`` on the service path, from ``evaluation.json``
+        beside the model (what the README and the model card quote): its numbers and its
+        small one-level dicts of numbers (not the per-shape lists); ``{}`` without the file."""
+        path = self.path.parent / "evaluation.json"
+        try:
+            raw = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return {}
+
+        def number(v: Any) -> bool:
+            return isinstance(v, int | float) and not isinstance(v, bool)
+
+        return {k: v for k, v in raw.items() if number(v) or isinstance(v, str) or (
+            isinstance(v, dict) and 0 < len(v) <= 8 and all(number(x) for x in v.values()))}
 
 
 def _validate(name: str, manifest: Manifest, onnx_path: Path, expected_fv: int) -> None:

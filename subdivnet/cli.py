@@ -13,6 +13,15 @@ import sys
 
 __all__ = ["main"]
 
+_DESCRIPTION = """\
+SubdivNet: classify 3D meshes, label their parts face by face, and find similar shapes.
+
+  subdivnet serve                      the HTTP API and the viewer page (http://127.0.0.1:8000/)
+  subdivnet gallery add DIR --gallery G   fill a shape gallery (list, remove, delete, search)
+  subdivnet remesh | train | export | evaluate   build and check your own models
+
+Run `subdivnet COMMAND --help` for each command."""
+
 # (module, function registering subparsers); missing optional packages are skipped
 _REGISTRARS = (
     ("remesh.cli", "register"),
@@ -23,7 +32,8 @@ _REGISTRARS = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="subdivnet", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="subdivnet", description=_DESCRIPTION,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True)
     for module, func in _REGISTRARS:

@@ -1,0 +1,66 @@
+"""The README says what the code does: example files exist, every setting is documented with
+its default (and in ``subdivnet serve --help``), the model figures are those ``/v1/models``
+serves (``evaluation``, from each model's ``evaluation.json``)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from service.config import Settings
+from service.registry import ModelRegistry
+
+ROOT = Path(__file__).resolve().parent.parent
+README = (ROOT / "README.md").read_text()
+
+
+@pytest.mark.data
+def test_example_files_exist():
+    data = ROOT.parent / "shared" / "data"
+    if not data.is_dir():
+        pytest.skip(f"needs {data}")
+    m = re.search(r"^M=(\S+)$", README, re.M)
+    assert m, "the examples name their folder M=..."
+    named = [ROOT / m.group(1) / f for f in re.findall(r"\$M/([\w.-]+)", README)]
+    named += [ROOT / p for p in re.findall(r"(\.\./shared/data/[\w./-]+\w)", README)]
+    assert len(named) >= 6
+    assert [p for p in named if not p.exists()] == []
+
+
+def test_every_setting_is_documented_with_its_default(capsys):
+    from subdivnet.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["serve", "--help"])
+    help_text = capsys.readouterr().out
+    for name, field in Settings.model_fields.items():
+        var = f"SUBDIVNET_{name.upper()}"
+        row = re.search(rf"^\| `{var}` \| ([^|]+) \|", README, re.M)
+        assert row, f"{var} missing from the README's settings table"
+        assert var in help_text and field.description
+        if field.default_factory is None and field.default not in ("", None) and \
+                name != "models_dir":
+            assert f"`{field.default}`" in row.group(1), (var, row.group(1))
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f}%"
+
+
+def test_model_figures_match_what_the_service_serves():
+    reg = ModelRegistry.load(ROOT / "models")
+    rows = {m: line for line in README.splitlines()
+            if (m := (re.match(r"^\| `([\w-]+)` \|", line) or [None, None])[1])}
+    cls = reg.entries["psb-classifier"].evaluation()
+    assert f"{_pct(cls['accuracy_voted'])} accuracy with {cls['votes']} votes" in \
+        rows["psb-classifier"]
+    assert f"{_pct(cls['accuracy'])} with one remeshing" in rows["psb-classifier"]
+    seg = reg.entries["human-seg"].evaluation()
+    assert f"{_pct(seg['face_accuracy_voted'])} per-face accuracy" in rows["human-seg"]
+    assert f"({seg['votes']} votes)" in rows["human-seg"]
+    emb = reg.entries["psb-embedder"].evaluation()
+    one, two = emb["single"], emb["voted"]
+    assert f"NN {one['nn']:.2f}, mAP {one['map']:.2f} with one remeshing" in rows["psb-embedder"]
+    assert f"NN {two['nn']:.2f}, mAP {two['map']:.2f} with two" in rows["psb-embedder"]
