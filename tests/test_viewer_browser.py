@@ -233,3 +233,25 @@ def test_api_docs_load_offline(page, server, path, ready):
     assert "SubdivNet" in page.inner_text(ready)
     assert not page.outside, page.outside
     assert not page.errors
+
+
+def test_a_dropped_stl_is_shown(page, server):
+    """Drag and drop (here: a binary STL): the mesh is drawn and answered like an opened file."""
+    import trimesh
+
+    url, _ = server
+    _open(page, url)
+    page.click("button[data-task=classify]")
+    stl = list(trimesh.creation.capsule(height=1.0, radius=0.4).export(file_type="stl"))
+    page.evaluate("""(bytes) => {
+        const dt = new DataTransfer();
+        dt.items.add(new File([new Uint8Array(bytes)], "capsule.stl"));
+        document.getElementById("stage").dispatchEvent(
+            new DragEvent("drop", {dataTransfer: dt, bubbles: true, cancelable: true}));
+    }""", stl)
+    page.wait_for_selector("body[data-state=done], body[data-state=error]", timeout=120_000)
+    assert page.get_attribute("body", "data-state") == "done", page.inner_text("#error")
+    assert page.evaluate("window.viewerState.mesh.geometry.attributes.position.count") == \
+        3 * len(trimesh.creation.capsule(height=1.0, radius=0.4).faces)
+    assert page.locator("#scores tr").count() == 5
+    assert not page.errors and not page.outside
