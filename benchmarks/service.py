@@ -18,7 +18,6 @@ import argparse
 import os
 import platform
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -110,31 +109,22 @@ def _models_dir(arg: str | None, tmp: Path, untrained: bool = False) -> Path:
     return build_models_dir(tmp / "models", base_faces=96, depth=3)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _serve(env: dict, port: int) -> subprocess.Popen:
+    """``subdivnet serve`` on ``port``, returned once ``/readyz`` answers 200."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from live_server import wait_ready
+
     proc = subprocess.Popen(
         [sys.executable, "-m", "subdivnet.cli", "serve", "--host", "127.0.0.1", "--port",
          str(port), "--log-level", "warning"],
         env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         start_new_session=True,
     )
-    url = f"http://127.0.0.1:{port}"
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < 300:
-        if proc.poll() is not None:
-            raise SystemExit("server exited during start-up")
-        try:
-            if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
-                return proc
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.3)
-    raise SystemExit("server not ready after 300 s")
+    try:
+        wait_ready(f"http://127.0.0.1:{port}", proc, timeout=300)
+    except AssertionError as e:
+        raise SystemExit(f"server did not start: {e}") from None
+    return proc
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -260,7 +250,10 @@ def main() -> None:
 
     env = dict(os.environ, SUBDIVNET_MODELS_DIR=str(models), SUBDIVNET_GALLERY_DIR=str(gallery_dir),
                SUBDIVNET_WORKERS=str(args.workers), SUBDIVNET_MAX_QUEUE="16")
-    port = _free_port()
+    sys.path.insert(0, str(ROOT / "tests"))
+    from live_server import free_port
+
+    port = free_port()
     url = f"http://127.0.0.1:{port}"
     proc = _serve(env, port)
     fives = 0
