@@ -64,3 +64,13 @@ def test_model_figures_match_what_the_service_serves():
     one, two = emb["single"], emb["voted"]
     assert f"NN {one['nn']:.2f}, mAP {one['map']:.2f} with one remeshing" in rows["psb-embedder"]
     assert f"NN {two['nn']:.2f}, mAP {two['map']:.2f} with two" in rows["psb-embedder"]
+
+
+def test_calibration_figures_match_the_manifests():
+    reg = ModelRegistry.load(ROOT / "models")
+    rows = {m: line for line in README.splitlines()
+            if (m := (re.match(r"^\| `([\w-]+)` \|", line) or [None, None])[1])}
+    for name in ("psb-classifier", "human-seg"):
+        cal = reg.entries[name].manifest.calibration
+        assert f"ECE {cal['ece_after']:.3f} after scaling" in rows[name], name
+        assert f"{_pct(cal['false_alarm_rate'])} false" in rows[name], name
