@@ -43,13 +43,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--save-mesh", action="store_true", help="also write the finest level as OBJ")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run on a Ray cluster (auto | local | ray://host:10001); inputs may "
+                   "then be URIs (docs/deploy.md)")
     p.set_defaults(handler=_main)
 
 
-def expand_inputs(inputs: list[str]) -> list[Path]:
-    """Files as given, folders expanded to their mesh files (sorted by name)."""
-    out: list[Path] = []
+def expand_inputs(inputs: list[str]) -> list[Path | str]:
+    """Files as given, folders expanded to their mesh files (sorted by name); a URI
+    (``s3://...``, ``file://...``: :mod:`batch.uris`) stays a string."""
+    out: list[Path | str] = []
     for item in inputs:
+        if "://" in str(item):
+            from batch.uris import list_files
+
+            suffix = Path(str(item)).suffix.lower()
+            out += [item] if suffix in _SUFFIXES else list_files(item, _SUFFIXES)
+            continue
         p = Path(item)
         if p.is_dir():
             out += sorted(q for q in p.iterdir() if q.suffix.lower() in _SUFFIXES)
@@ -123,15 +133,18 @@ def _load_report(path: Path) -> dict[tuple[str, int], dict]:
 
 
 def remesh_dataset(
-    inputs: list[Path],
+    inputs: list[Path | str],
     out: Path,
     config: RemeshConfig,
     seeds: int,
     workers: int,
     save_mesh: bool = False,
     progress: bool = True,
+    ray: str | None = None,
 ) -> list[dict]:
-    """Remesh every (input, seed) not already done; returns the full report."""
+    """Remesh every (input, seed) not already done; returns the full report. ``ray``: a Ray
+    cluster address (``auto``, ``local``, ...) to run the jobs on instead of local processes
+    (``workers`` actors)."""
     from tqdm import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
@@ -145,12 +158,29 @@ def remesh_dataset(
         for seed in range(seeds):
             key = (str(path), seed)
             done = entries.get(key, {}).get("status") == "ok"
-            if done and (out / f"{_out_stem(path, seed)}.npz").exists():
+            if done and (out / f"{_out_stem(Path(path), seed)}.npz").exists():
                 continue
             todo.append(key)
     bar = tqdm(total=len(todo), desc="remesh", unit="mesh", disable=not progress)
     failed = 0
     last_write = time.monotonic()
+
+    def record(key: tuple[str, int], entry: dict) -> None:
+        nonlocal failed, last_write
+        entries[key] = entry
+        todo.remove(key)
+        failed += entry["status"] != "ok"
+        bar.update(1)
+        bar.set_postfix(failed=failed)
+        if time.monotonic() - last_write > 2.0:
+            _write_report(report_path, entries)
+            last_write = time.monotonic()
+
+    if ray is not None:  # the same remesh_one on a Ray cluster (remesh/ray_backend.py)
+        from .ray_backend import remesh_on_ray
+
+        for key, entry in remesh_on_ray(list(todo), config, str(out), save_mesh, ray, workers):
+            record(key, entry)
     while todo:
         try:
             with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
@@ -159,16 +189,7 @@ def remesh_dataset(
                     for p, s in todo
                 }
                 for fut in as_completed(futures):
-                    key = futures[fut]
-                    entry = fut.result()
-                    entries[key] = entry
-                    todo.remove(key)
-                    failed += entry["status"] != "ok"
-                    bar.update(1)
-                    bar.set_postfix(failed=failed)
-                    if time.monotonic() - last_write > 2.0:
-                        _write_report(report_path, entries)
-                        last_write = time.monotonic()
+                    record(futures[fut], fut.result())
         except BrokenProcessPool:
             # A worker died (out of memory, a crash in native code). Blame the oldest unfinished
             # item, record it, and go on with a fresh pool.
@@ -193,10 +214,14 @@ def _main(args: argparse.Namespace) -> int:
         timeout_s=args.timeout,
     )
     inputs = expand_inputs(args.inputs)
+    if args.ray is None and any(isinstance(p, str) for p in inputs):
+        log.error("URI inputs (%s) need --ray", args.inputs)
+        return 2
     if not inputs:
         log.error("no mesh files found in %s", args.inputs)
         return 2
-    rows = remesh_dataset(inputs, args.out, config, args.seeds, args.workers, args.save_mesh)
+    rows = remesh_dataset(inputs, args.out, config, args.seeds, args.workers, args.save_mesh,
+                          ray=args.ray)
     ok = sum(r["status"] == "ok" for r in rows)
     log.info("remeshed %d/%d (%s)", ok, len(rows), json.dumps(asdict(config)))
     return 0 if ok == len(rows) else 1
