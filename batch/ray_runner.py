@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import time
 import uuid
 from collections.abc import Callable, Hashable, Iterable, Iterator
@@ -151,12 +152,15 @@ class RayPool:
             self.pids = self._ray.get([a.ready.remote() for a in self._actors])
         except self._ray.exceptions.RayError as e:
             self.close()
-            raise BatchSetupError(f"a Ray worker could not be set up: {_cause(e)}") from None
+            raise BatchSetupError(f"a Ray worker could not be set up: {_last_line(e)}") from None
 
-    def _replace(self, actor: Any) -> Any:
-        self._ray.kill(actor, no_restart=True)
+    def _replace(self, slot: int, starting: dict[Any, int]) -> None:
+        """Kill the actor of ``slot`` and start another; it takes jobs once set up (its
+        ``ready`` reference in ``starting`` resolves), so set-up time is no job's time."""
+        self._ray.kill(self._actors[slot], no_restart=True)
         self.stats.replaced += 1
-        return self._new_actor()
+        self._actors[slot] = self._new_actor()
+        starting[self._actors[slot].ready.remote()] = slot
 
     def close(self) -> None:
         for a in self._actors:
@@ -204,6 +208,7 @@ class RayPool:
         # ref -> (actor slot, index, key, args, attempt, started)
         flight: dict[Any, tuple[int, int, Hashable, tuple, int, float]] = {}
         retry: list[tuple[int, Hashable, tuple, int]] = []
+        starting: dict[Any, int] = {}  # ready ref of a replacement actor -> its slot
         exhausted = False
         while True:
             while idle and (retry or not exhausted):
@@ -219,10 +224,14 @@ class RayPool:
                 slot = idle.pop()
                 ref = self._actors[slot].run.remote(fn, args)
                 flight[ref] = (slot, index, key, args, attempt, time.monotonic())
-            if not flight:
+            if not flight and not (starting and (retry or not exhausted)):
                 return
-            ready, _ = ray.wait(list(flight), num_returns=1, timeout=self._wait_s(flight))
+            ready, _ = ray.wait([*flight, *starting], num_returns=1,
+                                timeout=self._wait_s(flight))
             for ref in ready:
+                if ref in starting:
+                    idle.append(self._started(ref, starting))
+                    continue
                 slot, index, key, args, attempt, started = flight.pop(ref)
                 try:
                     out = ray.get(ref)
@@ -232,9 +241,9 @@ class RayPool:
                     idle.append(slot)
                 except ray.exceptions.RayError as e:  # the worker died under it
                     self.stats.crashed += 1
-                    log.warning("worker died on %s (attempt %d): %s", key, attempt, e)
-                    self._actors[slot] = self._replace(self._actors[slot])
-                    idle.append(slot)
+                    log.warning("worker died on %s (attempt %d): %s", key, attempt,
+                                _last_line(e))
+                    self._replace(slot, starting)
                     out = self._again(retry, index, key, args, attempt, "WorkerCrashedError",
                                       "the worker process died while running this job")
                     if out is None:
@@ -245,15 +254,24 @@ class RayPool:
                 self.stats.done += 1
                 self.stats.failed += isinstance(out, TaskFailure)
                 yield index, key, out
-            yield from self._expire(flight, idle, retry)
+            yield from self._expire(flight, starting, retry)
+
+    def _started(self, ref: Any, starting: dict[Any, int]) -> int:
+        slot = starting.pop(ref)
+        try:
+            self._ray.get(ref)
+        except self._ray.exceptions.RayError as e:
+            raise BatchSetupError(f"a replacement Ray worker could not be set up: "
+                                  f"{_last_line(e)}") from None
+        return slot
 
     def _wait_s(self, flight: dict) -> float:
-        if self.timeout_s is None:
+        if self.timeout_s is None or not flight:
             return 1.0
         first = min(started for *_, started in flight.values())
         return max(0.01, min(1.0, first + self.timeout_s - time.monotonic()))
 
-    def _expire(self, flight: dict, idle: list[int], retry: list
+    def _expire(self, flight: dict, starting: dict[Any, int], retry: list
                 ) -> Iterator[tuple[int, Hashable, Any]]:
         """Kill the actor of every job past its time; retry the job or fail it."""
         if self.timeout_s is None:
@@ -264,8 +282,7 @@ class RayPool:
             self.stats.timed_out += 1
             log.warning("%s ran past %.1f s (attempt %d): worker killed", key, self.timeout_s,
                         attempt)
-            self._actors[slot] = self._replace(self._actors[slot])
-            idle.append(slot)
+            self._replace(slot, starting)
             out = self._again(retry, index, key, args, attempt, "BatchTimeoutError",
                               f"the job ran past its {self.timeout_s:g} s limit")
             if out is not None:
@@ -281,6 +298,12 @@ class RayPool:
             retry.append((index, key, args, attempt + 1))
             return None
         return TaskFailure(kind, f"{message} ({attempt} attempts)", attempt)
+
+
+def _last_line(e: BaseException) -> str:
+    """The final line of a Ray error's text (the worker's own exception), colours removed."""
+    lines = [ln.strip() for ln in re.sub(r"\x1b\[[0-9;]*m", "", str(e)).splitlines()]
+    return next((ln for ln in reversed(lines) if ln), type(e).__name__)
 
 
 def _cause(e: BaseException) -> BaseException:

@@ -22,6 +22,7 @@ import csv
 import json
 import logging
 import time
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
@@ -57,6 +58,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rotations", type=int, default=None,
                    help="test-time rotations per remeshing (default: the manifest's)")
     p.add_argument("--out", type=Path, default=None, help="write results JSON (+ PNG) here")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run on a Ray cluster (auto | local | ray://host:10001), --workers actors")
     p.set_defaults(handler=_main)
 
 
@@ -203,15 +206,13 @@ def _confusion_png(cm: list[list[int]], labels: list[str], path: Path, title: st
 
 def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[str] | None = None,
              limit: int | None = None, workers: int = 2, progress: bool = True,
-             rotations: int | None = None) -> dict[str, Any]:
+             rotations: int | None = None, ray: str | None = None) -> dict[str, Any]:
     """Run the model on the folder; returns the figures (see the module docstring).
-    ``rotations`` overrides the manifest's test-time rotations (``Manifest.rotations``)."""
+    ``rotations`` overrides the manifest's test-time rotations (``Manifest.rotations``).
+    ``ray``: a Ray cluster address to run the shapes on (``evaluation/ray_backend.py``)."""
     import dataclasses
 
-    from tqdm import tqdm
-
     from service.registry import ModelRegistry
-    from service.worker import init_worker
 
     entry = ModelRegistry.load(model_dir.parent).resolve(
         _task_of(model_dir), name=model_dir.name
@@ -229,16 +230,10 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     # retrieval: the database is the whole folder; classify / segment: only the queries
     todo = samples if task == "embed" and limit is None else queries
     results: dict[str, dict] = {}
-    ctx = get_context("spawn")
-    with ProcessPoolExecutor(max(1, workers), mp_context=ctx, initializer=init_worker,
-                             initargs=(1, {entry.name: str(entry.path)}, True)) as pool:
-        run_entry = dataclasses.replace(entry, manifest=manifest)
-        futs = [pool.submit(_predict, run_entry, s, votes) for s in todo]
-        for fut in tqdm(as_completed(futs), total=len(futs), desc=f"evaluate {entry.name}",
-                        disable=not progress):
-            r = fut.result()
-            r["label_ids"] = list(entry.manifest.label_ids)
-            results[r["id"]] = r
+    run_entry = dataclasses.replace(entry, manifest=manifest)
+    for r in _predictions(run_entry, todo, votes, workers, progress, ray):
+        r["label_ids"] = list(entry.manifest.label_ids)
+        results[r["id"]] = r
     out: dict[str, Any] = {"model": entry.name, "task": task, "data": str(data_dir),
                            "votes": votes, "rotations": manifest.rotations,
                            "shapes": len(queries)}
@@ -254,6 +249,27 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     return out
 
 
+def _predictions(entry: Any, todo: list[Sample], votes: int, workers: int, progress: bool,
+                 ray: str | None) -> Iterator[dict]:
+    """One :func:`_predict` row per shape, from local processes or a Ray cluster."""
+    if ray is not None:
+        from .ray_backend import predict_on_ray
+
+        yield from predict_on_ray(entry, todo, votes, workers, ray, progress)
+        return
+    from tqdm import tqdm
+
+    from service.worker import init_worker
+
+    ctx = get_context("spawn")
+    with ProcessPoolExecutor(max(1, workers), mp_context=ctx, initializer=init_worker,
+                             initargs=(1, {entry.name: str(entry.path)}, True)) as pool:
+        futs = [pool.submit(_predict, entry, s, votes) for s in todo]
+        for fut in tqdm(as_completed(futs), total=len(futs), desc=f"evaluate {entry.name}",
+                        disable=not progress):
+            yield fut.result()
+
+
 def _task_of(model_dir: Path) -> str:
     from remesh.manifest import Manifest
 
@@ -265,7 +281,7 @@ def _main(args: argparse.Namespace) -> int:
     if args.split is not None:
         subset = {str(i) for i in json.loads(args.split.read_text())[args.subset]}
     res = evaluate(args.model, args.data, args.votes, subset, args.limit, args.workers,
-                   rotations=args.rotations)
+                   rotations=args.rotations, ray=args.ray)
     summary = {k: v for k, v in res.items()
                if k not in ("confusion_matrix", "per_mesh_accuracy_voted")}
     print(json.dumps(summary, indent=1))  # noqa: T201 - the command's output

@@ -213,7 +213,11 @@ def _main(args: argparse.Namespace) -> int:
         base_faces=args.base, depth=args.depth, work_faces=max(args.work_faces, args.base),
         timeout_s=args.timeout,
     )
-    inputs = expand_inputs(args.inputs)
+    try:
+        inputs = expand_inputs(args.inputs)
+    except (OSError, ValueError) as e:  # a URI that cannot be listed
+        log.error("%s", e)
+        return 2
     if args.ray is None and any(isinstance(p, str) for p in inputs):
         log.error("URI inputs (%s) need --ray", args.inputs)
         return 2

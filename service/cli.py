@@ -27,12 +27,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Embed every mesh under DIR (id: file stem) into the settings' gallery store. "
         "A running server on the same SQLite store picks the new shapes up on its next call; "
         "Qdrant local mode locks its folder (stop the server, or use a Qdrant server).")
-    a.add_argument("dir", type=Path, help="folder of meshes (searched recursively)")
+    a.add_argument("dir", help="folder of meshes (searched recursively)")
     a.add_argument("--gallery", default="default", help="gallery name (created if missing)")
     a.add_argument("--model", default=None, help="embedding model (default: the default)")
     a.add_argument("--metadata", type=Path, default=None,
                    help="CSV with an `id` column; other columns become metadata")
     a.add_argument("--workers", type=int, default=None, help="processes (default: settings)")
+    a.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run on a Ray cluster (auto | local | ray://host:10001); DIR may be a "
+                   "URI; ids already stored are skipped (service/gallery_ray.py)")
     a.set_defaults(handler=_gallery_add)
 
 
@@ -59,9 +62,9 @@ def _read_metadata(path: Path | None) -> dict[str, dict[str, Any]]:
         return {row.pop("id"): dict(row) for row in csv.DictReader(fh)}
 
 
-def index_folder(folder: Path, gallery: str, model: str | None = None,
+def index_folder(folder: Path | str, gallery: str, model: str | None = None,
                  metadata: dict[str, dict[str, Any]] | None = None,
-                 workers: int | None = None) -> dict[str, int]:
+                 workers: int | None = None, ray: str | None = None) -> dict[str, int]:
     """Embed every mesh under ``folder`` and upsert it into ``gallery`` (id: the file stem).
     Uses the settings' store and models; returns counts ``{"added", "failed"}``."""
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
@@ -93,7 +96,11 @@ def index_folder(folder: Path, gallery: str, model: str | None = None,
         else:  # an existing gallery is filled only by its own model and version
             entry = registry.resolve("embed", model or info.model or None)
             check_model(info, entry.name, entry.manifest.sha256)
-        files = sorted(p for p in folder.rglob("*")
+        if ray is not None:  # the same job on a Ray cluster
+            from .gallery_ray import add_on_ray
+
+            return add_on_ray(str(folder), store, gallery, entry, settings, metadata, workers, ray)
+        files = sorted(p for p in Path(folder).rglob("*")
                        if p.is_file() and p.suffix.lower().lstrip(".") in FORMATS)
         counts = {"added": 0, "failed": 0}
         n = workers or settings.workers
@@ -143,13 +150,18 @@ def index_folder(folder: Path, gallery: str, model: str | None = None,
 
 
 def _gallery_add(args: argparse.Namespace) -> int:
+    from batch.ray_runner import BatchSetupError
+
     from .errors import ServiceError
 
     try:
         counts = index_folder(args.dir, args.gallery, args.model, _read_metadata(args.metadata),
-                              args.workers)
+                              args.workers, args.ray)
     except ServiceError as e:  # unknown model, a gallery of another model version, ...
         log.error("gallery %s: %s (%s)", args.gallery, e, e.code)
+        return 2
+    except (OSError, ValueError, BatchSetupError) as e:  # --ray: a bad URI, no cluster
+        log.error("gallery %s: %s", args.gallery, e)
         return 2
     log.info("gallery %s: %s", args.gallery, json.dumps(counts))
     return 0 if counts["added"] or not counts["failed"] else 1

@@ -1,0 +1,100 @@
+"""``subdivnet gallery add DIR --ray ADDRESS``: the local pool's job (``jobs.make_job`` +
+``jobs.run_job``, one embedding per mesh) on Ray actors set up by ``worker.init_worker`` (one
+onnxruntime session per worker), written through the settings' store in batches.
+
+``DIR`` may be a URI (:mod:`batch.uris`: ``s3://bucket/meshes`` with ``s3fs`` installed); a
+worker reads its mesh itself, so the driver never holds the collection's bytes. Shape ids are
+file stems, as in the local run. Resumable: ids the gallery already holds are skipped (delete
+them, or fill a new gallery, to embed them again). For a cluster the store is Qdrant
+(``SUBDIVNET_GALLERY_BACKEND=qdrant``, ``SUBDIVNET_QDRANT_URL``): workers never touch the store,
+only the driver writes, ``batch_size`` shapes per call.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import PurePosixPath
+from typing import TYPE_CHECKING, Any
+
+from batch.ray_runner import RayPool, TaskFailure
+from batch.uris import list_files, name_of, read_bytes
+
+from .errors import ShapeNotFoundError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .config import Settings
+    from .gallery.base import GalleryStore
+    from .registry import ModelEntry
+
+__all__ = ["embed_location", "add_on_ray", "BATCH_SIZE"]
+
+log = logging.getLogger(__name__)
+
+#: shapes per store write
+BATCH_SIZE = 128
+
+
+def embed_location(entry: ModelEntry, location: str, settings: Settings) -> dict[str, Any]:
+    """Worker: the embedding of the mesh at ``location`` (path or URI) by the local run's job,
+    ``{"embedding": [E]}``, or ``{"error": {"type", "message"}}``; never raises."""
+    from remesh.errors import MeshError
+
+    from .jobs import make_job, run_job
+
+    try:
+        data = read_bytes(location)
+        job = make_job(entry, "embed", data, PurePosixPath(location).suffix.lower().lstrip("."),
+                       settings)
+        return {"embedding": list(run_job(job).answer.embedding)}
+    except (MeshError, OSError) as e:
+        return {"error": {"type": type(e).__name__, "message": str(e)}}
+
+
+def _stored(store: GalleryStore, gallery: str, shape_id: str) -> bool:
+    try:
+        store.get(gallery, shape_id)
+    except ShapeNotFoundError:
+        return False
+    return True
+
+
+def add_on_ray(location: str, store: GalleryStore, gallery: str, entry: ModelEntry,
+               settings: Settings, metadata: dict[str, dict[str, Any]], workers: int | None,
+               address: str, batch_size: int = BATCH_SIZE) -> dict[str, int]:
+    """Embed every mesh under ``location`` not yet in ``gallery`` on the Ray cluster at
+    ``address``; returns counts ``{"added", "failed", "skipped", "retried"}``."""
+    from .upload import FORMATS
+    from .worker import init_worker
+
+    files = list_files(str(location), tuple(f".{f}" for f in FORMATS), recursive=True)
+    todo = [f for f in files if not _stored(store, gallery, PurePosixPath(f).stem)]
+    counts = {"added": 0, "failed": 0, "skipped": len(files) - len(todo), "retried": 0}
+    batch: list[tuple[str, list[float], dict[str, Any]]] = []
+
+    def flush() -> None:
+        counts["added"] += store.add_many(gallery, batch)
+        batch.clear()
+
+    n = workers or settings.workers
+    with RayPool(address, n, init=init_worker,
+                 initargs=(settings.ort_threads, {entry.name: str(entry.path)}),
+                 timeout_s=float(settings.request_timeout_s), name="gallery") as pool:
+        jobs = ((f, (entry, f, settings)) for f in todo)
+        try:
+            for f, out in pool.imap(embed_location, jobs, progress=f"gallery {gallery}",
+                                    total=len(todo)):
+                if isinstance(out, TaskFailure):
+                    out = {"error": {"type": out.type, "message": out.message}}
+                if "error" in out:  # one bad file does not stop the run
+                    log.warning("%s: %s: %s", name_of(f), out["error"]["type"],
+                                out["error"]["message"])
+                    counts["failed"] += 1
+                    continue
+                sid = PurePosixPath(f).stem
+                batch.append((sid, out["embedding"], {"file": name_of(f), **metadata.get(sid, {})}))
+                if len(batch) >= batch_size:
+                    flush()
+        finally:  # what was embedded is kept, even when the run is stopped
+            flush()
+            counts["retried"] = pool.stats.retried
+    return counts
