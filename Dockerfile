@@ -12,6 +12,7 @@ WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY remesh ./remesh
 COPY service ./service
+COPY batch ./batch
 COPY subdivnet ./subdivnet
 RUN pip install ".[serve]" && pip check
 

@@ -280,8 +280,14 @@ def _main(args: argparse.Namespace) -> int:
     subset = None
     if args.split is not None:
         subset = {str(i) for i in json.loads(args.split.read_text())[args.subset]}
-    res = evaluate(args.model, args.data, args.votes, subset, args.limit, args.workers,
-                   rotations=args.rotations, ray=args.ray)
+    from batch.ray_runner import BatchSetupError
+
+    try:
+        res = evaluate(args.model, args.data, args.votes, subset, args.limit, args.workers,
+                       rotations=args.rotations, ray=args.ray)
+    except BatchSetupError as e:  # --ray: no cluster there, a worker that cannot start
+        log.error("%s", e)
+        return 2
     summary = {k: v for k, v in res.items()
                if k not in ("confusion_matrix", "per_mesh_accuracy_voted")}
     print(json.dumps(summary, indent=1))  # noqa: T201 - the command's output

@@ -153,14 +153,14 @@ def remesh_dataset(
     (out / "remesh_config.json").write_text(json.dumps(settings, indent=1))
     report_path = out / "report.json"
     entries = _load_report(report_path)
-    todo = []
+    todo: dict[tuple[str, int], None] = {}  # insertion-ordered; O(1) removal
     for path in inputs:
         for seed in range(seeds):
             key = (str(path), seed)
             done = entries.get(key, {}).get("status") == "ok"
             if done and (out / f"{_out_stem(Path(path), seed)}.npz").exists():
                 continue
-            todo.append(key)
+            todo[key] = None
     bar = tqdm(total=len(todo), desc="remesh", unit="mesh", disable=not progress)
     failed = 0
     last_write = time.monotonic()
@@ -168,7 +168,7 @@ def remesh_dataset(
     def record(key: tuple[str, int], entry: dict) -> None:
         nonlocal failed, last_write
         entries[key] = entry
-        todo.remove(key)
+        del todo[key]
         failed += entry["status"] != "ok"
         bar.update(1)
         bar.set_postfix(failed=failed)
@@ -193,7 +193,8 @@ def remesh_dataset(
         except BrokenProcessPool:
             # A worker died (out of memory, a crash in native code). Blame the oldest unfinished
             # item, record it, and go on with a fresh pool.
-            key = todo.pop(0)
+            key = next(iter(todo))
+            del todo[key]
             entries[key] = {
                 "input": key[0], "seed": key[1], "status": "error",
                 "error": {"type": "WorkerCrashed", "message": "the worker process died"},
@@ -224,8 +225,14 @@ def _main(args: argparse.Namespace) -> int:
     if not inputs:
         log.error("no mesh files found in %s", args.inputs)
         return 2
-    rows = remesh_dataset(inputs, args.out, config, args.seeds, args.workers, args.save_mesh,
-                          ray=args.ray)
+    from batch.ray_runner import BatchSetupError
+
+    try:
+        rows = remesh_dataset(inputs, args.out, config, args.seeds, args.workers,
+                              args.save_mesh, ray=args.ray)
+    except BatchSetupError as e:  # --ray: no cluster there, a worker that cannot start
+        log.error("%s", e)
+        return 2
     ok = sum(r["status"] == "ok" for r in rows)
     log.info("remeshed %d/%d (%s)", ok, len(rows), json.dumps(asdict(config)))
     return 0 if ok == len(rows) else 1

@@ -46,7 +46,7 @@ def embed_location(entry: ModelEntry, location: str, settings: Settings) -> dict
         job = make_job(entry, "embed", data, PurePosixPath(location).suffix.lower().lstrip("."),
                        settings)
         return {"embedding": list(run_job(job).answer.embedding)}
-    except (MeshError, OSError) as e:
+    except (MeshError, OSError, ValueError) as e:  # ValueError: a location fsspec refuses
         return {"error": {"type": type(e).__name__, "message": str(e)}}
 
 

@@ -5,7 +5,10 @@
 * ``service/`` never imports torch, ``model_export`` or ``evaluation`` (nor matplotlib: the
   image has the ``serve`` extra only);
 * ``evaluation/`` never imports torch or ``model_export``;
-* torch lives in ``model_export/`` only.
+* ``batch/`` (the Ray pool, URIs: a bottom layer every other may use) imports none of this
+  project's other packages, torch, fastapi or onnxruntime;
+* torch lives in ``model_export/`` only; ``ray`` and ``fsspec`` (the ``ray`` extra) are imported
+  lazily, by a ``--ray`` run only.
 
 Checked twice: an AST scan of every import statement in every file (lazy imports inside
 functions included), and every module imported in a fresh interpreter whose ``sys.modules``
@@ -30,8 +33,13 @@ FORBIDDEN = {
                "evaluation", "matplotlib"},
     "service": {"torch", "model_export", "evaluation", "matplotlib"},
     "evaluation": {"torch", "model_export"},
+    "batch": {"torch", "fastapi", "starlette", "onnxruntime", "matplotlib", "remesh",
+              "model_export", "service", "evaluation"},
     "subdivnet": {"torch"},
 }
+
+#: optional packages no module may pull in at import time
+LAZY = {"ray", "fsspec"}
 
 
 def _imported_roots(path: Path, own: str | None = None) -> set[str]:
@@ -78,13 +86,13 @@ def _modules_after(code: str) -> set[str]:
     return set(out.stdout.split())
 
 
-@pytest.mark.parametrize("package", ["remesh", "service", "evaluation"])
+@pytest.mark.parametrize("package", ["remesh", "service", "evaluation", "batch"])
 def test_importing_every_module_pulls_in_nothing_forbidden(package):
     mods = _modules(package)
     assert len(mods) >= 2
     loaded = _modules_after("\n".join(f"import {m}" for m in mods))
     assert set(mods) <= loaded  # every module really was imported
-    assert {m.split(".")[0] for m in loaded} & FORBIDDEN[package] == set()
+    assert {m.split(".")[0] for m in loaded} & (FORBIDDEN[package] | LAZY) == set()
 
 
 def test_cli_parser_is_torch_free():
