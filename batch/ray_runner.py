@@ -34,7 +34,7 @@ import re
 import time
 import uuid
 from collections.abc import Callable, Hashable, Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 __all__ = ["RayPool", "TaskFailure", "BatchSetupError", "connect", "NAMESPACE"]
@@ -70,8 +70,9 @@ class PoolStats:
     timed_out: int = 0
     #: actors made to replace dead or killed ones
     replaced: int = 0
+    #: wall seconds of imap calls, and the sum of finished jobs' dispatch-to-result seconds
     seconds: float = 0.0
-    per_job_seconds: list[float] = field(default_factory=list)
+    job_seconds: float = 0.0
 
 
 class _Worker:
@@ -249,7 +250,7 @@ class RayPool:
                     if out is None:
                         continue
                 else:
-                    self.stats.per_job_seconds.append(time.monotonic() - started)
+                    self.stats.job_seconds += time.monotonic() - started
                     idle.append(slot)
                 self.stats.done += 1
                 self.stats.failed += isinstance(out, TaskFailure)

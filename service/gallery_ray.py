@@ -62,7 +62,9 @@ def add_on_ray(location: str, store: GalleryStore, gallery: str, entry: ModelEnt
                settings: Settings, metadata: dict[str, dict[str, Any]], workers: int | None,
                address: str, batch_size: int = BATCH_SIZE) -> dict[str, int]:
     """Embed every mesh under ``location`` not yet in ``gallery`` on the Ray cluster at
-    ``address``; returns counts ``{"added", "failed", "skipped", "retried"}``."""
+    ``address``; returns counts ``{"added", "failed", "skipped", "retried"}``. The remesher
+    stops itself after ``settings.remesh_timeout_s``; a job still running after twice the
+    request timeout + 30 s is a hang: its worker is killed and the mesh retried."""
     from .upload import FORMATS
     from .worker import init_worker
 
@@ -78,7 +80,7 @@ def add_on_ray(location: str, store: GalleryStore, gallery: str, entry: ModelEnt
     n = workers or settings.workers
     with RayPool(address, n, init=init_worker,
                  initargs=(settings.ort_threads, {entry.name: str(entry.path)}),
-                 timeout_s=float(settings.request_timeout_s), name="gallery") as pool:
+                 timeout_s=2.0 * settings.request_timeout_s + 30.0, name="gallery") as pool:
         jobs = ((f, (entry, f, settings)) for f in todo)
         try:
             for f, out in pool.imap(embed_location, jobs, progress=f"gallery {gallery}",
