@@ -1,7 +1,8 @@
 # The service with the distributed gallery backend (Qdrant).
 #   SUBDIVNET_API_KEY=change-me docker compose up --build
 # Scale out: run more `subdivnet` replicas behind a load balancer; they are stateless (the
-# gallery lives in Qdrant), each with one worker per core.
+# gallery lives in Qdrant), each with one worker per core: deploy/compose.replicas.yml and
+# docs/deploy.md.
 services:
   qdrant:
     # keep within one minor version of qdrant-client (1.20.x, pyproject.toml)

@@ -117,9 +117,9 @@ def connect(address: str, workers: int | None = None, temp_dir: str | None = Non
 class RayPool:
     """``workers`` Ray actors, each set up once by ``init(*initargs)``; see the module doc.
 
-    ``address``: see :func:`connect`. ``timeout_s``: the hard limit of one job on one worker
-    (None: no limit). ``cpus_per_worker``: CPUs Ray reserves per actor (1: as many actors as
-    cores, like the local pool)."""
+    ``address``: see :func:`connect`. ``workers``: actors, at most the cluster's CPUs /
+    ``cpus_per_worker`` (Ray reserves that many CPUs per actor; 1: one actor per core, like the
+    local pool). ``timeout_s``: the hard limit of one job on one worker (None: no limit)."""
 
     def __init__(self, address: str, workers: int, init: Callable[..., Any] | None = None,
                  initargs: tuple = (), *, timeout_s: float | None = None, retries: int = 1,
@@ -128,7 +128,7 @@ class RayPool:
         import ray
 
         self._ray = ray
-        self.workers = max(1, int(workers))
+        self.workers = _fit(max(1, int(workers)), cpus_per_worker, ray.cluster_resources())
         self.timeout_s = timeout_s
         self.retries = max(0, int(retries))
         self._init, self._initargs = init, initargs
@@ -299,6 +299,16 @@ class RayPool:
             retry.append((index, key, args, attempt + 1))
             return None
         return TaskFailure(kind, f"{message} ({attempt} attempts)", attempt)
+
+
+def _fit(workers: int, cpus_per_worker: float, resources: dict[str, float]) -> int:
+    """At most as many actors as the cluster has CPUs for (more would wait forever)."""
+    room = int(resources.get("CPU", 0) // cpus_per_worker) if cpus_per_worker > 0 else workers
+    if 0 < room < workers:
+        log.warning("%d workers asked, the cluster has CPUs for %d: using %d", workers, room,
+                    room)
+        return room
+    return workers
 
 
 def _last_line(e: BaseException) -> str:

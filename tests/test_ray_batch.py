@@ -48,7 +48,8 @@ def ray_cluster():
 
 # --- the pool ------------------------------------------------------------------------------
 def test_pool_results_keyed_and_in_input_order():
-    with RayPool("auto", 2) as pool:
+    with RayPool("auto", 3) as pool:
+        assert pool.workers == 2  # no more actors than the cluster has CPUs (3 would hang)
         items = [(f"k{i}", (i,)) for i in range(7)]
         assert dict(pool.imap(ray_jobs.square, items)) == {f"k{i}": i * i for i in range(7)}
         assert list(pool.imap(ray_jobs.square, items, ordered=True)) == [
