@@ -8,10 +8,25 @@ where each shape queries all others and a retrieved shape is relevant when its c
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-__all__ = ["confusion_matrix", "softmax", "vote", "retrieval_metrics"]
+__all__ = [
+    "confusion_matrix",
+    "softmax",
+    "vote",
+    "retrieval_metrics",
+    "expected_calibration_error",
+    "fit_temperature",
+    "energy",
+    "mahalanobis",
+    "gaussian_fit",
+    "Calibration",
+    "load_stats",
+    "save_stats",
+]
 
 
 def confusion_matrix(y_true: Sequence[int], y_pred: Sequence[int], n_classes: int) -> np.ndarray:
@@ -51,6 +66,151 @@ def vote(probabilities: np.ndarray | Iterable[np.ndarray]) -> np.ndarray:
     if total is None or total.ndim < 1:
         raise ValueError("need at least one vote of class probabilities [..., K]")
     return total / n
+
+
+def expected_calibration_error(
+    probabilities: np.ndarray, labels: Sequence[int], bins: int = 15
+) -> float:
+    """ECE (Guo et al. 2017): over ``bins`` equal-width bins of the top probability, the mean
+    gap between confidence and accuracy, weighted by the bin's share of the samples.
+    ``probabilities [N, K]``, ``labels [N]`` class indices."""
+    p = np.asarray(probabilities, dtype=np.float64)
+    y = np.asarray(labels, dtype=np.int64)
+    if p.ndim != 2 or len(p) != len(y) or len(y) == 0:
+        raise ValueError(f"need probabilities [N, K] and labels [N], got {p.shape}, {y.shape}")
+    conf = p.max(axis=1)
+    right = (p.argmax(axis=1) == y).astype(np.float64)
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    which = np.clip(np.searchsorted(edges, conf, side="left") - 1, 0, bins - 1)
+    n = np.bincount(which, minlength=bins).astype(np.float64)
+    gap = np.abs(np.bincount(which, conf, bins) - np.bincount(which, right, bins))
+    return float(gap.sum() / len(y)) if n.sum() else 0.0
+
+
+def fit_temperature(logits: np.ndarray, labels: Sequence[int]) -> float:
+    """Temperature scaling (Guo et al. 2017): the ``T > 0`` minimising the mean negative
+    log-likelihood of ``softmax(logits / T)``, searched on ``log T`` in ``[log 0.05, log 20]``.
+
+    ``logits [N, K]``, or ``[R, N, K]`` for ``R`` votes of each sample: then the likelihood is
+    that of the voted answer (:func:`vote`, the mean probability, as the service answers); a
+    vote of several remeshings is less sure than each of them, so a ``T`` fitted on single
+    votes over-corrects it. ``labels [N]``."""
+    from scipy.optimize import minimize_scalar
+
+    z = np.asarray(logits, dtype=np.float64)
+    z = z[None] if z.ndim == 2 else z
+    y = np.asarray(labels, dtype=np.int64)
+    if z.ndim != 3 or z.shape[1] != len(y) or len(y) == 0:
+        raise ValueError(f"need logits [N, K] or [R, N, K], labels [N]; got {z.shape}, {y.shape}")
+    rows = np.arange(len(y))
+
+    def nll(log_t: float) -> float:
+        p = softmax(z / np.exp(log_t), axis=-1).mean(axis=0)  # [N, K]
+        return float(-np.mean(np.log(np.maximum(p[rows, y], 1e-300))))
+
+    res = minimize_scalar(nll, bounds=(np.log(0.05), np.log(20.0)), method="bounded",
+                          options={"xatol": 1e-4})  # fmt: skip
+    return float(np.exp(res.x))
+
+
+def energy(logits: np.ndarray, temperature: float = 1.0) -> np.ndarray:
+    """Free energy ``-T logsumexp(logits / T)`` over the last axis (Liu et al. 2020, "Energy-
+    based out-of-distribution detection"): low on inputs like the training data, high on
+    others."""
+    a = np.asarray(logits, dtype=np.float64) / temperature
+    m = a.max(axis=-1)
+    return -temperature * (m + np.log(np.exp(a - m[..., None]).sum(axis=-1)))
+
+
+def mahalanobis(features: np.ndarray, mean: np.ndarray, precision: np.ndarray) -> np.ndarray:
+    """``[N]`` squared Mahalanobis distances of ``features [N, C]`` to a Gaussian of the
+    training features (``mean [C]``, ``precision [C, C]``; Lee et al. 2018)."""
+    d = np.asarray(features, dtype=np.float64) - mean
+    return np.einsum("nc,cd,nd->n", d, precision, d)
+
+
+def gaussian_fit(features: np.ndarray, shrinkage: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """``(mean [C], precision [C, C])`` of ``features [N, C]``; the covariance is shrunk toward
+    its mean variance (``(1 - s) S + s tr(S) / C I``), so it stays invertible with fewer
+    samples than channels."""
+    x = np.asarray(features, dtype=np.float64)
+    if x.ndim != 2 or len(x) < 2:
+        raise ValueError(f"need features [N >= 2, C], got {x.shape}")
+    mean = x.mean(axis=0)
+    cov = np.cov(x, rowvar=False)
+    c = cov.shape[0]
+    cov = (1 - shrinkage) * cov + shrinkage * np.trace(cov) / c * np.eye(c)
+    return mean, np.linalg.inv(cov)
+
+
+_STATS: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A model's calibration (``manifest.calibration``): scores are ``softmax(logits / T)``;
+    an input is in distribution when its out-of-distribution score is at most
+    ``ood_threshold`` (set on validation so that ``false_alarm_rate`` of it is flagged). The
+    score (``ood_score``) is ``mahalanobis``, the mean over the model inputs of the squared
+    Mahalanobis distance of their penultimate features to the training features (statistics in
+    the model folder's ``ood_stats`` file), or ``energy``, the mean energy of the logits."""
+
+    temperature: float = 1.0
+    ood_threshold: float | None = None
+    ood_score: str = "energy"
+    #: ``(mean [C], precision [C, C])`` of the training features (mahalanobis)
+    stats: tuple[np.ndarray, np.ndarray] | None = None
+
+    @classmethod
+    def from_manifest(cls, calibration: dict[str, Any] | None, model_dir: Any = None
+                      ) -> Calibration:  # fmt: skip
+        c = calibration or {}
+        t = float(c.get("temperature", 1.0))
+        if not t > 0:
+            raise ValueError(f"calibration temperature must be > 0, got {t}")
+        thr = c.get("ood_threshold")
+        score = str(c.get("ood_score", "energy"))
+        stats = None
+        if score == "mahalanobis" and thr is not None:
+            if model_dir is None or not c.get("ood_stats"):
+                raise ValueError("a mahalanobis calibration needs its model folder and stats")
+            stats = load_stats(f"{model_dir}/{c['ood_stats']}")
+        elif score not in ("energy", "mahalanobis"):
+            raise ValueError(f"unknown ood_score {score!r}")
+        return cls(t, None if thr is None else float(thr), score, stats)
+
+    def probabilities(self, logits: np.ndarray, axis: int = -1) -> np.ndarray:
+        return softmax(np.asarray(logits, dtype=np.float64) / self.temperature, axis=axis)
+
+    def score(self, logits: np.ndarray, features: np.ndarray | None) -> float:
+        """The out-of-distribution score of one answer: ``logits [N, ..., K]`` and pooled
+        ``features [N, C]`` of its ``N`` model inputs."""
+        if self.ood_score == "mahalanobis":
+            if features is None or self.stats is None:
+                raise ValueError("the mahalanobis score needs the model's features output")
+            return float(np.mean(mahalanobis(features, *self.stats)))
+        return float(np.mean(energy(logits, self.temperature)))
+
+    def in_distribution(self, logits: np.ndarray, features: np.ndarray | None = None
+                        ) -> bool | None:  # fmt: skip
+        """None without a threshold; else whether the score is at most the threshold."""
+        if self.ood_threshold is None:
+            return None
+        return bool(self.score(logits, features) <= self.ood_threshold)
+
+
+def load_stats(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(mean, precision)`` from an ``.npz`` written by :func:`save_stats` (cached)."""
+    if path not in _STATS:
+        with np.load(path) as z:
+            _STATS[path] = (z["mean"].astype(np.float64), z["precision"].astype(np.float64))
+    return _STATS[path]
+
+
+def save_stats(path: Any, mean: np.ndarray, precision: np.ndarray) -> None:
+    """Write the Gaussian of the training features (float32) for :func:`load_stats`."""
+    np.savez(path, mean=mean.astype(np.float32), precision=precision.astype(np.float32))
+    _STATS.pop(str(path), None)
 
 
 def retrieval_metrics(embeddings: np.ndarray, labels: Sequence[int],

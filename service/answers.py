@@ -8,6 +8,13 @@ inputs: remeshings x rotations; training validation and ``subdivnet evaluate`` c
 * segment: per-face ``[B*R, K, F]`` -> each input's probabilities taken to the *uploaded* faces
   through its ``input_to_remeshed [F_in]`` -> voted label per uploaded face (and a coloured mesh);
 * embed: ``[B*R, E]`` -> the mean, L2-normalised.
+
+Scores are calibrated by the model's temperature (``manifest.calibration``, fitted on its
+validation split by ``subdivnet evaluate --calibrate``): ``softmax(logits / T)``. ``confidence``
+is the voted top probability (segment: its mean over the uploaded faces); ``in_distribution``
+says whether the out-of-distribution score (``remesh.metrics.Calibration``: the Mahalanobis
+distance of the penultimate features to the training features) is at most the threshold set on
+validation (None when the model has no threshold).
 """
 
 from __future__ import annotations
@@ -18,8 +25,9 @@ from typing import Any
 
 import numpy as np
 
+from remesh.batching import unpad_faces
 from remesh.manifest import Manifest
-from remesh.metrics import softmax, vote
+from remesh.metrics import Calibration, vote
 
 from .inference import per_mesh_faces
 
@@ -44,6 +52,15 @@ class ClassifyAnswer:
     scores: list[dict[str, Any]]
     #: label -> how many remeshings put it first (labels with none left out)
     votes: dict[str, int]
+    #: the calibrated top probability (``scores[0]["score"]``)
+    confidence: float = 0.0
+    #: the input looks like the training data (energy below the validation threshold); None
+    #: for a model without a threshold
+    in_distribution: bool | None = None
+    #: offline tools only (``Job.raw``): the raw logits ``[B*R, K]``
+    logits: np.ndarray | None = None
+    #: offline tools only: the penultimate features ``[B*R, C]``
+    features: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -56,6 +73,14 @@ class SegmentAnswer:
     probabilities: list[list[float]] | None = None
     #: the upload coloured by part (``ply`` or ``glb`` bytes), when asked for
     mesh: bytes | None = None
+    #: mean over the uploaded faces of the calibrated top probability
+    confidence: float = 0.0
+    #: see :class:`ClassifyAnswer`
+    in_distribution: bool | None = None
+    #: offline tools only (``Job.raw``): raw logits on the uploaded faces ``[B*R, F_in, K]``
+    logits: np.ndarray | None = None
+    #: offline tools only: the decoder's features, averaged over the faces ``[B*R, C]``
+    features: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -72,10 +97,15 @@ def as_dict(obj: Any) -> dict[str, Any]:
     return {f.name: v for f in fields(obj) if (v := getattr(obj, f.name)) is not None}
 
 
-def classify(manifest: Manifest, logits: np.ndarray, top_k: int, rotations: int = 1
-             ) -> ClassifyAnswer:
-    """``logits [B*R, K]`` (B remeshings, R rotations of each, remeshing-major)."""
-    probs = softmax(np.asarray(logits).reshape(len(logits), -1), axis=1)  # [B*R, K]
+def classify(manifest: Manifest, logits: np.ndarray, top_k: int, rotations: int = 1,
+             raw: bool = False, features: np.ndarray | None = None,
+             model_dir: Any = None) -> ClassifyAnswer:
+    """``logits [B*R, K]`` (B remeshings, R rotations of each, remeshing-major); ``features
+    [B*R, C]`` the penultimate features (the out-of-distribution score), ``model_dir`` the
+    model's folder (its calibration statistics)."""
+    cal = Calibration.from_manifest(manifest.calibration, model_dir)
+    z = np.asarray(logits).reshape(len(logits), -1)
+    probs = cal.probabilities(z, axis=1)  # [B*R, K]
     mean = vote(probs)  # [K]
     best = int(mean.argmax())
     firsts = probs.reshape(-1, rotations, probs.shape[1]).mean(axis=1).argmax(axis=1)  # [B]
@@ -87,20 +117,33 @@ def classify(manifest: Manifest, logits: np.ndarray, top_k: int, rotations: int 
         label_index=best,
         scores=[{"label": labels[int(i)], "score": float(mean[i])} for i in order],
         votes={labels[int(i)]: int(c) for i, c in enumerate(counts) if c},
+        confidence=float(mean[best]),
+        in_distribution=cal.in_distribution(z, features),
+        logits=z.astype(np.float32) if raw else None,
+        features=None if features is None or not raw else np.asarray(features, np.float32),
     )
 
 
 def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchies: list[Any],
             vertices: np.ndarray, faces: np.ndarray, probabilities: bool = False,
-            fmt: str = "json") -> SegmentAnswer:
+            fmt: str = "json", raw: bool = False, features: np.ndarray | None = None,
+            model_dir: Any = None) -> SegmentAnswer:
     """Per-face labels on the uploaded ``faces [F_in, 3]``; ``hierarchies`` has one entry per
-    model input (a remeshing repeated for each of its rotations)."""
+    model input (a remeshing repeated for each of its rotations); ``features [B*R, F_l, C]``
+    the decoder's per-face features (averaged over each input's real faces for the
+    out-of-distribution score)."""
     k = len(manifest.labels)
+    cal = Calibration.from_manifest(manifest.calibration, model_dir)
+    pooled = None
+    if features is not None:
+        bases = [int(h.base_faces) for h in hierarchies]
+        per = unpad_faces(np.asarray(features).transpose(0, 2, 1), bases, padded_base)
+        pooled = np.stack([p.mean(axis=1) for p in per])  # [B*R, C]
     per_mesh = per_mesh_faces(logits, k, [int(h.base_faces) for h in hierarchies], padded_base)
-    face_probs = vote(  # [F_in, K]
-        softmax(own.T, axis=1)[np.asarray(h.input_to_remeshed, dtype=np.int64)]
-        for h, own in zip(hierarchies, per_mesh, strict=True)
-    )
+    # [B*R, F_in, K]: each input's logits taken to the uploaded faces
+    z = np.stack([own.T[np.asarray(h.input_to_remeshed, dtype=np.int64)]
+                  for h, own in zip(hierarchies, per_mesh, strict=True)])  # fmt: skip
+    face_probs = vote(cal.probabilities(zi, axis=1) for zi in z)  # [F_in, K]
     channel = face_probs.argmax(axis=1)  # [F_in]
     ids = np.asarray(manifest.label_ids if manifest.label_ids else range(k), dtype=np.int64)
     mesh = None
@@ -113,6 +156,10 @@ def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchie
         label_names={str(int(ids[i])): name for i, name in enumerate(manifest.labels)},
         probabilities=np.round(face_probs, 5).tolist() if probabilities else None,
         mesh=mesh,
+        confidence=float(face_probs.max(axis=1).mean()),
+        in_distribution=cal.in_distribution(z, pooled),
+        logits=z.astype(np.float32) if raw else None,
+        features=None if pooled is None or not raw else pooled.astype(np.float32),
     )
 
 
