@@ -56,13 +56,14 @@ def add_features_output(onnx_path: str | Path, task: str) -> list[str | int]:
     Returns its symbolic shape (``["B", C]`` or ``["B", "F_l", C]``). A model that already has
     the output is left as it is."""
     import onnx
-    import onnxruntime as ort
     from onnx import TensorProto, helper
+
+    from service.inference import open_session  # the one set of session options
 
     path = Path(onnx_path)
     model = onnx.load(str(path))
     outputs = [o.name for o in model.graph.output]
-    before = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    before = open_session(path)
     feed = _synthetic_feed(before)
     if FEATURES not in outputs:
         src = features_tensor(model, task)
@@ -71,7 +72,7 @@ def add_features_output(onnx_path: str | Path, task: str) -> list[str | int]:
         model.graph.output.append(helper.make_tensor_value_info(FEATURES, TensorProto.FLOAT, dims))
         onnx.checker.check_model(model, full_check=False)
         onnx.save(model, str(path))
-    after = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    after = open_session(path)
     ref = before.run([outputs[0]], feed)[0]
     first, feats = after.run([outputs[0], FEATURES], feed)
     if not np.array_equal(first, ref):
