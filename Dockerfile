@@ -12,6 +12,7 @@ WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY remesh ./remesh
 COPY service ./service
+COPY batch ./batch
 COPY subdivnet ./subdivnet
 # the bundled models go into the package (subdivnet/models links to models/)
 COPY models ./models

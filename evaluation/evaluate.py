@@ -28,6 +28,7 @@ import csv
 import json
 import logging
 import time
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
@@ -67,6 +68,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--calibrate", action="store_true",
                    help="fit temperature + OOD threshold on these shapes, write the manifest")
     p.add_argument("--out", type=Path, default=None, help="write results JSON (+ PNG) here")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run on a Ray cluster (auto | local | ray://host:10001), --workers actors")
     p.set_defaults(handler=_main)
 
 
@@ -232,11 +235,13 @@ def _confusion_png(cm: list[list[int]], labels: list[str], path: Path, title: st
 def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[str] | None = None,
              limit: int | None = None, workers: int = 2, progress: bool = True,
              rotations: int | None = None, turn: str = "none",
-             calibrate: bool = False, train_ids: set[str] | None = None) -> dict[str, Any]:
+             calibrate: bool = False, train_ids: set[str] | None = None,
+             ray: str | None = None) -> dict[str, Any]:
     """Run the model on the folder; returns the figures (see the module docstring).
     ``rotations`` overrides the manifest's test-time rotations (``Manifest.rotations``);
     ``turn`` turns the inputs; ``calibrate`` fits and writes the manifest's calibration (the
-    feature statistics on ``train_ids``, temperature and threshold on the evaluated shapes)."""
+    feature statistics on ``train_ids``, temperature and threshold on the evaluated shapes).
+    ``ray``: a Ray cluster address to run the shapes on (``evaluation/ray_backend.py``)."""
     import dataclasses
 
     from service.registry import ModelRegistry
@@ -257,7 +262,7 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     # retrieval: the database is the whole folder; classify / segment: only the queries
     todo = samples if task == "embed" and limit is None else queries
     run_entry = dataclasses.replace(entry, manifest=manifest)
-    results = _run(run_entry, todo, votes, turn, workers, progress)
+    results = _run(run_entry, todo, votes, turn, workers, progress, ray)
     out: dict[str, Any] = {"model": entry.name, "task": task, "data": str(data_dir),
                            "votes": votes, "rotations": manifest.rotations, "turn": turn,
                            "shapes": len(queries)}
@@ -275,7 +280,7 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
             if not train_ids:
                 raise ValueError("--calibrate needs the split's training shapes (--split)")
             train = [s for s in samples if s.id in train_ids]
-            fit = _run(run_entry, train, 1, "none", workers, progress)
+            fit = _run(run_entry, train, 1, "none", workers, progress, ray)
             out["calibration"] = _calibrate(model_dir, entry, queries, results, train, fit)
     out["failed"] = {i: r["error"] for i, r in results.items() if "error" in r}
     secs = [r["seconds"] for r in results.values() if "seconds" in r]
@@ -284,23 +289,35 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
 
 
 def _run(entry: Any, samples: list[Sample], votes: int, turn: str, workers: int,
-         progress: bool) -> dict[str, dict]:
-    """``_predict`` on every sample in a spawned worker pool: ``{id: result}``."""
+         progress: bool, ray: str | None = None) -> dict[str, dict]:
+    """``_predict`` on every sample in a spawned worker pool, or on a Ray cluster (``ray``):
+    ``{id: result}``."""
+    results: dict[str, dict] = {}
+    for r in _predictions(entry, samples, votes, turn, workers, progress, ray):
+        r["label_ids"] = list(entry.manifest.label_ids)
+        results[r["id"]] = r
+    return results
+
+
+def _predictions(entry: Any, samples: list[Sample], votes: int, turn: str, workers: int,
+                 progress: bool, ray: str | None) -> Iterator[dict]:
+    """One :func:`_predict` row per shape, as each finishes."""
+    if ray is not None:
+        from .ray_backend import predict_on_ray
+
+        yield from predict_on_ray(entry, samples, votes, turn, workers, ray, progress)
+        return
     from tqdm import tqdm
 
     from service.worker import init_worker
 
-    results: dict[str, dict] = {}
     ctx = get_context("spawn")
     with ProcessPoolExecutor(max(1, workers), mp_context=ctx, initializer=init_worker,
                              initargs=(1, {entry.name: str(entry.path)}, True)) as pool:
         futs = [pool.submit(_predict, entry, s, votes, turn) for s in samples]
         for fut in tqdm(as_completed(futs), total=len(futs), desc=f"evaluate {entry.name}",
                         disable=not progress):
-            r = fut.result()
-            r["label_ids"] = list(entry.manifest.label_ids)
-            results[r["id"]] = r
-    return results
+            yield fut.result()
 
 
 def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], results: dict,
@@ -353,9 +370,15 @@ def _main(args: argparse.Namespace) -> int:
     train_ids = None
     if args.calibrate and args.split is not None:
         train_ids = {str(i) for i in json.loads(args.split.read_text())["train"]}
-    res = evaluate(args.model, args.data, args.votes, subset, args.limit, args.workers,
-                   rotations=args.rotations, turn=args.turn, calibrate=args.calibrate,
-                   train_ids=train_ids)
+    from batch.ray_runner import BatchSetupError
+
+    try:
+        res = evaluate(args.model, args.data, args.votes, subset, args.limit, args.workers,
+                       rotations=args.rotations, turn=args.turn, calibrate=args.calibrate,
+                       train_ids=train_ids, ray=args.ray)
+    except BatchSetupError as e:  # --ray: no cluster there, a worker that cannot start
+        log.error("%s", e)
+        return 2
     summary = {k: v for k, v in res.items()
                if k not in ("confusion_matrix", "per_mesh_accuracy_voted",
                             "per_class_accuracy_voted")}

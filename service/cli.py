@@ -50,8 +50,8 @@ def _gallery_parsers(gsub: argparse._SubParsersAction) -> None:
         "file stem) into a gallery, with a progress bar; a small preview of each is kept for "
         "the viewer. A running server on the same SQLite store picks the new shapes up on its "
         "next call; Qdrant local mode locks its folder (stop the server, or use a Qdrant server).")
-    a.add_argument("paths", type=Path, nargs="+", metavar="PATH",
-                   help="mesh files and / or folders of meshes")
+    a.add_argument("paths", nargs="+", metavar="PATH",
+                   help="mesh files and / or folders of meshes (with --ray: one folder or URI)")
     a.add_argument("--gallery", default="default", help="gallery name, created if missing "
                    "(default: %(default)s)")
     a.add_argument("--model", default=None, help="embedding model (default: the default one)")
@@ -60,6 +60,10 @@ def _gallery_parsers(gsub: argparse._SubParsersAction) -> None:
                    "(e.g. id,class)")
     a.add_argument("--workers", type=int, default=None,
                    help="processes (default: SUBDIVNET_WORKERS)")
+    a.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run on a Ray cluster (auto | local | ray://host:10001); PATH may be a "
+                   "URI (s3://..., with its fsspec package); ids already stored are skipped; "
+                   "no previews (docs/deploy.md)")
     a.set_defaults(handler=c.gallery_add)
 
     rm = gsub.add_parser("remove", help="remove shapes from a gallery by id")
@@ -97,11 +101,12 @@ def _serve(args: argparse.Namespace) -> int:
 
 def index_folder(folder: Path | list[Path], gallery: str, model: str | None = None,
                  metadata: dict[str, dict[str, Any]] | None = None,
-                 workers: int | None = None) -> dict[str, int]:
+                 workers: int | None = None, ray: str | None = None) -> dict[str, int]:
     """Embed every mesh of ``folder`` (a folder, a file, or a list of them: :func:`mesh_files`)
     and upsert it with a preview into ``gallery`` (id: the file stem), created if missing
     (only once the paths hold meshes). Uses the settings' store and models; returns counts
-    ``{"added", "failed"}``."""
+    ``{"added", "failed"}``. ``ray``: the same job on a Ray cluster at that address
+    (``service.gallery_ray``; ``folder`` one folder or URI)."""
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
     from multiprocessing import get_context
 
@@ -115,12 +120,21 @@ def index_folder(folder: Path | list[Path], gallery: str, model: str | None = No
     from .jobs import Job, make_job, run_job
     from .worker import init_worker
 
-    files = mesh_files(folder if isinstance(folder, list) else [folder])
+    paths = folder if isinstance(folder, list) else [folder]
+    if ray is None:
+        files = mesh_files([Path(p) for p in paths])
+    elif len(paths) != 1:
+        raise ValueError("--ray takes one folder or URI")
     check_name(gallery)
     settings, registry, store, previews = open_all()
     metadata = metadata or {}
     try:
         entry = gallery_entry(store, registry, gallery, model, create=True)
+        if ray is not None:  # the same job on a Ray cluster
+            from .gallery_ray import add_on_ray
+
+            return add_on_ray(str(paths[0]), store, gallery, entry, settings, metadata, workers,
+                              ray)
         counts = {"added": 0, "failed": 0}
         n = workers or settings.workers
 

@@ -96,11 +96,13 @@ def _guarded(fn: Any) -> Any:
 
     @functools.wraps(fn)
     def run(args: argparse.Namespace) -> int:
+        from batch.ray_runner import BatchSetupError
+
         from ..errors import ServiceError
 
         try:
             return fn(args)
-        except (ServiceError, _NoMeshes, OSError) as e:
+        except (ServiceError, _NoMeshes, OSError, ValueError, BatchSetupError) as e:  # --ray
             code = getattr(e, "code", "bad-path")
             log.error("gallery %s: %s (%s)", args.gallery_command, e, code)
             return 2
@@ -112,7 +114,7 @@ def gallery_add(args: argparse.Namespace) -> int:
     from ..cli import index_folder
 
     counts = index_folder(list(args.paths), args.gallery, args.model,
-                          read_metadata(args.metadata), args.workers)
+                          read_metadata(args.metadata), args.workers, getattr(args, "ray", None))
     _out({"gallery": args.gallery, **counts})
     return 0 if counts["added"] or not counts["failed"] else 1
 
