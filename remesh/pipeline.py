@@ -206,10 +206,14 @@ def _decimate_parts(
         try:
             param = _decimate_part(simp, t, seed, cap, clock)
         except BaseSizeUnreachableError:
-            if len(kept) == 1:
+            if len(kept) > 1:  # one small part of many stalled: the whole budget counts
+                param = _decimate_part(simp, t, seed, 4 * cap, clock)
+            elif rep.reconstructed:  # a whole shape rebuilt as one surface (foliage: high
+                # genus) may take the budget of the parts it replaced
+                whole = int(config.base_faces * config.part_budget_growth)
+                param = _decimate_part(simp, t, seed, max(cap, whole), clock)
+            else:
                 raise
-            # one small part of many stalled: the budget of the whole counts, so accept more
-            param = _decimate_part(simp, t, seed, 4 * cap, clock)
         params.append(param)
         kept_groups.append(info.group)
         total += param.n_base_faces
