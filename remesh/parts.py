@@ -201,7 +201,8 @@ def minimum_faces(genus: int) -> int:
 
 
 def part_budget(area: np.ndarray, genus: np.ndarray, base_faces: int) -> np.ndarray:
-    """``[P]`` even base-face targets: ``base_faces`` shared by ``area [P]``, at least
+    """``[P]`` even base-face targets: ``base_faces`` shared by the weights ``area [P]`` (the
+    pipeline passes the larger of each part's area and face shares), at least
     :func:`minimum_faces` of each part's genus. A single part gets exactly ``base_faces`` (its
     genus is the decimation's business, as for any one-part mesh)."""
     if len(area) == 1:

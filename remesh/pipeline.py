@@ -183,10 +183,12 @@ def _decimate_parts(
     meshes = [local_mesh(rep.vertices, rep.faces[order[bounds[k] : bounds[k + 1]]])
               for k in range(len(kept))]  # fmt: skip
     area = np.array([p.area_fraction for p in kept])
-    targets = part_budget(area, np.array([p.genus for p in kept]), config.base_faces)
-    work = np.maximum(
-        np.round(config.work_faces * area / area.sum()).astype(np.int64), 8 * targets
-    )
+    # the budget (base and working faces) is shared by area or by detail (faces), whichever
+    # gives a part more: a small but detailed part (a bed's slatted headboard) keeps its shape
+    n_faces = np.array([len(pf) for _, pf in meshes], dtype=np.float64)
+    share = np.maximum(area / area.sum(), n_faces / n_faces.sum())
+    targets = part_budget(share, np.array([p.genus for p in kept]), config.base_faces)
+    work = np.maximum(np.round(config.work_faces * share).astype(np.int64), 8 * targets)
     params, rows, kept_groups = [], [], []
     budget = int(config.base_faces * config.part_budget_growth)
     total = 0
