@@ -117,6 +117,11 @@ def _validate(name: str, manifest: Manifest, onnx_path: Path, expected_fv: int) 
             f"model {name!r}: feature_version {manifest.feature_version} != this code's "
             f"{expected_fv} (re-export the model)"
         )
+    stats = manifest.calibration.get("ood_stats")
+    if stats:  # the out-of-distribution statistics must be the ones fitted with the manifest
+        path = onnx_path.parent / str(stats)
+        if not path.is_file() or sha256_file(path) != manifest.calibration.get("ood_stats_sha256"):
+            raise ManifestError(f"model {name!r}: {path} is missing or not the one calibrated")
     session = open_session(onnx_path, 1)
     got_in = [i.name for i in session.get_inputs()]
     got_out = [o.name for o in session.get_outputs()]

@@ -166,3 +166,23 @@ def test_real_shapes_are_in_distribution(registry) -> None:
     flags = [_answer(registry, "psb-classifier", DATA / "psb" / "meshes" / f"{i}.off")
              .in_distribution for i in PSB_KNOWN]
     assert sum(flags) >= len(flags) - 1  # at most one false alarm among nine known shapes
+
+
+def test_a_model_whose_calibration_statistics_are_gone_is_refused(tmp_path) -> None:
+    """The registry checks ``ood.npz`` against the manifest's sha256 at load: a missing or
+    replaced file stops the model at start, not as a failed answer later."""
+    import shutil
+
+    from remesh.manifest import ManifestError
+    from service.registry import _validate
+
+    d = tmp_path / "psb-classifier"
+    shutil.copytree(MODELS / "psb-classifier", d)
+    m = ModelRegistry.load(MODELS).entries["psb-classifier"].manifest
+    _validate("psb-classifier", m, d / "model.onnx", m.feature_version)  # as shipped: fine
+    np.savez(d / "ood.npz", mean=np.zeros(3), precision=np.eye(3))
+    with pytest.raises(ManifestError, match="ood.npz"):
+        _validate("psb-classifier", m, d / "model.onnx", m.feature_version)
+    (d / "ood.npz").unlink()
+    with pytest.raises(ManifestError, match="ood.npz"):
+        _validate("psb-classifier", m, d / "model.onnx", m.feature_version)

@@ -153,15 +153,19 @@ def _check_every_part(path: Path) -> tuple[float, float]:
     assert all(p["kept"] for p in rep["parts"] if p["area_fraction"] >= 0.01), path.name
     assert rep["area_kept"] == pytest.approx(sum(p["area_fraction"] for p in kept), abs=1e-6)
     assert rep["n_parts"] == len(kept) and sum(p["base_faces"] for p in kept) == h.base_faces
-    # uploaded faces of each big part land near themselves (not on another part)
+    # uploaded faces of each big part land on the remeshed surface beside them (not on another
+    # part): the distance from each face's centre to the triangle it is mapped to
+    from trimesh.triangles import closest_point
+
     rr = repair(v, f, SHAPEDB)
     diag = float(np.linalg.norm(np.ptp(v, axis=0)))
-    centre = h.vertices[h.faces[-1]].mean(axis=1)[h.input_to_remeshed]
-    gap = np.linalg.norm(centre - v[f].mean(axis=1), axis=1) / diag
+    centre = v[f].mean(axis=1)
+    tri = h.vertices[h.faces[-1][h.input_to_remeshed]]
+    gap = np.linalg.norm(closest_point(tri, centre) - centre, axis=1) / diag
     for k, p in enumerate(rr.kept_parts):
         own = rr.input_group == p.group
         if p.area_fraction >= 0.01 and own.any():
-            assert np.median(gap[own]) < 0.05, (path.name, k, float(np.median(gap[own])))
+            assert np.median(gap[own]) < 0.02, (path.name, k, float(np.median(gap[own])))
     q = remesh_quality(v, f, h.vertices, h.faces[-1], samples=5000)
     return q.hausdorff_pct, q.mean_pct
 
