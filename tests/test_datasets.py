@@ -164,8 +164,10 @@ def _check_every_part(path: Path) -> tuple[float, float]:
     gap = np.linalg.norm(closest_point(tri, centre) - centre, axis=1) / diag
     for k, p in enumerate(rr.kept_parts):
         own = rr.input_group == p.group
+        # a reconstructed part lies on its watertight rebuild (about a voxel off the input)
+        bound = 0.05 if p.strategy == "reconstructed" else 0.02
         if p.area_fraction >= 0.01 and own.any():
-            assert np.median(gap[own]) < 0.02, (path.name, k, float(np.median(gap[own])))
+            assert np.median(gap[own]) < bound, (path.name, k, float(np.median(gap[own])))
     q = remesh_quality(v, f, h.vertices, h.faces[-1], samples=5000)
     return q.hausdorff_pct, q.mean_pct
 
