@@ -117,9 +117,9 @@ def energy(logits: np.ndarray, temperature: float = 1.0) -> np.ndarray:
     """Free energy ``-T logsumexp(logits / T)`` over the last axis (Liu et al. 2020, "Energy-
     based out-of-distribution detection"): low on inputs like the training data, high on
     others."""
-    a = np.asarray(logits, dtype=np.float64) / temperature
-    m = a.max(axis=-1)
-    return -temperature * (m + np.log(np.exp(a - m[..., None]).sum(axis=-1)))
+    from scipy.special import logsumexp
+
+    return -temperature * logsumexp(np.asarray(logits, dtype=np.float64) / temperature, axis=-1)
 
 
 def mahalanobis(features: np.ndarray, mean: np.ndarray, precision: np.ndarray) -> np.ndarray:

@@ -24,9 +24,10 @@ from .hierarchy import MeshHierarchy, build_hierarchy
 from .io import load
 from .maps import SelfParameterization, decimate
 from .parts import KEEP_AREA, MIN_PART_FACES, part_budget, union
-from .repair import RepairResult, local_mesh, repair
+from .repair import RepairResult, repair
 from .simplify import simplify
 from .subdivide import remesh_surface
+from .topology import compact
 
 __all__ = ["RemeshResult", "remesh_mesh", "remesh_repaired", "remesh_bytes", "warmup", "STAGES"]
 
@@ -114,15 +115,12 @@ def remesh_repaired(
     faces = np.asarray(faces, dtype=np.int64)
     param, rows = _decimate_parts(rep, config, clock)
     done = [r for r in rows if r["kept"]]
-    if len(done) < len(rows):
-        spent = [r for r in rows if not r["kept"]]
-        rep_steps_extra = [
-            f"dropped {len(spent)} more small parts "
-            f"({100 * sum(r['area_fraction'] for r in spent):.2f}% of the area): the base "
-            f"budget was spent on larger parts"
-        ]
-    else:
-        rep_steps_extra = []
+    spent = [r for r in rows if not r["kept"]]
+    rep_steps_extra = [
+        f"dropped {len(spent)} more small parts "
+        f"({100 * sum(r['area_fraction'] for r in spent):.2f}% of the area): the base "
+        f"budget was spent on larger parts"
+    ] if spent else []  # fmt: skip
     surf_report: dict[str, Any] = {}
     out_vertices, level_faces = clock.run(
         "subdivide", lambda: remesh_surface(param.param, config.depth, report=surf_report)
@@ -180,7 +178,7 @@ def _decimate_parts(
     kept = rep.kept_parts
     order = np.argsort(rep.face_part, kind="stable")
     bounds = np.searchsorted(rep.face_part[order], np.arange(len(kept) + 1))
-    meshes = [local_mesh(rep.vertices, rep.faces[order[bounds[k] : bounds[k + 1]]])
+    meshes = [compact(rep.vertices, rep.faces[order[bounds[k] : bounds[k + 1]]])
               for k in range(len(kept))]  # fmt: skip
     area = np.array([p.area_fraction for p in kept])
     # the budget (base and working faces) is shared by area or by detail (faces), whichever

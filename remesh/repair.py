@@ -42,7 +42,7 @@ from .parts import (
     select_components,
 )
 from .tolerances import tol
-from .topology import euler_characteristic, half_edges, is_closed_manifold
+from .topology import compact, genus, half_edges, is_closed_manifold
 
 __all__ = ["RepairResult", "repair"]
 
@@ -262,17 +262,6 @@ def _orient(v: np.ndarray, f: np.ndarray, steps: list[str], e: _Edges | None) ->
     return f
 
 
-def _compact(v: np.ndarray, f: np.ndarray, steps: list[str]) -> tuple[np.ndarray, np.ndarray]:
-    used = np.zeros(len(v), dtype=bool)
-    used[f.reshape(-1)] = True
-    if used.all():
-        return v, f
-    remap = np.cumsum(used) - 1
-    n = int((~used).sum())
-    steps.append(f"removed {_n(n, 'unreferenced vertex', 'unreferenced vertices')}")
-    return v[used], remap[f]
-
-
 def _clean(
     v: np.ndarray, f: np.ndarray, steps: list[str]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, _Edges | None]:
@@ -343,13 +332,6 @@ def _fill_small_holes(
 WHOLE_RECONSTRUCTION_DROP = 0.10
 
 
-def local_mesh(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The vertices ``f`` uses (in their order) and ``f`` renumbered onto them."""
-    used = np.zeros(len(v), dtype=bool)
-    used[f.reshape(-1)] = True
-    return v[used], (np.cumsum(used) - 1)[f]
-
-
 def _make_part(
     v: np.ndarray, f: np.ndarray, steps: list[str], open_parts: str
 ) -> tuple[np.ndarray, np.ndarray, str] | str:
@@ -416,7 +398,7 @@ def _build_parts(
     bounds = np.searchsorted(lab[order], np.arange(n_c + 1))
     for c in keep:
         rows = order[bounds[c] : bounds[c + 1]]
-        pv, pf = local_mesh(v, f[rows])
+        pv, pf = compact(v, f[rows])
         part_steps: list[str] = []
         made = _make_part(pv, pf, part_steps, config.open_parts)
         if isinstance(made, str):
@@ -430,7 +412,7 @@ def _build_parts(
         out.info.append(PartInfo(
             faces_in=len(rows), area_fraction=float(area[c] / total),
             strategy=strategy or made[2], group=first_group + len(out.meshes),
-            genus=max(0, genus_of(made[1])), steps=tuple(part_steps),
+            genus=max(0, genus(made[1])), steps=tuple(part_steps),
         ))  # fmt: skip
         out.meshes.append((made[0], made[1]))
     if len(drop):
@@ -451,11 +433,6 @@ def _build_parts(
             strategy="dropped", reason=why,
         ))  # fmt: skip
     return out
-
-
-def genus_of(f: np.ndarray) -> int:
-    """Genus of a closed connected oriented surface (of a doubled sheet too)."""
-    return (2 - euler_characteristic(f)) // 2
 
 
 def _result(
@@ -567,7 +544,7 @@ def _reconstruct(
     """Watertight reconstruction of ``(v, f)`` (Huang et al. 2018), cleaned (steps 1-4)."""
     import point_cloud_utils as pcu
 
-    vl, fl = local_mesh(v, f)
+    vl, fl = compact(v, f)
     try:
         vw, fw = pcu.make_mesh_watertight(
             np.ascontiguousarray(vl), np.ascontiguousarray(fl.astype(np.int32)),

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .tolerances import tol
-from .topology import euler_characteristic, is_closed_manifold
+from .topology import compact, euler_characteristic, is_closed_manifold
 
 __all__ = ["SimplifyResult", "simplify", "verify_simplified"]
 
@@ -39,14 +39,6 @@ def _signed_volume(v: np.ndarray, f: np.ndarray) -> float:
     c = v[f].mean(axis=(0, 1)) if len(f) else np.zeros(3)
     a, b, d = (v[f[:, k]] - c for k in range(3))
     return float(np.einsum("ij,ij->i", a, np.cross(b, d)).sum() / 6.0)
-
-
-def _compact(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    used = np.zeros(len(v), dtype=bool)
-    used[f.reshape(-1)] = True
-    if used.all():
-        return v, f
-    return v[used], (np.cumsum(used) - 1)[f]
 
 
 def verify_simplified(
@@ -93,7 +85,7 @@ def _qem(v: np.ndarray, f: np.ndarray, target_faces: int) -> tuple[np.ndarray, n
         target_reduction=reduction,
         agg=QEM_AGGRESSIVENESS,
     )
-    return _compact(np.asarray(vs, dtype=np.float64), np.asarray(fs, dtype=np.int64))
+    return compact(np.asarray(vs, dtype=np.float64), np.asarray(fs, dtype=np.int64))
 
 
 def _check_qem(

@@ -106,6 +106,16 @@ def euler_characteristic(faces: np.ndarray) -> int:
     return int(n_v - len(np.unique(und)) + len(faces))
 
 
+def compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The vertices ``faces`` uses (in their order) and ``faces`` renumbered onto them; the
+    arrays themselves when every vertex is used."""
+    used = np.zeros(len(vertices), dtype=bool)
+    used[faces.reshape(-1)] = True
+    if used.all():
+        return vertices, faces
+    return vertices[used], (np.cumsum(used) - 1)[faces]
+
+
 def genus(faces: np.ndarray) -> int:
     """Genus of a closed connected orientable surface: ``(2 - chi) / 2``."""
     return (2 - euler_characteristic(faces)) // 2
