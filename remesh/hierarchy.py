@@ -271,13 +271,13 @@ def map_faces_to_surface(
     iv = np.asarray(input_vertices, dtype=np.float64)
     fi = np.asarray(input_faces, dtype=np.int64)
     centres = iv[fi].mean(axis=1)
-    out = closest_faces(centres, vertices, faces)[0]
     if input_group is None or remeshed_group is None:
-        return out
+        return closest_faces(centres, vertices, faces)[0]
     ig = np.asarray(input_group, dtype=np.int64)
     rg = np.asarray(remeshed_group, dtype=np.int64)[np.arange(len(faces)) % len(remeshed_group)]
     if len(np.unique(rg)) == 1 and np.all((ig == rg[0]) | (ig < 0)):
-        return out
+        return closest_faces(centres, vertices, faces)[0]
+    out = np.full(len(fi), -1, dtype=np.int64)
     order = np.argsort(rg, kind="stable")
     groups, starts = np.unique(rg[order], return_index=True)
     ends = np.r_[starts[1:], len(order)]
@@ -286,6 +286,9 @@ def map_faces_to_surface(
         if len(rows) and g >= 0:
             sub = order[a:b]
             out[rows] = sub[closest_faces(centres[rows], vertices, faces[sub])[0]]
+    rest = np.flatnonzero(out < 0)  # group -1, or a group with no remeshed face: search all
+    if len(rest):
+        out[rest] = closest_faces(centres[rest], vertices, faces)[0]
     return out
 
 
