@@ -51,7 +51,9 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
     ``[R, F_in, K]``), ``targets[i]`` its class index (classify) or per-face channel ids
     ``[F_in]`` (segment, -1 for faces without a label). Returns the manifest's ``calibration``:
     ``temperature``, ``ood_threshold``, ``false_alarm_rate`` and the ECE (15 bins) of the voted
-    answers before and after scaling, with the number of shapes and samples used.
+    answers before and after scaling, with the number of shapes and samples used. The "after"
+    ECE is in-sample (T was fitted on the same shapes); ``ece_after_cross_fitted`` is the honest
+    one: the shapes split in two seeded halves, each scored with the T fitted on the other.
 
     With the pooled penultimate ``features[i] [R, C]`` of the validation shapes and those of the
     training shapes (``train_features``), the score is the Mahalanobis distance to a Gaussian of
@@ -74,18 +76,18 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
         all_z.append(z)
         all_y.append(y)
     t = fit_temperature(np.concatenate(fit_z, axis=1), np.concatenate(fit_y))
-    ece = {}
-    for name, temp in (("before", 1.0), ("after", t)):
-        probs, ys = [], []
-        for z, y in zip(all_z, all_y, strict=True):
-            p = vote(softmax(zi / temp, axis=-1) for zi in z)  # the service's answer
-            if task == "classify":
-                probs.append(p[None])
-                ys.append(np.array([int(y)]))
-            else:
-                probs.append(p[y >= 0])
-                ys.append(y[y >= 0])
-        ece[name] = expected_calibration_error(np.concatenate(probs), np.concatenate(ys))
+    ece = {"before": _voted_ece(task, all_z, all_y, np.ones(len(all_z))),
+           "after": _voted_ece(task, all_z, all_y, np.full(len(all_z), t))}  # fmt: skip
+    # the in-sample "after" flatters: fit T on one half of the shapes, score the other half
+    fold = rng.permutation(len(all_z)) % 2
+    temps = np.ones(len(all_z))
+    for k in (0, 1):
+        on = np.flatnonzero(fold != k)
+        if len(on):
+            t_k = fit_temperature(np.concatenate([fit_z[i] for i in on], axis=1),
+                                  np.concatenate([fit_y[i] for i in on]))  # fmt: skip
+            temps[fold == k] = t_k
+    ece["cross"] = _voted_ece(task, all_z, all_y, temps)
     extra: dict[str, Any] = {"ood_score": "energy"}
     if features and train_features and all(f is not None for f in features):
         mean, precision = gaussian_fit(np.concatenate(train_features))
@@ -106,9 +108,24 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
         "false_alarm_rate": float(np.mean(scores > threshold)),
         "ece_before": round(ece["before"], 6),
         "ece_after": round(ece["after"], 6),
+        "ece_after_cross_fitted": round(ece["cross"], 6),
         "shapes": len(logits),
         "fit_samples": int(sum(len(y) for y in fit_y)),
     }
+
+
+def _voted_ece(task: str, logits: list[np.ndarray], targets: list, temps: np.ndarray) -> float:
+    """ECE (15 bins) of the service's voted answers, shape ``i`` scaled by ``temps[i]``."""
+    probs, ys = [], []
+    for z, y, temp in zip(logits, targets, temps, strict=True):
+        p = vote(softmax(zi / temp, axis=-1) for zi in z)  # the service's answer
+        if task == "classify":
+            probs.append(p[None])
+            ys.append(np.array([int(y)]))
+        else:
+            probs.append(p[y >= 0])
+            ys.append(y[y >= 0])
+    return expected_calibration_error(np.concatenate(probs), np.concatenate(ys))
 
 
 def turned_upload(path: Any, turn: str, key: str) -> tuple[bytes, str]:
