@@ -29,6 +29,8 @@ _HELP = {
     "weight_decay": "decoupled weight decay (AdamW)",
     "rotate": "augment with random rotations (see --rotate-mode)",
     "rotate_mode": "axis: random multiples of 90 degrees about x, y, z; so3: uniform rotations",
+    "frame": "input: features as uploaded; pca: in the remeshed surface's principal axes "
+    "(remesh.features.canonical_rotation; then --rotate turns it), the same for any upload turn",
     "epochs": "passes over the training shapes",
     "batch_size": "remeshed shapes per optimiser step",
     "lr": "peak learning rate (Adam / AdamW)",

@@ -35,6 +35,7 @@ class TrainConfig:
     scale_std: float = 0.1
     rotate: bool = False
     rotate_mode: str = "axis"  # with --rotate: axis (the 24 cube turns) | so3 (uniform)
+    frame: str = "input"  # features in the upload's frame (input) or its principal axes (pca)
     loss: str = "supcon"  # embed: supcon | triplet
     temperature: float = 0.1
     margin: float = 0.2
@@ -51,6 +52,8 @@ class TrainConfig:
             raise ValueError(f"loss must be supcon or triplet, got {self.loss!r}")
         if self.rotate_mode not in ("axis", "so3"):
             raise ValueError(f"rotate_mode must be axis or so3, got {self.rotate_mode!r}")
+        if self.frame not in ("input", "pca"):  # remesh.features.FRAMES
+            raise ValueError(f"frame must be input or pca, got {self.frame!r}")
         if self.schedule not in ("constant", "cosine"):
             raise ValueError(f"schedule must be constant or cosine, got {self.schedule!r}")
         self.arch = self.arch or DEFAULT_ARCH[self.task]

@@ -151,14 +151,14 @@ def find_raw_mesh(raw_dir: str | Path, stem: str) -> Path:
 
 
 def augmented_features(
-    h: MeshHierarchy, rng: np.random.Generator | None, aug: Augment | None
+    h: MeshHierarchy, rng: np.random.Generator | None, aug: Augment | None, frame: str = "input"
 ) -> np.ndarray:
-    """``[13, F_D] float32``: features after the optional augmentation (none when ``aug`` or
-    ``rng`` is None): rotation, then unit cube, then scale (``hierarchy_features``)."""
+    """``[13, F_D] float32``: features in ``frame`` after the optional augmentation (none when
+    ``aug`` or ``rng`` is None): rotation, then unit cube, then scale (``hierarchy_features``)."""
     on = aug is not None and rng is not None
     rotation = random_rotation(rng, aug.rotate_mode) if on and aug.rotate else None  # first
     scale = rng.normal(1.0, aug.scale_std, size=3) if on and aug.scale_std > 0 else None
-    return hierarchy_features(h, scale=scale, rotation=rotation)
+    return hierarchy_features(h, scale=scale, rotation=rotation, frame=frame)
 
 
 class MeshDataset(torch.utils.data.Dataset):
@@ -176,8 +176,10 @@ class MeshDataset(torch.utils.data.Dataset):
         seed: int = 0,
         raw: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
         label_ids: Sequence[int] = (),
+        frame: str = "input",
     ) -> None:
         self.samples = list(samples)
+        self.frame = frame
         self.task, self.augment = task, augment
         self.rng = np.random.default_rng(seed)
         self.raw = raw or {}
@@ -201,7 +203,8 @@ class MeshDataset(torch.utils.data.Dataset):
             h = MeshHierarchy.load(s.path)
         except MeshError as e:
             raise MeshError(f"sample {s.path}: {e}") from e
-        feats = augmented_features(h, self.rng if self.augment else None, self.augment)
+        feats = augmented_features(h, self.rng if self.augment else None, self.augment,
+                                   self.frame)
         target: int | np.ndarray = s.target
         if self.task == "segment":
             target = self._segment_target(s, h)

@@ -268,6 +268,7 @@ def export_checkpoint(
         architecture=net.architecture,
         embedding_dim=int(getattr(net, "embedding_dim", 0) or 0),
         rotations=int(rotations),
+        frame=str((ckpt.get("config") or {}).get("frame", "input")),
     )
     manifest.save(out / "manifest.json")
     return manifest

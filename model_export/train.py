@@ -91,8 +91,10 @@ def _build_datasets(cfg: TrainConfig) -> tuple[MeshDataset, MeshDataset, dict[st
         return [Sample(s, seed, p, cls_of.get(s, -1)) for s in stems for seed, p in files[s]]
 
     aug = Augment(cfg.scale_std, cfg.rotate, cfg.rotate_mode)
-    tr = MeshDataset(samples(train_stems), cfg.task, aug, cfg.seed, raw, info["label_ids"])
-    va = MeshDataset(samples(val_stems), cfg.task, None, cfg.seed, raw, info["label_ids"])
+    tr = MeshDataset(samples(train_stems), cfg.task, aug, cfg.seed, raw, info["label_ids"],
+                     cfg.frame)
+    va = MeshDataset(samples(val_stems), cfg.task, None, cfg.seed, raw, info["label_ids"],
+                     cfg.frame)
     first = tr[0]["h"] if len(tr) else va[0]["h"]
     remesh_cfg = {"base_faces": first.base_faces, "depth": first.depth}
     settings = Path(cfg.data) / "remesh_config.json"  # written by `subdivnet remesh`

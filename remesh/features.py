@@ -31,6 +31,8 @@ __all__ = [
     "CUBE_ROTATIONS",
     "ROTATION_MODES",
     "random_rotation",
+    "FRAMES",
+    "canonical_rotation",
 ]
 
 FEATURE_VERSION = 1
@@ -92,6 +94,49 @@ def random_rotation(rng: np.random.Generator, mode: str = "axis") -> np.ndarray:
     raise ValueError(f"rotation mode must be one of {ROTATION_MODES}, got {mode!r}")
 
 
+#: the frame the features are computed in: ``input`` (as uploaded) or ``pca`` (the surface's
+#: principal axes, :func:`canonical_rotation`: the same for every orientation of the upload)
+FRAMES = ("input", "pca")
+
+
+def canonical_rotation(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """The rotation ``[3, 3]`` (apply as ``v @ R.T``) taking the surface to its principal axes.
+
+    Rows are the eigenvectors of the area-weighted second moment of the surface about its
+    area-weighted centroid, largest first (exact for a triangle: the centroid, corner and
+    mid-edge moments), each signed so the surface's third moment along it is positive, the last
+    one then signed for determinant +1. Turning the input by any rotation ``Q`` turns the result
+    by ``Q.T`` on the right (``canonical_rotation(v @ Q.T) @ Q == canonical_rotation(v)``) except
+    where two moments (nearly) tie: a symmetric axis order or sign stays ambiguous, which is why
+    a model in this frame still trains with the 24 cube turns.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    tri = v[np.asarray(faces, dtype=np.int64)]  # [F, 3, 3]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    total = float(area.sum())
+    if total <= tol.zero:
+        return np.eye(3)
+    w = area / total
+    centre = np.einsum("f,fc->c", w, tri.mean(axis=1))
+    d = tri - centre  # [F, 3, 3]
+    # second moment of a triangle per unit area: (sum_i p_i p_i^T + (sum p)(sum p)^T) / 12
+    s = d.sum(axis=1)
+    m2 = (np.einsum("fkc,fkd->fcd", d, d) + np.einsum("fc,fd->fcd", s, s)) / 12.0
+    cov = np.einsum("f,fcd->cd", w, m2)
+    vals, vecs = np.linalg.eigh(cov)
+    r = vecs[:, ::-1].T.copy()  # rows: axes, largest moment first
+    # third moment along each axis, from a 7-point triangle rule (corners, mid-edges, centroid)
+    mid = 0.5 * (d + d[:, [1, 2, 0]])
+    pts = np.concatenate([d, mid, d.mean(axis=1, keepdims=True)], axis=1)  # [F, 7, 3]
+    wts = np.array([3, 3, 3, 8, 8, 8, 27], dtype=np.float64) / 60.0
+    proj = pts @ r.T  # [F, 7, 3]
+    skew = np.einsum("f,k,fkc->c", w, wts, proj**3)
+    r[skew < 0] *= -1.0
+    if np.linalg.det(r) < 0:
+        r[2] *= -1.0
+    return r
+
+
 def normalize_unit_cube(vertices: np.ndarray) -> np.ndarray:
     """``[V, 3] -> [V, 3] float64``: bounding box centred at 0, longest side scaled to 1.
 
@@ -142,15 +187,24 @@ def face_features(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def hierarchy_features(
-    h: MeshHierarchy, scale: np.ndarray | None = None, rotation: np.ndarray | None = None
+    h: MeshHierarchy,
+    scale: np.ndarray | None = None,
+    rotation: np.ndarray | None = None,
+    frame: str = "input",
 ) -> np.ndarray:
     """``[13, F_D] float32`` features of the finest level of ``h``.
 
-    Vertices are first rotated by ``rotation: [3, 3]`` when given (``v @ rotation.T``), then
-    normalised to the unit cube (:func:`normalize_unit_cube`), then multiplied by ``scale: [3]``
-    when given (random anisotropic scaling for training augmentation).
+    With ``frame="pca"`` the vertices are first turned into the finest surface's principal axes
+    (:func:`canonical_rotation`). Then they are rotated by ``rotation: [3, 3]`` when given
+    (``v @ rotation.T``: augmentation or test-time turns), normalised to the unit cube
+    (:func:`normalize_unit_cube`) and multiplied by ``scale: [3]`` when given (random
+    anisotropic scaling for training augmentation).
     """
+    if frame not in FRAMES:
+        raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
     v = np.asarray(h.vertices, dtype=np.float64)
+    if frame == "pca":
+        v = v @ canonical_rotation(v, h.faces[-1]).T
     if rotation is not None:
         v = v @ np.asarray(rotation, dtype=np.float64).reshape(3, 3).T
     v = normalize_unit_cube(v)

@@ -91,15 +91,15 @@ class ModelOutputs:
     padded_base: int
 
 
-def model_features(hierarchies: list[Any], rotations: int
+def model_features(hierarchies: list[Any], rotations: int, frame: str = "input"
                    ) -> tuple[list[Any], list[np.ndarray]]:
-    """``(hierarchy per input, feats [13, F_D] per input)``: each remeshing in the first
-    ``rotations`` of ``CUBE_ROTATIONS``, remeshing-major."""
+    """``(hierarchy per input, feats [13, F_D] per input)``: each remeshing in the model's
+    ``frame`` and the first ``rotations`` of ``CUBE_ROTATIONS``, remeshing-major."""
     from remesh.features import CUBE_ROTATIONS, hierarchy_features
 
     turns = CUBE_ROTATIONS[: max(1, int(rotations))]
     per_input = [h for h in hierarchies for _ in turns]
-    feats = [hierarchy_features(h, rotation=r) for h in hierarchies for r in turns]
+    feats = [hierarchy_features(h, rotation=r, frame=frame) for h in hierarchies for r in turns]
     return per_input, feats
 
 

@@ -154,7 +154,7 @@ def _run_job(job: Job) -> JobResult:
 
     t1 = time.perf_counter()
     rotations = max(1, int(m.rotations))
-    per_input, feats = model_features(hierarchies, rotations)
+    per_input, feats = model_features(hierarchies, rotations, m.frame)
     timings["features"] = time.perf_counter() - t1
     t2 = time.perf_counter()
     out = run_model(job.onnx_path, m, per_input, feats, rotations)

@@ -153,3 +153,56 @@ def test_random_rotations_are_rotations_and_so3_is_uniform() -> None:
     np.testing.assert_array_equal(random_rotation(rng, "none"), np.eye(3))
     with pytest.raises(ValueError):
         random_rotation(rng, "tilt")
+
+
+def _lopsided_hierarchy(rotation: np.ndarray | None = None):
+    """An ellipsoid (three distinct moments) bulged on the positive side of every axis (third
+    moments of one sign), optionally turned and moved."""
+    v, lv = subdivided_icosahedron(2)
+    v = v * [2.0, 1.2, 0.6]
+    v = v + 0.3 * np.maximum(v, 0.0) ** 2 * [1.0, 0.5, 0.8]
+    if rotation is not None:
+        v = v @ rotation.T + [3.0, -2.0, 0.5]
+    return build_hierarchy(v, lv)
+
+
+def test_canonical_rotation_golden_and_invariant() -> None:
+    from remesh.features import canonical_rotation, random_rotation
+
+    h = _lopsided_hierarchy()
+    r = canonical_rotation(h.vertices, h.faces[-1])
+    np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(r) == pytest.approx(1.0)
+    # the shape was built in its principal frame, longest axis x, bulges on +x, +y, +z
+    np.testing.assert_allclose(np.abs(np.diag(r)), 1.0, atol=0.02)
+    assert np.all(np.diag(r) > 0)
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        q = random_rotation(rng, "so3")
+        t = _lopsided_hierarchy(q)
+        np.testing.assert_allclose(canonical_rotation(t.vertices, t.faces[-1]) @ q, r, atol=1e-9)
+    # a triangle's second moment is exact: a single right triangle's moments by hand
+    tri = np.array([[0.0, 0, 0], [3, 0, 0], [0, 1, 0]])
+    ax = canonical_rotation(tri, np.array([[0, 1, 2]]))
+    assert abs(ax[2] @ [0, 0, 1]) == pytest.approx(1.0)  # no extent along z: the last axis
+    flat = canonical_rotation(np.zeros((3, 3)), np.array([[0, 1, 2]]))  # no area: identity
+    assert flat.tolist() == np.eye(3).tolist()
+
+
+def test_pca_frame_features_do_not_depend_on_the_upload_turn() -> None:
+    from remesh.features import random_rotation
+
+    x = hierarchy_features(_lopsided_hierarchy(), frame="pca")
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        q = random_rotation(rng, "so3")
+        y = hierarchy_features(_lopsided_hierarchy(q), frame="pca")
+        np.testing.assert_allclose(y, x, atol=1e-5)
+        z = hierarchy_features(_lopsided_hierarchy(q))  # the input frame does depend on it
+        assert not np.allclose(z[7:13], x[7:13], atol=1e-2)
+    # then a turn (augmentation, test-time votes) acts on the canonical frame
+    rot = CUBE_ROTATIONS[5]
+    y = hierarchy_features(_lopsided_hierarchy(), rotation=rot, frame="pca")
+    np.testing.assert_allclose(y[10:13], rot @ x[10:13], atol=1e-6)
+    with pytest.raises(ValueError, match="frame"):
+        hierarchy_features(_lopsided_hierarchy(), frame="up")

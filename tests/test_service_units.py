@@ -83,7 +83,7 @@ def _edit_manifest(d, **changes):
     p.write_text(json.dumps(m))
 
 
-@pytest.mark.parametrize("change", ["sha", "inputs", "outputs", "feature_version"])
+@pytest.mark.parametrize("change", ["sha", "inputs", "outputs", "feature_version", "frame"])
 def test_registry_refuses_mismatch(service_models_dir, tmp_path, change):
     root = tmp_path / "models"
     root.mkdir()
@@ -97,6 +97,8 @@ def test_registry_refuses_mismatch(service_models_dir, tmp_path, change):
     elif change == "outputs":
         m["outputs"][0]["name"] = "probs"
         _edit_manifest(d, outputs=m["outputs"])
+    elif change == "frame":
+        _edit_manifest(d, frame="z-up")
     else:
         _edit_manifest(d, feature_version=m["feature_version"] + 1)
     with pytest.raises(ManifestError):

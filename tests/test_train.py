@@ -328,3 +328,25 @@ def test_export_of_last_checkpoint_states_its_own_epoch(ds2, tmp_path) -> None:
     assert main(["export", str(out / "last.pt"), str(tmp_path / "onnx")]) == 0
     m = Manifest.load(tmp_path / "onnx" / "manifest.json")
     assert m.metrics["epoch"] == 2 and m.metrics["step"] == last["step"]
+
+
+def test_pca_frame_is_trained_in_and_exported_into_the_manifest(ds2, tmp_path) -> None:
+    from model_export.config import TrainConfig
+    from model_export.data import MeshDataset, Sample
+
+    out = tmp_path / "pca"
+    ck = _run(ds2, "classify", out, "--frame", "pca", "--rotate")
+    assert ck["config"]["frame"] == "pca"
+    assert main(["export", str(out / "best.pt"), str(tmp_path / "onnx")]) == 0
+    assert Manifest.load(tmp_path / "onnx" / "manifest.json").frame == "pca"
+    plain = tmp_path / "plain"
+    _run(ds2, "classify", plain)
+    assert main(["export", str(plain / "best.pt"), str(tmp_path / "onnx2")]) == 0
+    assert Manifest.load(tmp_path / "onnx2" / "manifest.json").frame == "input"
+    # the dataset's features are those of the frame (no augmentation on validation items)
+    path = ds2["data"] / "shape1_s0.npz"
+    h = MeshHierarchy.load(path)
+    item = MeshDataset([Sample("shape1", 0, path, 0)], "classify", frame="pca")[0]
+    np.testing.assert_array_equal(item["feats"], hierarchy_features(h, frame="pca"))
+    with pytest.raises(ValueError, match="frame"):
+        TrainConfig(frame="up")
