@@ -44,11 +44,13 @@ class Settings(BaseSettings):
     models_dir: Path = DEFAULT_MODELS_DIR
     """folder of models, one ``<name>/manifest.json`` + ``model.onnx`` each (default: bundled)"""
     default_classify_model: str = ""
-    """default classification model (empty: the first classify model, by name)"""
+    """default classification model (empty: ``shapedb-classifier`` when loaded, else the first
+    classify model by name)"""
     default_segment_model: str = ""
     """default segmentation model (empty: the first segment model, by name)"""
     default_embed_model: str = ""
-    """default embedding model (empty: the first embed model, by name)"""
+    """default embedding model of new galleries and ``/v1/embed`` (empty: ``shapedb-embedder``
+    when loaded, else the first embed model by name)"""
 
     # --- workers -----------------------------------------------------------------------------
     workers: int = Field(default_factory=lambda: max(1, os.cpu_count() or 1), ge=1, le=64)

@@ -139,6 +139,11 @@ def _validate(name: str, manifest: Manifest, onnx_path: Path, expected_fv: int) 
         raise ManifestError(f"model {name!r}: label_ids and labels differ in length")
 
 
+#: the bundled model a task falls back to when it is loaded and no default is configured
+#: (``SUBDIVNET_DEFAULT_*_MODEL``): the everyday-object models, before the first one by name
+PREFERRED_DEFAULTS = {"classify": "shapedb-classifier", "embed": "shapedb-embedder"}
+
+
 class ModelRegistry:
     """The validated models of a folder, by name; picks the default model of a task."""
 
@@ -187,6 +192,8 @@ class ModelRegistry:
             return entry
         if task in self._defaults:
             return self.entries[self._defaults[task]]
+        if PREFERRED_DEFAULTS.get(task) in self.entries:
+            return self.entries[PREFERRED_DEFAULTS[task]]
         candidates = [e for e in self.entries.values() if e.task == task]
         if not candidates:
             candidates = [e for e in self.entries.values() if self._serves(e, task)]

@@ -470,3 +470,15 @@ def test_tests_never_open_the_users_gallery(hermetic_settings):
     got = Settings().gallery_dir.resolve()
     assert got == hermetic_settings.resolve()
     assert not str(got).startswith(str(Path("~/.local/share/subdivnet").expanduser()))
+
+
+def test_registry_prefers_the_everyday_object_models(service_models_dir, tmp_path):
+    root = tmp_path / "models"
+    root.mkdir()
+    for name in ("aaa-classifier", "shapedb-classifier"):
+        _copy(service_models_dir / "tiny_classify", root / name)
+    reg = ModelRegistry.load(root)
+    assert reg.resolve("classify").name == "shapedb-classifier"  # not the first by name
+    assert reg.resolve("classify", "aaa-classifier").name == "aaa-classifier"
+    reg = ModelRegistry.load(root, {"classify": "aaa-classifier"})  # a configured default wins
+    assert reg.resolve("classify").name == "aaa-classifier"
