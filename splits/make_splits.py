@@ -4,8 +4,12 @@
 
 psb: stratified, 10 train / 4 validation shapes per class (ids sorted numerically, then shuffled
 per class with ``random.Random(SEED)``). human_seg: 341 train / 40 validation names (sorted, then
-shuffled); human_seg_by_source: every body of one source (Adobe Fuse, ``adobe__*``, 41 bodies)
-held out for validation, the other sources for training. shapedb: stratified, a quarter of each
+shuffled); human_seg_by_source: every body of one source (FAUST, ``faust__*``: 100 scans of 10
+people the other sources do not have, in 10 poses) held out for validation, the other sources
+(MIT, SCAPE, Adobe Fuse) for training. Not Adobe Fuse: its 41 bodies are the only ones in a
+T-pose (arm span = height: bounding-box extents 1 : 1 : 0.15, the others 1 : 0.3-0.6 : 0.2-0.5),
+so holding them out tests a pose no training body has, not a new source, and T-posed uploads
+(rigged characters) are common. shapedb: stratified, a quarter of each
 class (at least 2) for validation. Only ids and names are written here, never data.
 """
 
@@ -51,7 +55,7 @@ def human_seg_split(data: Path, n_val: int = 40) -> dict:
     return {"seed": SEED, "train": sorted(shuffled[n_val:]), "val": sorted(shuffled[:n_val])}
 
 
-def human_seg_by_source(data: Path, source: str = "adobe") -> dict:
+def human_seg_by_source(data: Path, source: str = "faust") -> dict:
     names = sorted(p.stem for p in (data / "human_seg" / "meshes").glob("*.obj"))
     val = [n for n in names if n.split("__", 1)[0] == source]
     return {"seed": SEED, "held_out_source": source,
