@@ -187,7 +187,9 @@ def parity_check(
     atol: float = 1e-4,
 ) -> dict[str, float]:
     """torch (eval, unfolded) vs onnxruntime on several base-size batches: max abs diff and
-    argmax agreement. Raises ``AssertionError`` past ``atol`` or on a different argmax."""
+    argmax agreement. Raises ``AssertionError`` past ``atol`` times the largest output
+    magnitude (at least 1: float32 sums of large logits differ in their last bits) or on a
+    different argmax."""
     net = net.eval()
     worst, agree = 0.0, 1.0
     for i, bases in enumerate(base_sets):
@@ -199,7 +201,7 @@ def parity_check(
         worst = max(worst, diff)
         same = float((out.argmax(1) == ref.argmax(1)).mean())
         agree = min(agree, same)
-        if diff > atol or same < 1.0:
+        if diff > atol * max(1.0, float(np.abs(ref).max())) or same < 1.0:
             raise AssertionError(f"parity failed on bases {bases}: max diff {diff}, argmax {same}")
     return {"max_abs_diff": worst, "argmax_agreement": agree}
 
