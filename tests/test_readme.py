@@ -53,10 +53,12 @@ def test_model_figures_match_what_the_service_serves():
     reg = ModelRegistry.load(ROOT / "models")
     rows = {m: line for line in README.splitlines()
             if (m := (re.match(r"^\| `([\w-]+)` \|", line) or [None, None])[1])}
-    cls = reg.entries["psb-classifier"].evaluation()
-    assert f"{_pct(cls['accuracy_voted'])} accuracy with {cls['votes']} votes" in \
-        rows["psb-classifier"]
-    assert f"{_pct(cls['accuracy'])} with one remeshing" in rows["psb-classifier"]
+    for name in ("psb-classifier", "shapedb-classifier"):
+        cls = reg.entries[name].evaluation()
+        assert f"{_pct(cls['accuracy_voted'])} accuracy with {cls['votes']} votes" in rows[name]
+        assert f"{_pct(cls['accuracy'])} with one remeshing" in rows[name]
+    top5 = reg.entries["shapedb-classifier"].evaluation()["top5_voted"]
+    assert f"top-5 {_pct(top5)}" in rows["shapedb-classifier"]
     seg = reg.entries["human-seg"].evaluation()
     assert f"{_pct(seg['face_accuracy_voted'])} per-face accuracy" in rows["human-seg"]
     assert f"({seg['votes']} votes)" in rows["human-seg"]
@@ -70,7 +72,7 @@ def test_calibration_figures_match_the_manifests():
     reg = ModelRegistry.load(ROOT / "models")
     rows = {m: line for line in README.splitlines()
             if (m := (re.match(r"^\| `([\w-]+)` \|", line) or [None, None])[1])}
-    for name in ("psb-classifier", "human-seg"):
+    for name in ("psb-classifier", "human-seg", "shapedb-classifier"):
         cal = reg.entries[name].manifest.calibration
         assert f"ECE {cal['ece_after']:.3f} after scaling" in rows[name], name
         assert f"{_pct(cal['false_alarm_rate'])} false" in rows[name], name
