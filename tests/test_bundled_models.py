@@ -150,14 +150,21 @@ def test_embedder_known_neighbours(registry) -> None:
     assert nearest == partner
 
 
-#: human_seg validation meshes and the least share of their faces labelled right
-HUMAN_KNOWN = {"faust__tr_reg_043": 0.93, "scape__mesh032": 0.93}
+#: human_seg validation meshes of the held-out source (FAUST, ``splits/human_seg_by_source.json``)
+#: and the least share of their faces labelled right, as uploaded and turned (0.936 / 0.909 when
+#: written, one remeshing)
+HUMAN_KNOWN = {"faust__tr_reg_043": 0.92, "faust__tr_reg_017": 0.89}
 
 
 @needs_data
 @pytest.mark.parametrize("name", sorted(HUMAN_KNOWN))
-def test_segmenter_known_answers(registry, name) -> None:
-    ans = _answer(registry, "human-seg", DATA / "human_seg" / "meshes" / f"{name}.obj")
+@pytest.mark.parametrize("seed", [None, 7])
+def test_segmenter_known_answers_in_any_orientation(registry, name, seed) -> None:
+    path = DATA / "human_seg" / "meshes" / f"{name}.obj"
+    data, kind = (path.read_bytes(), "obj") if seed is None else _turned(path, seed)
+    e = registry.resolve("segment", "human-seg")
+    assert e.manifest.frame == "pca"
+    ans = run_job(make_job(e, "segment", data, kind)).answer
     truth = np.loadtxt(DATA / "human_seg" / "face_labels" / f"{name}.txt", dtype=np.int64)
     labels = np.asarray(ans.labels)
     assert labels.shape == truth.shape
