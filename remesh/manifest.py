@@ -142,6 +142,15 @@ class Manifest:
             raise ManifestError(f"calibration temperature must be a positive number, got {t!r}")
 
     @property
+    def output_version(self) -> str:
+        """What makes two answers of this model comparable (a gallery's ``model_version``): the
+        ONNX file's sha256, plus the feature frame and test-time rotations where they are not
+        the defaults (the same file in another frame embeds differently)."""
+        extra = [] if self.frame == "input" else [f"frame={self.frame}"]
+        extra += [] if int(self.rotations) == 1 else [f"rotations={int(self.rotations)}"]
+        return "+".join([self.sha256, *extra])
+
+    @property
     def index_inputs(self) -> list[IndexSpec]:
         return [s for t in self.inputs if (s := parse_index_name(t.name)) is not None]
 

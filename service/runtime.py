@@ -141,7 +141,7 @@ class Runtime:
         if not dim:
             raise BadParameterError(f"model {entry.name!r} does not state its embedding size")
         return asdict(await self._store("create_gallery", name, dim, entry.name,
-                                        entry.manifest.sha256))
+                                        entry.manifest.output_version))
 
     def _gallery_model(self, info: Any) -> str:
         """The embedding model for ``info``, refused when the gallery was filled by another
@@ -149,7 +149,7 @@ class Runtime:
         from .gallery.base import check_model
 
         entry = self.registry.resolve("embed", info.model or None)
-        check_model(info, entry.name, entry.manifest.sha256)
+        check_model(info, entry.name, entry.manifest.output_version)
         return entry.name
 
     async def list_galleries(self) -> list[dict[str, Any]]:

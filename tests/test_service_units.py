@@ -482,3 +482,24 @@ def test_registry_prefers_the_everyday_object_models(service_models_dir, tmp_pat
     assert reg.resolve("classify", "aaa-classifier").name == "aaa-classifier"
     reg = ModelRegistry.load(root, {"classify": "aaa-classifier"})  # a configured default wins
     assert reg.resolve("classify").name == "aaa-classifier"
+
+
+def test_output_version_names_what_changes_an_embedding(service_models_dir, tmp_path):
+    """A gallery filled in the input frame must refuse the same ONNX file served in the pca
+    frame or with test-time rotations (their embeddings differ); the default is the sha256, so
+    galleries stored before the frame existed stay valid."""
+    import dataclasses
+
+    from remesh.manifest import Manifest
+    from service.gallery.base import GalleryInfo, GalleryModelMismatchError, check_model
+
+    m = Manifest.load(service_models_dir / "tiny_embed" / "manifest.json")
+    assert m.output_version == m.sha256
+    pca = dataclasses.replace(m, frame="pca")
+    turned = dataclasses.replace(m, rotations=4)
+    versions = {m.output_version, pca.output_version, turned.output_version}
+    assert len(versions) == 3 and all(v.startswith(m.sha256) for v in versions)
+    info = GalleryInfo("g", 8, "tiny_embed", 1, 0.0, m.output_version)
+    check_model(info, "tiny_embed", m.output_version)
+    with pytest.raises(GalleryModelMismatchError):
+        check_model(info, "tiny_embed", pca.output_version)

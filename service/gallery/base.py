@@ -46,8 +46,9 @@ class GalleryInfo:
     model: str = ""
     count: int = 0
     created_at: float = 0.0
-    #: sha256 of the embedding model's ONNX file the gallery was filled with ("" = not recorded,
-    #: a gallery created before versions were kept)
+    #: ``Manifest.output_version`` of the embedding model the gallery was filled with (its ONNX
+    #: sha256, plus frame and rotations where not the defaults; "" = not recorded, a gallery
+    #: created before versions were kept)
     model_version: str = ""
 
 
@@ -105,8 +106,9 @@ def check_name(name: str) -> str:
 
 
 def check_model(info: GalleryInfo, model: str, version: str) -> None:
-    """Refuse to embed into / query ``info`` with model ``model`` at ``version`` (its sha256)
-    when the gallery was filled by another model or another version of it."""
+    """Refuse to embed into / query ``info`` with model ``model`` at ``version``
+    (``Manifest.output_version``: its sha256, frame and rotations) when the gallery was filled by
+    another model or another version of it."""
     if info.model and info.model != model:
         raise GalleryModelMismatchError(
             f"gallery {info.name!r} holds embeddings of model {info.model!r}, not {model!r}"

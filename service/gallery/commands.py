@@ -78,10 +78,11 @@ def gallery_entry(store: Any, registry: Any, gallery: str, model: str | None,
         if not create:
             raise
         entry = registry.resolve("embed", model)
-        store.create_gallery(gallery, entry.embedding_dim, entry.name, entry.manifest.sha256)
+        store.create_gallery(gallery, entry.embedding_dim, entry.name,
+                             entry.manifest.output_version)
         return entry
     entry = registry.resolve("embed", model or info.model or None)
-    check_model(info, entry.name, entry.manifest.sha256)
+    check_model(info, entry.name, entry.manifest.output_version)
     return entry
 
 
