@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Any
 
+from remesh.manifest import FRAMES
+
 __all__ = ["TrainConfig", "DEFAULT_ARCH", "KEY_METRIC", "config_fields"]
 
 DEFAULT_ARCH = {"classify": "vgg", "segment": "deeplabv3plus", "embed": "vgg-embed"}
@@ -52,8 +54,8 @@ class TrainConfig:
             raise ValueError(f"loss must be supcon or triplet, got {self.loss!r}")
         if self.rotate_mode not in ("axis", "so3"):
             raise ValueError(f"rotate_mode must be axis or so3, got {self.rotate_mode!r}")
-        if self.frame not in ("input", "pca"):  # remesh.features.FRAMES
-            raise ValueError(f"frame must be input or pca, got {self.frame!r}")
+        if self.frame not in FRAMES:
+            raise ValueError(f"frame must be one of {FRAMES}, got {self.frame!r}")
         if self.schedule not in ("constant", "cosine"):
             raise ValueError(f"schedule must be constant or cosine, got {self.schedule!r}")
         self.arch = self.arch or DEFAULT_ARCH[self.task]

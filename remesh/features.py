@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from .hierarchy import MeshHierarchy
+from .manifest import FRAMES
 from .tolerances import tol
 
 __all__ = [
@@ -33,6 +34,7 @@ __all__ = [
     "random_rotation",
     "FRAMES",
     "canonical_rotation",
+    "frame_rotation",
 ]
 
 FEATURE_VERSION = 1
@@ -94,11 +96,6 @@ def random_rotation(rng: np.random.Generator, mode: str = "axis") -> np.ndarray:
     raise ValueError(f"rotation mode must be one of {ROTATION_MODES}, got {mode!r}")
 
 
-#: the frame the features are computed in: ``input`` (as uploaded) or ``pca`` (the surface's
-#: principal axes, :func:`canonical_rotation`: the same for every orientation of the upload)
-FRAMES = ("input", "pca")
-
-
 def canonical_rotation(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """The rotation ``[3, 3]`` (apply as ``v @ R.T``) taking the surface to its principal axes.
 
@@ -135,6 +132,14 @@ def canonical_rotation(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     if np.linalg.det(r) < 0:
         r[2] *= -1.0
     return r
+
+
+def frame_rotation(h: MeshHierarchy, frame: str) -> np.ndarray | None:
+    """The rotation ``[3, 3]`` (apply as ``v @ R.T``) into ``frame`` (:data:`FRAMES`) of the
+    finest surface of ``h``: :func:`canonical_rotation` for ``pca``, None for ``input``."""
+    if frame not in FRAMES:
+        raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
+    return canonical_rotation(h.vertices, h.faces[-1]) if frame == "pca" else None
 
 
 def normalize_unit_cube(vertices: np.ndarray) -> np.ndarray:
@@ -195,18 +200,20 @@ def hierarchy_features(
     """``[13, F_D] float32`` features of the finest level of ``h``.
 
     With ``frame="pca"`` the vertices are first turned into the finest surface's principal axes
-    (:func:`canonical_rotation`). Then they are rotated by ``rotation: [3, 3]`` when given
-    (``v @ rotation.T``: augmentation or test-time turns), normalised to the unit cube
-    (:func:`normalize_unit_cube`) and multiplied by ``scale: [3]`` when given (random
-    anisotropic scaling for training augmentation).
+    (:func:`frame_rotation`). Then they are rotated by ``rotation: [3, 3]`` when given
+    (``v @ rotation.T``: augmentation or test-time turns; the two compose into one turn),
+    normalised to the unit cube (:func:`normalize_unit_cube`) and multiplied by ``scale: [3]``
+    when given (random anisotropic scaling for training augmentation). A caller turning one
+    hierarchy many times passes ``rotation @ frame_rotation(h, frame)`` with the ``input`` frame
+    instead, so the frame is computed once.
     """
-    if frame not in FRAMES:
-        raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
-    v = np.asarray(h.vertices, dtype=np.float64)
-    if frame == "pca":
-        v = v @ canonical_rotation(v, h.faces[-1]).T
+    pre = frame_rotation(h, frame)
     if rotation is not None:
-        v = v @ np.asarray(rotation, dtype=np.float64).reshape(3, 3).T
+        rotation = np.asarray(rotation, dtype=np.float64).reshape(3, 3)
+    turn = pre if rotation is None else rotation if pre is None else rotation @ pre
+    v = np.asarray(h.vertices, dtype=np.float64)
+    if turn is not None:
+        v = v @ turn.T
     v = normalize_unit_cube(v)
     if scale is not None:
         s = np.asarray(scale, dtype=np.float64).reshape(3)

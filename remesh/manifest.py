@@ -31,6 +31,7 @@ from typing import Any
 __all__ = [
     "MANIFEST_SCHEMA_VERSION",
     "TASKS",
+    "FRAMES",
     "TensorSpec",
     "Manifest",
     "IndexSpec",
@@ -42,6 +43,10 @@ __all__ = [
 
 MANIFEST_SCHEMA_VERSION = 1
 TASKS = ("classify", "segment", "embed")
+#: the frame a model's features are computed in: ``input`` (as uploaded) or ``pca`` (the
+#: remeshed surface's principal axes, ``remesh.features.canonical_rotation``: the same for every
+#: orientation of the upload)
+FRAMES = ("input", "pca")
 _INDEX_RE = re.compile(r"^(?:(nbr|ring)(\d+)|dil(\d+)_(\d+))$")
 
 
@@ -111,8 +116,7 @@ class Manifest:
     #: test-time rotations: every remeshing is run in the first ``rotations`` of the 24
     #: ``remesh.features.CUBE_ROTATIONS`` and the outputs are averaged (1: as uploaded only)
     rotations: int = 1
-    #: the frame the features are computed in (``remesh.features.FRAMES``): ``input`` (as
-    #: uploaded) or ``pca`` (the remeshed surface's principal axes, for any upload orientation)
+    #: the frame the features are computed in (:data:`FRAMES`)
     frame: str = "input"
     #: score calibration fitted on the validation split (``subdivnet evaluate --calibrate``):
     #: ``temperature``, ``ood_threshold`` (energy), and the figures measured while fitting
@@ -133,8 +137,8 @@ class Manifest:
                 raise ManifestError(f"input {n!r} needs level {spec.level} > depth {self.depth}")
         if not 1 <= int(self.rotations) <= 24:
             raise ManifestError(f"rotations must be in 1..24, got {self.rotations}")
-        if self.frame not in ("input", "pca"):  # remesh.features.FRAMES
-            raise ManifestError(f"frame must be 'input' or 'pca', got {self.frame!r}")
+        if self.frame not in FRAMES:
+            raise ManifestError(f"frame must be one of {FRAMES}, got {self.frame!r}")
         if self.task == "segment" and self.label_ids and len(self.label_ids) != len(self.labels):
             raise ManifestError("label_ids and labels differ in length")
         t = self.calibration.get("temperature", 1.0) if isinstance(self.calibration, dict) else 0

@@ -95,11 +95,14 @@ def model_features(hierarchies: list[Any], rotations: int, frame: str = "input"
                    ) -> tuple[list[Any], list[np.ndarray]]:
     """``(hierarchy per input, feats [13, F_D] per input)``: each remeshing in the model's
     ``frame`` and the first ``rotations`` of ``CUBE_ROTATIONS``, remeshing-major."""
-    from remesh.features import CUBE_ROTATIONS, hierarchy_features
+    from remesh.features import CUBE_ROTATIONS, frame_rotation, hierarchy_features
 
     turns = CUBE_ROTATIONS[: max(1, int(rotations))]
     per_input = [h for h in hierarchies for _ in turns]
-    feats = [hierarchy_features(h, rotation=r, frame=frame) for h in hierarchies for r in turns]
+    feats = []
+    for h in hierarchies:  # the frame once per remeshing, composed with each turn
+        pre = frame_rotation(h, frame)
+        feats += [hierarchy_features(h, rotation=r if pre is None else r @ pre) for r in turns]
     return per_input, feats
 
 
