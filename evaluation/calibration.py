@@ -1,22 +1,36 @@
 """Score calibration of a classifier or segmenter, fitted on its validation answers.
 
 Temperature scaling (Guo et al. 2017) fits one ``T`` by the negative log-likelihood of the
-*voted* answer (``remesh.metrics.fit_temperature`` on ``[R, N, K]``: the mean of
-``softmax(logits / T)`` over the remeshings, as the service answers; for a segmenter on a sample
-of every mesh's uploaded faces). The out-of-distribution score is the squared Mahalanobis
-distance of the penultimate features (``model_export.features_output``) to a Gaussian of the
-training shapes' features (Lee et al. 2018; shrunk covariance), averaged over the model inputs
-as the service does; for a model without the features output, the free energy
-``-T logsumexp(logits / T)`` (Liu et al. 2020). The threshold is the ``1 - FALSE_ALARM``
-quantile of the validation shapes, so at most that share of validation answers is flagged.
-Measured on psb-classifier (validation 95th percentile vs a lone triangle, a sphere, a box,
-noise blobs): the energy flagged only the blobs, the Mahalanobis distance all of them. The
-fitted values go into ``manifest.json``
-(``calibration``); ``service.answers`` applies them through ``remesh.metrics.Calibration``.
+answers the service gives by default: **one remeshing per request** (``votes=1``; with test-time
+``rotations`` the answer is already their vote). Every remeshing of a validation shape is one
+such answer, and ``subdivnet evaluate --calibrate`` pools them as uploaded and under random
+SO(3) turns, as real uploads come in any orientation. For a segmenter the fit samples every
+mesh's uploaded faces. Measured on psb-classifier (72 validation shapes, 4 remeshings each):
+the ``T`` fitted on single answers (0.80) and on 4-vote answers (0.73) give voted ECEs of 0.066
+and 0.060, inside the voted ECE's own noise floor (0.056), so one ``T`` serves every ``votes``.
+
+The ECE (15 bins) is reported for single and voted answers, each with its **noise floor**: the
+mean ECE that a perfectly calibrated model with the same confidences would show on as many
+answers (labels drawn right with probability = confidence). On a few dozen shapes the floor of
+the voted answers is 0.05 to 0.07, so only a figure well above its floor says the model is
+miscalibrated. ``ece_after`` is in-sample (``T`` fitted on the same shapes);
+``ece_after_cross_fitted`` scores each half of the shapes with the ``T`` of the other half (a
+shape's entries under several turns stay in one half).
+
+The out-of-distribution score is the squared Mahalanobis distance of the penultimate features
+(``model_export.features_output``) to a Gaussian of the training shapes' features (Lee et al.
+2018; shrunk covariance), averaged over the model inputs of one answer as the service does; for
+a model without the features output, the free energy ``-T logsumexp(logits / T)`` (Liu et al.
+2020). The threshold is the ``1 - FALSE_ALARM`` quantile over the validation answers, so at
+most that share of them is flagged. Measured on psb-classifier (validation 95th percentile vs a
+lone triangle, a sphere, a box, noise blobs): the energy flagged only the blobs, the Mahalanobis
+distance all of them. The fitted values go into ``manifest.json`` (``calibration``);
+``service.answers`` applies them through ``remesh.metrics.Calibration``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,97 +49,140 @@ from remesh.metrics import (
     vote,
 )
 
-__all__ = ["FALSE_ALARM", "fit_calibration", "turned_upload"]
+__all__ = ["FALSE_ALARM", "fit_calibration", "ece_noise_floor", "turned_upload"]
 
-#: share of validation shapes the out-of-distribution threshold flags
+#: share of validation answers the out-of-distribution threshold flags
 FALSE_ALARM = 0.05
-#: faces sampled per segmentation mesh for the temperature fit (all of them for the ECE)
+#: faces sampled per segmentation answer for the temperature fit (all of them for the ECE)
 _FACES_PER_MESH = 2000
+#: label draws of the noise floor
+_FLOOR_DRAWS = 100
 
 
 def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarray],
                     features: list[np.ndarray | None] | None = None,
                     train_features: list[np.ndarray] | None = None,
-                    model_dir: Any = None) -> dict:
-    """``logits[i]``: the raw logits of validation shape ``i`` (classify ``[R, K]``; segment
-    ``[R, F_in, K]``), ``targets[i]`` its class index (classify) or per-face channel ids
-    ``[F_in]`` (segment, -1 for faces without a label). Returns the manifest's ``calibration``:
-    ``temperature``, ``ood_threshold``, ``false_alarm_rate`` and the ECE (15 bins) of the voted
-    answers before and after scaling, with the number of shapes and samples used. The "after"
-    ECE is in-sample (T was fitted on the same shapes); ``ece_after_cross_fitted`` is the honest
-    one: the shapes split in two seeded halves, each scored with the T fitted on the other.
+                    model_dir: Any = None, groups: Sequence[str] | None = None,
+                    rotations: int = 1) -> dict:
+    """``logits[i]``: the raw logits of validation entry ``i`` (one shape, as uploaded or turned)
+    over its remeshings, ``rotations`` consecutive rows per remeshing (classify ``[A * r, K]``;
+    segment ``[A * r, F_in, K]``); ``targets[i]`` its class index (classify) or per-face channel
+    ids ``[F_in]`` (segment, -1 for faces without a label); ``groups[i]`` the shape it is (entries
+    of one shape under several turns share a group: the cross-fitting and the bootstrap split by
+    shape; default: every entry its own shape). Returns the manifest's ``calibration``:
+    ``temperature``, ``ood_threshold``, ``false_alarm_rate`` and the ECE figures of the module
+    docstring, with the numbers of shapes, answers and samples used.
 
-    With the pooled penultimate ``features[i] [R, C]`` of the validation shapes and those of the
-    training shapes (``train_features``), the score is the Mahalanobis distance to a Gaussian of
-    the training features, saved as ``model_dir/ood.npz``; else the energy of the logits."""
+    With the pooled penultimate ``features[i] [A * r, C]`` of the validation entries and those
+    of the training shapes (``train_features``), the score is the Mahalanobis distance to a
+    Gaussian of the training features, saved as ``model_dir/ood.npz``; else the energy."""
     if task not in ("classify", "segment") or not logits:
         raise ValueError(f"calibration needs classify/segment answers, got {task!r}")
+    groups = list(groups) if groups is not None else [str(i) for i in range(len(logits))]
+    if len(groups) != len(logits):
+        raise ValueError(f"{len(groups)} groups for {len(logits)} entries")
     rng = np.random.default_rng(0)
-    fit_z, fit_y, all_z, all_y = [], [], [], []
+    answers, ys, fit_z, fit_y = [], [], [], []
     for z, y in zip(logits, targets, strict=True):
         z = np.asarray(z, dtype=np.float64)
+        if len(z) % rotations:
+            raise ValueError(f"{len(z)} logit rows are not whole answers of {rotations} rows")
+        z = z.reshape(len(z) // rotations, rotations, *z.shape[1:])  # [A, r, ...]
         if task == "classify":
-            fit_z.append(z[:, None, :])  # [R, 1, K]
-            fit_y.append(np.array([int(y)]))
+            y = np.array([int(y)])
+            fit_z.append(z.transpose(1, 0, 2))  # [r, A, K]: every answer one sample
+            fit_y.append(np.repeat(y, len(z)))
         else:
             y = np.asarray(y, dtype=np.int64)
             ok = np.flatnonzero(y >= 0)
             pick = rng.choice(ok, min(len(ok), _FACES_PER_MESH), replace=False)
-            fit_z.append(z[:, pick])  # [R, n, K]
-            fit_y.append(y[pick])
-        all_z.append(z)
-        all_y.append(y)
+            fit_z.append(np.concatenate(list(z[:, :, pick]), axis=1))  # [r, A * n, K]
+            fit_y.append(np.tile(y[pick], len(z)))
+        answers.append(z)
+        ys.append(y)
     t = fit_temperature(np.concatenate(fit_z, axis=1), np.concatenate(fit_y))
-    ece = {"before": _voted_ece(task, all_z, all_y, np.ones(len(all_z))),
-           "after": _voted_ece(task, all_z, all_y, np.full(len(all_z), t))}  # fmt: skip
-    # the in-sample "after" flatters: fit T on one half of the shapes, score the other half
-    fold = rng.permutation(len(all_z)) % 2
-    temps = np.ones(len(all_z))
+    # cross-fitting: fit T on one half of the shapes, score the other half
+    names = sorted(set(groups))
+    half = dict(zip(names, rng.permutation(len(names)) % 2, strict=True))
+    fold = np.array([half[g] for g in groups])
+    temps = np.ones(len(answers))
     for k in (0, 1):
         on = np.flatnonzero(fold != k)
         if len(on):
-            t_k = fit_temperature(np.concatenate([fit_z[i] for i in on], axis=1),
-                                  np.concatenate([fit_y[i] for i in on]))  # fmt: skip
-            temps[fold == k] = t_k
-    ece["cross"] = _voted_ece(task, all_z, all_y, temps)
+            temps[fold == k] = fit_temperature(np.concatenate([fit_z[i] for i in on], axis=1),
+                                               np.concatenate([fit_y[i] for i in on]))
+    ones, fitted = np.ones(len(answers)), np.full(len(answers), t)
+    single = _answers(task, answers, ys, fitted, voted=False)
+    voted = _answers(task, answers, ys, fitted, voted=True)
+    ece = {
+        "ece_before": _ece(_answers(task, answers, ys, ones, voted=False)),
+        "ece_after": _ece(single),
+        "ece_after_cross_fitted": _ece(_answers(task, answers, ys, temps, voted=False)),
+        "ece_noise_floor": ece_noise_floor(single[0], rng),
+        "ece_voted_before": _ece(_answers(task, answers, ys, ones, voted=True)),
+        "ece_voted_after": _ece(voted),
+        "ece_voted_noise_floor": ece_noise_floor(voted[0], rng),
+    }
     extra: dict[str, Any] = {"ood_score": "energy"}
     if features and train_features and all(f is not None for f in features):
         mean, precision = gaussian_fit(np.concatenate(train_features))
         stats = Path(model_dir) / "ood.npz"
         save_stats(stats, mean, precision)
         mean, precision = load_stats(str(stats))  # as the service will read them (float32)
-        scores = np.array([float(np.mean(mahalanobis(f, mean, precision))) for f in features])
+        scores = np.concatenate([
+            mahalanobis(f, mean, precision).reshape(-1, rotations).mean(axis=1) for f in features
+        ])
         extra = {"ood_score": "mahalanobis", "ood_stats": stats.name,
                  "ood_stats_sha256": sha256_file(stats),
                  "train_shapes": len(train_features)}  # fmt: skip
     else:
-        scores = np.array([float(np.mean(energy(z, t))) for z in all_z])
+        scores = np.array([float(np.mean(energy(a, t))) for z in answers for a in z])
     threshold = float(np.quantile(scores, 1.0 - FALSE_ALARM, method="higher"))
     return {
         "temperature": round(t, 6),
         "ood_threshold": round(threshold, 6),
         **extra,
         "false_alarm_rate": float(np.mean(scores > threshold)),
-        "ece_before": round(ece["before"], 6),
-        "ece_after": round(ece["after"], 6),
-        "ece_after_cross_fitted": round(ece["cross"], 6),
-        "shapes": len(logits),
+        **{k: round(v, 6) for k, v in ece.items()},
+        "fitted_on": "single answers (votes=1)",
+        "shapes": len(names),
+        "answers": int(sum(len(z) for z in answers)),
         "fit_samples": int(sum(len(y) for y in fit_y)),
     }
 
 
-def _voted_ece(task: str, logits: list[np.ndarray], targets: list, temps: np.ndarray) -> float:
-    """ECE (15 bins) of the service's voted answers, shape ``i`` scaled by ``temps[i]``."""
-    probs, ys = [], []
-    for z, y, temp in zip(logits, targets, temps, strict=True):
-        p = vote(softmax(zi / temp, axis=-1) for zi in z)  # the service's answer
-        if task == "classify":
-            probs.append(p[None])
-            ys.append(np.array([int(y)]))
-        else:
-            probs.append(p[y >= 0])
-            ys.append(y[y >= 0])
-    return expected_calibration_error(np.concatenate(probs), np.concatenate(ys))
+def _answers(task: str, answers: list[np.ndarray], ys: list[np.ndarray], temps: np.ndarray,
+             voted: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The service's answers scaled by ``temps[i]``: ``(probabilities [M, K], labels [M])``,
+    one row per answer (``voted``: the vote over all of an entry's remeshings) and labelled
+    face (segment)."""
+    probs, labels = [], []
+    for z, y, temp in zip(answers, ys, temps, strict=True):
+        per = [vote(softmax(zr / temp, axis=-1) for zr in a) for a in z]  # one per remeshing
+        for p in [vote(per)] if voted else per:
+            p = p[None] if task == "classify" else p[y >= 0]
+            probs.append(p)
+            labels.append(y if task == "classify" else y[y >= 0])
+    return np.concatenate(probs), np.concatenate(labels)
+
+
+def _ece(answers: tuple[np.ndarray, np.ndarray]) -> float:
+    return expected_calibration_error(answers[0], answers[1])
+
+
+def ece_noise_floor(probabilities: np.ndarray, rng: np.random.Generator | None = None) -> float:
+    """The mean ECE (15 bins) of a perfectly calibrated model with these answers'
+    ``probabilities [M, K]``: each answer's top class drawn right with probability equal to its
+    confidence. What an ECE measured on ``M`` answers cannot tell from zero."""
+    rng = rng or np.random.default_rng(0)
+    p = np.asarray(probabilities, dtype=np.float64)
+    top = p.argmax(axis=1)
+    wrong = (top + 1) % p.shape[1]
+    conf = p[np.arange(len(p)), top]
+    return float(np.mean([
+        expected_calibration_error(p, np.where(rng.random(len(p)) < conf, top, wrong))
+        for _ in range(_FLOOR_DRAWS)
+    ]))
 
 
 def turned_upload(path: Any, turn: str, key: str) -> tuple[bytes, str]:

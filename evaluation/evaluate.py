@@ -17,8 +17,9 @@ Folder layouts (as in ``../shared/data``):
 ``--turn axis|so3`` turns every input by a random rotation (seeded by the shape id) before the
 upload, as real uploads come in any orientation. ``--calibrate`` (classify / segment, on the
 validation subset) fits the temperature and the out-of-distribution threshold
-(:mod:`evaluation.calibration`) and writes them into the model's ``manifest.json``; the result
-reports the expected calibration error (ECE) before and after.
+(:mod:`evaluation.calibration`) on the answers as uploaded and under SO(3) turns
+(``CALIBRATION_TURNS``, the run's own turn reused) and writes them into the model's
+``manifest.json``; the result reports the expected calibration error (ECE) before and after.
 """
 
 from __future__ import annotations
@@ -40,6 +41,9 @@ import numpy as np
 __all__ = ["register", "evaluate", "read_dataset", "Sample"]
 
 log = logging.getLogger(__name__)
+
+#: the turns whose answers ``--calibrate`` pools (those of the run's ``--turn`` are reused)
+CALIBRATION_TURNS = ("none", "so3")
 
 
 @dataclass(frozen=True)
@@ -281,7 +285,11 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
                 raise ValueError("--calibrate needs the split's training shapes (--split)")
             train = [s for s in samples if s.id in train_ids]
             fit = _run(run_entry, train, 1, "none", workers, progress, ray)
-            out["calibration"] = _calibrate(model_dir, entry, queries, results, train, fit)
+            by_turn = {turn: results}
+            for other in CALIBRATION_TURNS:  # uploads come as they are and turned
+                if other not in by_turn:
+                    by_turn[other] = _run(run_entry, queries, votes, other, workers, progress, ray)
+            out["calibration"] = _calibrate(model_dir, run_entry, queries, by_turn, train, fit)
     out["failed"] = {i: r["error"] for i, r in results.items() if "error" in r}
     secs = [r["seconds"] for r in results.values() if "seconds" in r]
     out["median_seconds_per_shape"] = float(np.median(secs)) if secs else None
@@ -320,10 +328,11 @@ def _predictions(entry: Any, samples: list[Sample], votes: int, turn: str, worke
             yield fut.result()
 
 
-def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], results: dict,
+def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], by_turn: dict[str, dict],
                train: list[Sample], train_results: dict) -> dict:
     """Fit the calibration (feature statistics on ``train``, temperature and threshold on the
-    evaluated ``queries``) and write it into the model's manifest and ``ood.npz``."""
+    evaluated ``queries``' answers under every turn of ``by_turn``, ``{turn: results}``) and
+    write it into the model's manifest and ``ood.npz``."""
     import dataclasses
 
     from remesh.manifest import Manifest
@@ -331,25 +340,29 @@ def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], results: dict
     from .calibration import fit_calibration
 
     m = entry.manifest
-    logits, targets, features = [], [], []
+    logits, targets, features, groups = [], [], [], []
     index = {name: i for i, name in enumerate(m.labels)}
     channel = {int(lid): i for i, lid in enumerate(m.label_ids)}
     for s in queries:
-        r = results.get(s.id, {})
-        if "logits" not in r:
-            continue
         if entry.task == "classify":
             if s.label not in index:
                 continue
-            targets.append(index[s.label])
+            target = index[s.label]
         else:
             truth = np.loadtxt(s.face_labels, dtype=np.int64).reshape(-1)
-            targets.append(np.array([channel.get(int(t), -1) for t in truth]))
-        logits.append(r["logits"])
-        features.append(r.get("features"))
+            target = np.array([channel.get(int(t), -1) for t in truth])
+        for results in by_turn.values():
+            r = results.get(s.id, {})
+            if "logits" in r:
+                targets.append(target)
+                logits.append(r["logits"])
+                features.append(r.get("features"))
+                groups.append(s.id)
     train_features = [r["features"] for s in train
                       if (r := train_results.get(s.id, {})).get("features") is not None]
-    cal = fit_calibration(entry.task, logits, targets, features, train_features, model_dir)
+    cal = fit_calibration(entry.task, logits, targets, features, train_features, model_dir,
+                          groups=groups, rotations=m.rotations)
+    cal["turns"] = sorted(by_turn)
     path = model_dir / "manifest.json"
     Manifest.load(path)  # still valid before we touch it
     dataclasses.replace(Manifest.load(path), calibration=cal).save(path)

@@ -36,3 +36,67 @@ def test_few_shapes_the_cross_fitted_ece_is_not_the_flattering_in_sample_one() -
         gaps.append(cal["ece_after_cross_fitted"] - cal["ece_after"])
     assert np.count_nonzero(gaps) == len(gaps)
     assert np.mean(gaps) > 0.005
+
+
+def _calibrated(n: int, seed: int, remeshings: int = 1) -> tuple[list[np.ndarray], list[int]]:
+    """``n`` shapes whose labels are drawn from their own softmax: calibrated at T = 1."""
+    rng = np.random.default_rng(seed)
+    logits, labels = [], []
+    for _ in range(n):
+        z = rng.normal(0.0, 2.0, size=5)
+        labels.append(int(rng.choice(5, p=softmax(z, axis=0))))
+        logits.append(np.repeat(z[None], remeshings, axis=0))
+    return logits, labels
+
+
+def test_noise_floor_falls_with_the_answers_and_bounds_a_calibrated_model() -> None:
+    few = fit_calibration("classify", *_calibrated(60, 1))
+    many = fit_calibration("classify", *_calibrated(6000, 1))
+    # a calibrated model on 60 answers: its ECE is noise, of the size of the floor
+    assert 0.03 < few["ece_noise_floor"] < 0.15
+    assert few["ece_before"] < 3 * few["ece_noise_floor"]
+    assert many["ece_noise_floor"] < few["ece_noise_floor"] / 4
+    assert many["ece_before"] < 0.03 and many["temperature"] == pytest.approx(1.0, rel=0.1)
+
+
+def test_entries_of_one_shape_are_cross_fitted_together() -> None:
+    """The same shapes entered twice (as uploaded and turned, here with equal logits) give the
+    figures of one entry each when grouped by shape; ungrouped, copies leak across the halves."""
+    logits, labels = _overconfident(40, 3)
+    groups = [str(i) for i in range(40)]
+    once = fit_calibration("classify", logits, labels, groups=groups)
+    twice = fit_calibration("classify", logits * 2, labels * 2, groups=groups * 2)
+    assert twice["shapes"] == once["shapes"] == 40 and twice["answers"] == 2 * once["answers"]
+    for key in ("temperature", "ece_after", "ece_after_cross_fitted"):
+        assert twice[key] == pytest.approx(once[key], abs=1e-6), key
+    leaky = fit_calibration("classify", logits * 2, labels * 2)
+    assert leaky["shapes"] == 80
+    assert leaky["ece_after_cross_fitted"] != pytest.approx(once["ece_after_cross_fitted"])
+
+
+def test_rotation_rows_form_one_answer() -> None:
+    logits, labels = _overconfident(50, 4)
+    doubled = [np.repeat(z, 2, axis=0) for z in logits]  # every remeshing run in 2 rotations
+    one = fit_calibration("classify", logits, labels)
+    two = fit_calibration("classify", doubled, labels, rotations=2)
+    assert two["answers"] == one["answers"] == 150
+    for key in ("temperature", "ece_before", "ece_after", "ece_voted_after"):
+        assert two[key] == pytest.approx(one[key], abs=1e-6), key
+    with pytest.raises(ValueError, match="whole answers"):
+        fit_calibration("classify", [z[:3] for z in doubled], labels, rotations=2)
+
+
+def test_single_answers_are_what_the_temperature_fits() -> None:
+    """Remeshings that disagree: the T of single answers is the NLL minimum over every
+    remeshing as its own answer, not over their vote."""
+    from remesh.metrics import fit_temperature
+
+    rng = np.random.default_rng(5)
+    logits = [rng.normal(0.0, 4.0, size=(4, 6)) for _ in range(200)]
+    labels = [int(z.mean(0).argmax()) if rng.random() < 0.7 else int(rng.integers(6))
+              for z in logits]
+    cal = fit_calibration("classify", logits, labels)
+    single = fit_temperature(np.concatenate(logits), np.repeat(labels, 4))
+    voted = fit_temperature(np.stack(logits, axis=1), np.array(labels))
+    assert cal["temperature"] == pytest.approx(single, rel=1e-3)
+    assert abs(single - voted) > 0.05  # the two fits differ on this data

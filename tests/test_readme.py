@@ -74,5 +74,6 @@ def test_calibration_figures_match_the_manifests():
             if (m := (re.match(r"^\| `([\w-]+)` \|", line) or [None, None])[1])}
     for name in ("psb-classifier", "human-seg", "shapedb-classifier"):
         cal = reg.entries[name].manifest.calibration
-        assert f"ECE {cal['ece_after']:.3f} after scaling" in rows[name], name
+        # the honest figure: each half of the shapes scored with the T fitted on the other half
+        assert f"ECE {cal['ece_after_cross_fitted']:.3f} after scaling" in rows[name], name
         assert f"{_pct(cal['false_alarm_rate'])} false" in rows[name], name
