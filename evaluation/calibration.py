@@ -82,47 +82,61 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
     if len(groups) != len(logits):
         raise ValueError(f"{len(groups)} groups for {len(logits)} entries")
     rng = np.random.default_rng(0)
-    answers, ys, fit_z, fit_y = [], [], [], []
+    answers, ys, picks = [], [], []
     for z, y in zip(logits, targets, strict=True):
         z = np.asarray(z, dtype=np.float64)
         if len(z) % rotations:
             raise ValueError(f"{len(z)} logit rows are not whole answers of {rotations} rows")
-        z = z.reshape(len(z) // rotations, rotations, *z.shape[1:])  # [A, r, ...]
+        answers.append(z.reshape(len(z) // rotations, rotations, *z.shape[1:]))  # [A, r, ...]
         if task == "classify":
-            y = np.array([int(y)])
-            fit_z.append(z.transpose(1, 0, 2))  # [r, A, K]: every answer one sample
-            fit_y.append(np.repeat(y, len(z)))
+            ys.append(np.array([int(y)]))
+            picks.append(None)
         else:
-            y = np.asarray(y, dtype=np.int64)
-            ok = np.flatnonzero(y >= 0)
-            pick = rng.choice(ok, min(len(ok), _FACES_PER_MESH), replace=False)
-            fit_z.append(np.concatenate(list(z[:, :, pick]), axis=1))  # [r, A * n, K]
-            fit_y.append(np.tile(y[pick], len(z)))
-        answers.append(z)
-        ys.append(y)
-    t = fit_temperature(np.concatenate(fit_z, axis=1), np.concatenate(fit_y))
+            ys.append(np.asarray(y, dtype=np.int64))
+            ok = np.flatnonzero(ys[-1] >= 0)
+            picks.append(rng.choice(ok, min(len(ok), _FACES_PER_MESH), replace=False))
+
+    def fit(votes: int, entries: Sequence[int]) -> float:
+        """T of the answers voted over ``votes`` remeshings (every remeshing its own answer
+        when 1), fitted on ``entries``."""
+        zs, ts = [], []
+        for i in entries:
+            z, y, pick = answers[i], ys[i], picks[i]
+            n = len(z) // votes  # whole answers of ``votes`` remeshings
+            z = z[: n * votes].reshape(n, votes * rotations, *z.shape[2:])  # [n, v*r, ...]
+            if task == "classify":
+                zs.append(z.transpose(1, 0, 2))  # [v*r, n, K]
+                ts.append(np.repeat(y, n))
+            else:
+                zs.append(np.concatenate(list(z[:, :, pick]), axis=1))  # [v*r, n * faces, K]
+                ts.append(np.tile(y[pick], n))
+        return fit_temperature(np.concatenate(zs, axis=1), np.concatenate(ts))
+
+    everyone = range(len(answers))
+    t = fit(1, everyone)
+    most = min(len(z) for z in answers)  # remeshings every entry has
+    by_votes = {v: fit(v, everyone) for v in range(2, most + 1)}
     # cross-fitting: fit T on one half of the shapes, score the other half
     names = sorted(set(groups))
     half = dict(zip(names, rng.permutation(len(names)) % 2, strict=True))
     fold = np.array([half[g] for g in groups])
     temps = np.ones(len(answers))
     for k in (0, 1):
-        on = np.flatnonzero(fold != k)
-        if len(on):
-            temps[fold == k] = fit_temperature(np.concatenate([fit_z[i] for i in on], axis=1),
-                                               np.concatenate([fit_y[i] for i in on]))
-    ones, fitted = np.ones(len(answers)), np.full(len(answers), t)
-    single = _answers(task, answers, ys, fitted, voted=False)
-    voted = _answers(task, answers, ys, fitted, voted=True)
+        if np.any(fold != k):
+            temps[fold == k] = fit(1, np.flatnonzero(fold != k))
+    ones = np.ones(len(answers))
+    single = _answers(task, answers, ys, np.full(len(answers), t), votes=1)
     ece = {
-        "ece_before": _ece(_answers(task, answers, ys, ones, voted=False)),
+        "ece_before": _ece(_answers(task, answers, ys, ones, votes=1)),
         "ece_after": _ece(single),
-        "ece_after_cross_fitted": _ece(_answers(task, answers, ys, temps, voted=False)),
+        "ece_after_cross_fitted": _ece(_answers(task, answers, ys, temps, votes=1)),
         "ece_noise_floor": ece_noise_floor(single[0], rng),
-        "ece_voted_before": _ece(_answers(task, answers, ys, ones, voted=True)),
-        "ece_voted_after": _ece(voted),
-        "ece_voted_noise_floor": ece_noise_floor(voted[0], rng),
     }
+    if by_votes:  # the answers voted over every remeshing, scaled by the T of that count
+        voted = _answers(task, answers, ys, np.full(len(answers), by_votes[most]), votes=most)
+        ece |= {"ece_voted_before": _ece(_answers(task, answers, ys, ones, votes=most)),
+                "ece_voted_after": _ece(voted),
+                "ece_voted_noise_floor": ece_noise_floor(voted[0], rng)}
     extra: dict[str, Any] = {"ood_score": "energy"}
     if features and train_features and all(f is not None for f in features):
         mean, precision = gaussian_fit(np.concatenate(train_features))
@@ -137,6 +151,7 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
                  "train_shapes": len(train_features)}  # fmt: skip
     else:
         scores = np.array([float(np.mean(energy(a, t))) for z in answers for a in z])
+    extra["temperature_by_votes"] = {str(v): round(tv, 6) for v, tv in by_votes.items()}
     threshold = float(np.quantile(scores, 1.0 - FALSE_ALARM, method="higher"))
     return {
         "temperature": round(t, 6),
@@ -145,21 +160,22 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
         "false_alarm_rate": float(np.mean(scores > threshold)),
         **{k: round(v, 6) for k, v in ece.items()},
         "fitted_on": "single answers (votes=1)",
+        "votes_voted": most,
         "shapes": len(names),
         "answers": int(sum(len(z) for z in answers)),
-        "fit_samples": int(sum(len(y) for y in fit_y)),
     }
 
 
 def _answers(task: str, answers: list[np.ndarray], ys: list[np.ndarray], temps: np.ndarray,
-             voted: bool) -> tuple[np.ndarray, np.ndarray]:
-    """The service's answers scaled by ``temps[i]``: ``(probabilities [M, K], labels [M])``,
-    one row per answer (``voted``: the vote over all of an entry's remeshings) and labelled
-    face (segment)."""
+             votes: int) -> tuple[np.ndarray, np.ndarray]:
+    """The service's answers voted over ``votes`` remeshings, scaled by ``temps[i]``:
+    ``(probabilities [M, K], labels [M])``, one row per answer (each entry's remeshings taken
+    ``votes`` at a time) and labelled face (segment)."""
     probs, labels = [], []
     for z, y, temp in zip(answers, ys, temps, strict=True):
         per = [vote(softmax(zr / temp, axis=-1) for zr in a) for a in z]  # one per remeshing
-        for p in [vote(per)] if voted else per:
+        for k in range(len(per) // votes):
+            p = vote(per[k * votes:(k + 1) * votes])
             p = p[None] if task == "classify" else p[y >= 0]
             probs.append(p)
             labels.append(y if task == "classify" else y[y >= 0])

@@ -148,10 +148,13 @@ _STATS: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
 @dataclass(frozen=True)
 class Calibration:
-    """A model's calibration (``manifest.calibration``): scores are ``softmax(logits / T)``;
-    an input is in distribution when its out-of-distribution score is at most
-    ``ood_threshold`` (set on validation so that ``false_alarm_rate`` of it is flagged). The
-    score (``ood_score``) is ``mahalanobis``, the mean over the model inputs of the squared
+    """A model's calibration (``manifest.calibration``): scores are ``softmax(logits / T)``,
+    ``T`` the ``temperature`` of one remeshing's answer, or for an answer voted over ``votes``
+    remeshings the ``temperature_by_votes`` entry of the largest count up to ``votes`` (a vote
+    is less sure than each of its remeshings; without entries, ``temperature`` serves all). An
+    input is in distribution when its out-of-distribution score is at most ``ood_threshold``
+    (set on validation so that ``false_alarm_rate`` of it is flagged). The score
+    (``ood_score``) is ``mahalanobis``, the mean over the model inputs of the squared
     Mahalanobis distance of their penultimate features to the training features (statistics in
     the model folder's ``ood_stats`` file), or ``energy``, the mean energy of the logits."""
 
@@ -160,14 +163,18 @@ class Calibration:
     ood_score: str = "energy"
     #: ``(mean [C], precision [C, C])`` of the training features (mahalanobis)
     stats: tuple[np.ndarray, np.ndarray] | None = None
+    #: ``((votes, T), ...)`` ascending, for answers voted over at least ``votes`` remeshings
+    by_votes: tuple[tuple[int, float], ...] = ()
 
     @classmethod
     def from_manifest(cls, calibration: dict[str, Any] | None, model_dir: Any = None
                       ) -> Calibration:  # fmt: skip
         c = calibration or {}
         t = float(c.get("temperature", 1.0))
-        if not t > 0:
-            raise ValueError(f"calibration temperature must be > 0, got {t}")
+        by_votes = tuple(sorted((int(v), float(tv))
+                                for v, tv in (c.get("temperature_by_votes") or {}).items()))
+        if not t > 0 or not all(v >= 2 and tv > 0 for v, tv in by_votes):
+            raise ValueError(f"calibration temperatures must be > 0 (votes >= 2), got {c}")
         thr = c.get("ood_threshold")
         score = str(c.get("ood_score", "energy"))
         stats = None
@@ -177,10 +184,16 @@ class Calibration:
             stats = load_stats(f"{model_dir}/{c['ood_stats']}")
         elif score not in ("energy", "mahalanobis"):
             raise ValueError(f"unknown ood_score {score!r}")
-        return cls(t, None if thr is None else float(thr), score, stats)
+        return cls(t, None if thr is None else float(thr), score, stats, by_votes)
 
-    def probabilities(self, logits: np.ndarray, axis: int = -1) -> np.ndarray:
-        return softmax(np.asarray(logits, dtype=np.float64) / self.temperature, axis=axis)
+    def temperature_for(self, votes: int = 1) -> float:
+        """``T`` of an answer voted over ``votes`` remeshings."""
+        return next((tv for v, tv in reversed(self.by_votes) if v <= votes), self.temperature)
+
+    def probabilities(self, logits: np.ndarray, axis: int = -1, votes: int = 1) -> np.ndarray:
+        """``softmax(logits / T)`` with the ``T`` of an answer voted over ``votes``."""
+        return softmax(np.asarray(logits, dtype=np.float64) / self.temperature_for(votes),
+                       axis=axis)
 
     def score(self, logits: np.ndarray, features: np.ndarray | None) -> float:
         """The out-of-distribution score of one answer: ``logits [N, ..., K]`` and pooled

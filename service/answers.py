@@ -105,7 +105,7 @@ def classify(manifest: Manifest, logits: np.ndarray, top_k: int, rotations: int 
     model's folder (its calibration statistics)."""
     cal = Calibration.from_manifest(manifest.calibration, model_dir)
     z = np.asarray(logits).reshape(len(logits), -1)
-    probs = cal.probabilities(z, axis=1)  # [B*R, K]
+    probs = cal.probabilities(z, axis=1, votes=len(z) // rotations)  # [B*R, K]
     mean = vote(probs)  # [K]
     best = int(mean.argmax())
     firsts = probs.reshape(-1, rotations, probs.shape[1]).mean(axis=1).argmax(axis=1)  # [B]
@@ -143,7 +143,8 @@ def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchie
     # [B*R, F_in, K]: each input's logits taken to the uploaded faces
     z = np.stack([own.T[np.asarray(h.input_to_remeshed, dtype=np.int64)]
                   for h, own in zip(hierarchies, per_mesh, strict=True)])  # fmt: skip
-    face_probs = vote(cal.probabilities(zi, axis=1) for zi in z)  # [F_in, K]
+    votes = len(z) // max(1, manifest.rotations)  # remeshings voted over
+    face_probs = vote(cal.probabilities(zi, axis=1, votes=votes) for zi in z)  # [F_in, K]
     channel = face_probs.argmax(axis=1)  # [F_in]
     ids = np.asarray(manifest.label_ids if manifest.label_ids else range(k), dtype=np.int64)
     mesh = None

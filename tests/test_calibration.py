@@ -100,3 +100,25 @@ def test_single_answers_are_what_the_temperature_fits() -> None:
     voted = fit_temperature(np.stack(logits, axis=1), np.array(labels))
     assert cal["temperature"] == pytest.approx(single, rel=1e-3)
     assert abs(single - voted) > 0.05  # the two fits differ on this data
+    # answers voted over all four remeshings get their own T, over two the T of pairs
+    assert cal["votes_voted"] == 4 and sorted(cal["temperature_by_votes"]) == ["2", "3", "4"]
+    assert cal["temperature_by_votes"]["4"] == pytest.approx(voted, rel=1e-3)
+    pairs = fit_temperature(np.concatenate([np.stack([z[:2], z[2:]], axis=1) for z in logits],
+                                           axis=1), np.repeat(labels, 2))
+    assert cal["temperature_by_votes"]["2"] == pytest.approx(pairs, rel=1e-3)
+
+
+def test_the_service_scales_a_voted_answer_by_the_temperature_of_its_count() -> None:
+    import dataclasses
+    from pathlib import Path
+
+    from remesh.manifest import Manifest
+    from service.answers import classify
+
+    m = Manifest.load(Path(__file__).parents[1] / "models" / "psb-classifier" / "manifest.json")
+    m = dataclasses.replace(m, calibration={"temperature": 2.0,
+                                            "temperature_by_votes": {"2": 0.5}})
+    z = np.random.default_rng(6).normal(0.0, 2.0, size=(2, len(m.labels)))  # two remeshings
+    one, two = classify(m, z[:1], top_k=3), classify(m, z, top_k=3)
+    assert one.confidence == pytest.approx(softmax(z[0] / 2.0, axis=0).max())
+    assert two.confidence == pytest.approx(softmax(z / 0.5, axis=1).mean(axis=0).max())

@@ -85,6 +85,20 @@ def test_energy_and_calibration_flag() -> None:
         Calibration.from_manifest({"temperature": 0.0})
 
 
+def test_the_temperature_of_a_vote_is_that_of_the_largest_count_up_to_it() -> None:
+    from remesh.metrics import Calibration, softmax
+
+    cal = Calibration.from_manifest({"temperature": 1.5,
+                                     "temperature_by_votes": {"4": 0.7, "2": 1.1, "3": 0.9}})
+    assert [cal.temperature_for(v) for v in (1, 2, 3, 4, 8)] == [1.5, 1.1, 0.9, 0.7, 0.7]
+    z = np.array([[2.0, 0.0, -1.0]])
+    np.testing.assert_allclose(cal.probabilities(z, votes=5), softmax(z / 0.7, axis=1))
+    np.testing.assert_allclose(cal.probabilities(z), softmax(z / 1.5, axis=1))
+    for bad in ({"1": 0.5}, {"2": 0.0}):
+        with pytest.raises(ValueError):
+            Calibration.from_manifest({"temperature": 1.0, "temperature_by_votes": bad})
+
+
 def test_fit_temperature_of_the_voted_answer() -> None:
     """With several votes per sample, T minimises the NLL of the mean probability (what the
     service answers), and one vote gives the plain fit."""
