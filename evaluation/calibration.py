@@ -5,11 +5,13 @@ answers the service gives by default: **one remeshing per request** (``votes=1``
 ``rotations`` the answer is already their vote). Every remeshing of a validation shape is one
 such answer, and ``subdivnet evaluate --calibrate`` pools them as uploaded and under random
 SO(3) turns, as real uploads come in any orientation. For a segmenter the fit samples every
-mesh's uploaded faces. Measured on psb-classifier (72 validation shapes, 4 remeshings each):
-the ``T`` fitted on single answers (0.80) and on 4-vote answers (0.73) give voted ECEs of 0.066
-and 0.060, inside the voted ECE's own noise floor (0.056), so one ``T`` serves every ``votes``.
+mesh's uploaded faces. A vote over several remeshings is less sure than each of them, so the
+answers voted over ``v`` = 2..R of the validation remeshings get their own ``T``
+(``temperature_by_votes``), which the service applies to a ``votes=v`` request
+(``remesh.metrics.Calibration.temperature_for``).
 
-The ECE (15 bins) is reported for single and voted answers, each with its **noise floor**: the
+The ECE (15 bins) is reported for single answers and for answers voted over all R remeshings
+(with their own ``T``), each with its **noise floor**: the
 mean ECE that a perfectly calibrated model with the same confidences would show on as many
 answers (labels drawn right with probability = confidence). On a few dozen shapes the floor of
 the voted answers is 0.05 to 0.07, so only a figure well above its floor says the model is

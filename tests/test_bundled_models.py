@@ -188,6 +188,10 @@ def _degenerate() -> dict[str, tuple[np.ndarray, np.ndarray]]:
     }
 
 
+#: cross-fitted ECE of each calibrated model's default answers (issue bar 0.05)
+ECE_BAR = {"psb-classifier": 0.05, "human-seg": 0.05, "shapedb-classifier": 0.05}
+
+
 @pytest.mark.parametrize("name", ["psb-classifier", "human-seg", "shapedb-classifier"])
 def test_degenerate_inputs_are_flagged_and_real_shapes_are_not(registry, name) -> None:
     """Calibrated models say when an upload is unlike what they know: a lone triangle, a plain
@@ -197,10 +201,12 @@ def test_degenerate_inputs_are_flagged_and_real_shapes_are_not(registry, name) -
     e = registry.resolve(SHIPPED[name], name)
     cal = e.manifest.calibration
     assert cal["ood_score"] == "mahalanobis" and cal["false_alarm_rate"] <= 0.05
-    # temperature scaling minimises the validation NLL, not the ECE: on shapedb-classifier the
-    # fitted T = 0.97 moved the ECE 0.096 -> 0.102; never by more than that
-    assert cal["ece_after"] <= cal["ece_before"] + 0.01
-    assert 0.0 <= cal["ece_after_cross_fitted"] <= 1.0  # the honest, out-of-sample figure
+    # fitted on the service's default answers (one remeshing), as uploaded and turned; the
+    # honest figure is the cross-fitted one, and it is read against its noise floor
+    assert cal["fitted_on"].startswith("single answers") and cal["turns"] == ["none", "so3"]
+    assert cal["ece_after"] <= cal["ece_before"]
+    assert 0.0 < cal["ece_noise_floor"] < cal["ece_voted_noise_floor"]
+    assert cal["ece_after_cross_fitted"] <= ECE_BAR[name]
     for what, (v, f) in _degenerate().items():
         data = export_bytes(v.astype(np.float64), f, "ply")
         ans = run_job(make_job(e, e.task, data, "ply", seeds=(0, 1))).answer
