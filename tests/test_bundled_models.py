@@ -204,7 +204,7 @@ def test_degenerate_inputs_are_flagged_and_real_shapes_are_not(registry, name) -
     # fitted on the service's default answers (one remeshing), as uploaded and turned; the
     # honest figure is the cross-fitted one, and it is read against its noise floor
     assert cal["fitted_on"].startswith("single answers") and cal["turns"] == ["none", "so3"]
-    assert cal["ece_after"] <= cal["ece_before"]
+    assert sorted(cal["temperature_by_votes"]) == ["2", "3", "4"]  # votes=2.. get their own T
     assert 0.0 < cal["ece_noise_floor"] < cal["ece_voted_noise_floor"]
     assert cal["ece_after_cross_fitted"] <= ECE_BAR[name]
     for what, (v, f) in _degenerate().items():

@@ -150,3 +150,24 @@ def test_rotations_override(service_models_dir, psb_folder):
 
     with pytest.raises(ManifestError, match="rotations"):
         evaluate(service_models_dir / "tiny_classify", psb_folder, rotations=0, progress=False)
+
+
+def test_calibrate_pools_the_uploads_and_their_turns(service_models_dir, psb_folder, tmp_path):
+    """``--calibrate`` fits on every remeshing of every query as uploaded and under SO(3) turns
+    (the run's own answers reused), and writes the fit into a manifest the registry loads."""
+    import shutil
+
+    from remesh.manifest import Manifest
+    from service.registry import ModelRegistry
+
+    models = tmp_path / "models"
+    shutil.copytree(service_models_dir / "tiny_classify", models / "tiny_classify")
+    res = evaluate(models / "tiny_classify", psb_folder, votes=2, workers=1, progress=False,
+                   subset_ids={"1", "2", "11", "12"}, calibrate=True, train_ids={"0", "10"})
+    cal = res["calibration"]
+    assert cal["turns"] == ["none", "so3"] and cal["shapes"] == 4
+    assert cal["answers"] == 4 * 2 * 2  # shapes x turns x remeshings
+    assert sorted(cal["temperature_by_votes"]) == ["2"]
+    assert Manifest.load(models / "tiny_classify" / "manifest.json").calibration == cal
+    entry = ModelRegistry.load(models).resolve("classify", "tiny_classify")
+    assert entry.manifest.calibration["temperature"] == cal["temperature"]
