@@ -133,18 +133,28 @@ def test_shapedb_classifier_known_answers_in_any_orientation(registry) -> None:
 
 
 #: pairs of psb validation shapes of one class: each is the other's nearest neighbour among
-#: all twelve (cosine 0.80-0.97 within a pair, at most 0.45 to any other)
+#: all twelve (cosine 0.84-0.98 within a pair, at most 0.43 to any other, as uploaded)
 PSB_PAIRS = [("52", "47"), ("239", "232"), ("211", "204"), ("100", "95"), ("389", "397"),
              ("187", "190")]
 
 
 @needs_data
-def test_embedder_known_neighbours(registry) -> None:
+@pytest.mark.parametrize("seed", [None, 7])
+def test_embedder_known_neighbours(registry, seed) -> None:
+    """Each of six same-class pairs finds its partner first among the twelve, also when every
+    query is turned by a random SO(3) rotation (the gallery as uploaded)."""
+    e = registry.resolve("embed", "psb-embedder")
+    assert e.manifest.frame == "pca" and e.manifest.rotations == 24
     ids = [i for pair in PSB_PAIRS for i in pair]
-    emb = np.stack([_answer(registry, "psb-embedder", DATA / "psb" / "meshes" / f"{i}.off")
-                    .embedding for i in ids])  # [12, E]
-    sims = emb @ emb.T
-    np.fill_diagonal(sims, -np.inf)
+    paths = [DATA / "psb" / "meshes" / f"{i}.off" for i in ids]
+    gallery = np.stack([_answer(registry, "psb-embedder", p).embedding for p in paths])  # [12, E]
+    if seed is None:
+        queries = gallery
+    else:
+        queries = np.stack([run_job(make_job(e, "embed", *_turned(p, seed + k))).answer.embedding
+                            for k, p in enumerate(paths)])
+    sims = queries @ gallery.T
+    np.fill_diagonal(sims, -np.inf)  # a shape is not its own neighbour
     nearest = {ids[k]: ids[int(sims[k].argmax())] for k in range(len(ids))}
     partner = {a: b for a, b in PSB_PAIRS} | {b: a for a, b in PSB_PAIRS}
     assert nearest == partner
