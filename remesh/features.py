@@ -42,8 +42,10 @@ N_FEATURES = 13
 
 
 def _cube_rotations() -> np.ndarray:
-    """The 24 rotations of the cube (signed permutation matrices with determinant +1), identity
-    first, then ordered by rotation angle (90, 120, 180 degrees) and lexicographically."""
+    """The 24 rotations of the cube (signed permutation matrices with determinant +1): the
+    identity and the three half turns about the axes first (the diagonal ones: the sign flips
+    that a pca frame cannot tell apart, a group of four), then the rest by rotation angle (90,
+    120, 180 degrees) and lexicographically."""
     import itertools
 
     mats = []
@@ -54,13 +56,16 @@ def _cube_rotations() -> np.ndarray:
             if np.linalg.det(m) > 0:
                 mats.append(m)
     angle = [np.arccos(np.clip((np.trace(m) - 1) / 2, -1, 1)) for m in mats]
-    order = sorted(range(len(mats)), key=lambda i: (round(angle[i], 6), mats[i].ravel().tolist()))
+    flips = [bool(np.allclose(m, np.diag(np.diag(m)))) for m in mats]
+    order = sorted(range(len(mats)), key=lambda i: (not flips[i], round(angle[i], 6),
+                                                    mats[i].ravel().tolist()))
     return np.stack([mats[i] for i in order])
 
 
 #: ``[24, 3, 3]``: the rotations by multiples of 90 degrees about the axes (the training-time
-#: rotation augmentation); ``CUBE_ROTATIONS[0]`` is the identity. A manifest's ``rotations = R``
-#: runs every remeshing in the first R of them and averages the outputs (test-time voting).
+#: rotation augmentation); ``CUBE_ROTATIONS[0]`` is the identity, ``[:4]`` the sign flips of a
+#: pca frame. A manifest's ``rotations = R`` runs every remeshing in the first R of them and
+#: averages the outputs (test-time voting).
 CUBE_ROTATIONS = _cube_rotations()
 
 #: kinds of random rotation: ``axis`` (random multiples of pi/2 about x, y and z: the 24 turns of

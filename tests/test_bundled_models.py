@@ -144,7 +144,7 @@ def test_embedder_known_neighbours(registry, seed) -> None:
     """Each of six same-class pairs finds its partner first among the twelve, also when every
     query is turned by a random SO(3) rotation (the gallery as uploaded)."""
     e = registry.resolve("embed", "psb-embedder")
-    assert e.manifest.frame == "pca" and e.manifest.rotations == 24
+    assert e.manifest.frame == "pca" and e.manifest.rotations == 4  # the sign flips of the frame
     ids = [i for pair in PSB_PAIRS for i in pair]
     paths = [DATA / "psb" / "meshes" / f"{i}.off" for i in ids]
     gallery = np.stack([_answer(registry, "psb-embedder", p).embedding for p in paths])  # [12, E]

@@ -206,3 +206,16 @@ def test_pca_frame_features_do_not_depend_on_the_upload_turn() -> None:
     np.testing.assert_allclose(y[10:13], rot @ x[10:13], atol=1e-6)
     with pytest.raises(ValueError, match="frame"):
         hierarchy_features(_lopsided_hierarchy(), frame="up")
+
+
+def test_the_first_four_cube_rotations_are_the_sign_flips_of_a_frame() -> None:
+    """``rotations: 4`` on a pca-frame model runs exactly the frame's sign ambiguities: the
+    identity and the half turns about the three axes, a group (closed under products)."""
+    flips = CUBE_ROTATIONS[:4]
+    np.testing.assert_array_equal(flips[0], np.eye(3))
+    for m in flips:
+        assert np.allclose(m, np.diag(np.diag(m))) and np.linalg.det(m) == pytest.approx(1.0)
+    keys = {tuple(np.diag(m)) for m in flips}
+    assert keys == {(1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)}
+    assert {tuple(np.diag(a @ b)) for a in flips for b in flips} == keys
+    assert len({m.tobytes() for m in CUBE_ROTATIONS}) == 24
