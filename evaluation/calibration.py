@@ -70,10 +70,10 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
     over its remeshings, ``rotations`` consecutive rows per remeshing (classify ``[A * r, K]``;
     segment ``[A * r, F_in, K]``); ``targets[i]`` its class index (classify) or per-face channel
     ids ``[F_in]`` (segment, -1 for faces without a label); ``groups[i]`` the shape it is (entries
-    of one shape under several turns share a group: the cross-fitting and the bootstrap split by
-    shape; default: every entry its own shape). Returns the manifest's ``calibration``:
-    ``temperature``, ``ood_threshold``, ``false_alarm_rate`` and the ECE figures of the module
-    docstring, with the numbers of shapes, answers and samples used.
+    of one shape under several turns share a group: the cross-fitting splits by shape; default:
+    every entry its own shape). Returns the manifest's ``calibration``: ``temperature``,
+    ``temperature_by_votes``, ``ood_threshold``, ``false_alarm_rate`` and the ECE figures of the
+    module docstring, with the numbers of shapes and answers used.
 
     With the pooled penultimate ``features[i] [A * r, C]`` of the validation entries and those
     of the training shapes (``train_features``), the score is the Mahalanobis distance to a

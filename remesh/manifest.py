@@ -32,6 +32,7 @@ __all__ = [
     "MANIFEST_SCHEMA_VERSION",
     "TASKS",
     "FRAMES",
+    "calibration_temperatures",
     "TensorSpec",
     "Manifest",
     "IndexSpec",
@@ -52,6 +53,23 @@ _INDEX_RE = re.compile(r"^(?:(nbr|ring)(\d+)|dil(\d+)_(\d+))$")
 
 class ManifestError(ValueError):
     """The manifest is malformed or does not match this code (feature version, inputs, depth)."""
+
+
+def calibration_temperatures(calibration: dict[str, Any]
+                             ) -> tuple[float, tuple[tuple[int, float], ...]]:  # fmt: skip
+    """``(temperature, ((votes, T), ...) ascending)`` of a manifest's ``calibration``: the
+    temperature of one remeshing's answer (1 when absent) and ``temperature_by_votes`` (answers
+    voted over at least ``votes`` >= 2 remeshings); every ``T`` a positive number."""
+    t = calibration.get("temperature", 1.0)
+    by_votes = calibration.get("temperature_by_votes") or {}
+    if not isinstance(by_votes, dict):
+        raise ManifestError(f"calibration temperature_by_votes must be an object, got {by_votes!r}")
+    for value in (t, *by_votes.values()):
+        if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
+            raise ManifestError(f"calibration temperatures must be positive, got {value!r}")
+    if not all(str(v).isdigit() and int(v) >= 2 for v in by_votes):
+        raise ManifestError(f"temperature_by_votes keys must be vote counts >= 2: {list(by_votes)}")
+    return float(t), tuple(sorted((int(v), float(tv)) for v, tv in by_votes.items()))
 
 
 @dataclass(frozen=True)
@@ -141,9 +159,9 @@ class Manifest:
             raise ManifestError(f"frame must be one of {FRAMES}, got {self.frame!r}")
         if self.task == "segment" and self.label_ids and len(self.label_ids) != len(self.labels):
             raise ManifestError("label_ids and labels differ in length")
-        t = self.calibration.get("temperature", 1.0) if isinstance(self.calibration, dict) else 0
-        if not isinstance(t, int | float) or not t > 0:
-            raise ManifestError(f"calibration temperature must be a positive number, got {t!r}")
+        if not isinstance(self.calibration, dict):
+            raise ManifestError(f"calibration must be an object, got {self.calibration!r}")
+        calibration_temperatures(self.calibration)
 
     @property
     def output_version(self) -> str:

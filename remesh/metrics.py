@@ -169,12 +169,10 @@ class Calibration:
     @classmethod
     def from_manifest(cls, calibration: dict[str, Any] | None, model_dir: Any = None
                       ) -> Calibration:  # fmt: skip
+        from .manifest import calibration_temperatures
+
         c = calibration or {}
-        t = float(c.get("temperature", 1.0))
-        by_votes = tuple(sorted((int(v), float(tv))
-                                for v, tv in (c.get("temperature_by_votes") or {}).items()))
-        if not t > 0 or not all(v >= 2 and tv > 0 for v, tv in by_votes):
-            raise ValueError(f"calibration temperatures must be > 0 (votes >= 2), got {c}")
+        t, by_votes = calibration_temperatures(c)  # ManifestError (a ValueError) when bad
         thr = c.get("ood_threshold")
         score = str(c.get("ood_score", "energy"))
         stats = None

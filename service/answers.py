@@ -143,7 +143,7 @@ def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchie
     # [B*R, F_in, K]: each input's logits taken to the uploaded faces
     z = np.stack([own.T[np.asarray(h.input_to_remeshed, dtype=np.int64)]
                   for h, own in zip(hierarchies, per_mesh, strict=True)])  # fmt: skip
-    votes = len(z) // max(1, manifest.rotations)  # remeshings voted over
+    votes = len(z) // manifest.rotations  # remeshings voted over (rotations >= 1)
     face_probs = vote(cal.probabilities(zi, axis=1, votes=votes) for zi in z)  # [F_in, K]
     channel = face_probs.argmax(axis=1)  # [F_in]
     ids = np.asarray(manifest.label_ids if manifest.label_ids else range(k), dtype=np.int64)

@@ -122,3 +122,28 @@ def test_the_service_scales_a_voted_answer_by_the_temperature_of_its_count() -> 
     one, two = classify(m, z[:1], top_k=3), classify(m, z, top_k=3)
     assert one.confidence == pytest.approx(softmax(z[0] / 2.0, axis=0).max())
     assert two.confidence == pytest.approx(softmax(z / 0.5, axis=1).mean(axis=0).max())
+
+
+@pytest.mark.parametrize("bad", [{"temperature": -1.0}, {"temperature": "1"},
+                                 {"temperature_by_votes": {"1": 0.5}},
+                                 {"temperature_by_votes": {"two": 0.5}},
+                                 {"temperature_by_votes": {"2": 0.0}},
+                                 {"temperature_by_votes": [0.5]}])
+def test_a_manifest_with_bad_temperatures_is_refused_when_loaded(bad, tmp_path) -> None:
+    """The registry refuses such a model at start-up (the manifest does not load), rather than
+    a request failing when it reaches the scaling."""
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    from remesh.manifest import Manifest, ManifestError
+
+    src = Path(__file__).parents[1] / "models" / "psb-classifier" / "manifest.json"
+    good = Manifest.load(src)
+    with pytest.raises(ManifestError, match="temperature"):
+        dataclasses.replace(good, calibration={**good.calibration, **bad})
+    raw = json.loads(src.read_text())
+    raw["calibration"] = {**raw["calibration"], **bad}
+    (tmp_path / "manifest.json").write_text(json.dumps(raw))
+    with pytest.raises(ManifestError, match="temperature"):
+        Manifest.load(tmp_path / "manifest.json")
