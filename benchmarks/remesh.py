@@ -121,6 +121,7 @@ def shapedb_row(path: Path, config: RemeshConfig) -> dict:
         # outside, so the input-normal test of remesh_quality says little there)
         flipped_pct=100 * rep["flipped_faces"] / rep["faces"],
         flipped_vs_input_pct=100 * q.flipped_share, faces=rep["faces"],
+        retried=(rep.get("fold_retry") or {}).get("kept"),
     )  # fmt: skip
     return row
 
@@ -130,13 +131,14 @@ def _pct(values: list[float], q: float) -> float:
 
 
 def shapedb_table(
-    data: Path, limit: int | None, rows_out: Path | None, open_parts: str = "double"
+    data: Path, limit: int | None, rows_out: Path | None, open_parts: str = "double",
+    fold_retry: bool = True,
 ) -> None:
     root = data / "shapedb" / "meshes"
     paths = sorted(root.glob("*.ply"))
     if limit:
         paths = paths[:: max(1, len(paths) // limit)][:limit]
-    config = RemeshConfig(base_faces=96, depth=3, open_parts=open_parts)
+    config = RemeshConfig(base_faces=96, depth=3, open_parts=open_parts, fold_retry=fold_retry)
     shapedb_row(paths[0], config)  # warm every kernel before timing
     rows = []
     out = rows_out.open("w") if rows_out else None
@@ -152,7 +154,8 @@ def shapedb_table(
     for r in rows:
         if r["status"] != "ok":
             errors[r["error"]] = errors.get(r["error"], 0) + 1
-    print(f"\nshapedb, base 96 / depth 3, open parts: {open_parts}, one seed: "
+    print(f"\nshapedb, base 96 / depth 3, open parts: {open_parts}, fold retry: "
+          f"{'on' if fold_retry else 'off'}, one seed: "
           f"{len(ok)}/{len(rows)} remeshed "
           f"({100 * len(ok) / max(len(rows), 1):.1f}%); typed errors: {errors or 'none'}")
     groups = {
@@ -164,7 +167,7 @@ def shapedb_table(
     }
     print(f"{'meshes':20s} {'n':>5s} {'t p50':>7s} {'t p95':>7s} {'H p50%':>7s} {'H p90%':>7s} "
           f"{'mean p50%':>9s} {'kept p10':>8s} {'base p50':>8s} {'base p90':>8s} "
-          f"{'parts p50':>9s} {'fold p50%':>9s}")
+          f"{'parts p50':>9s} {'fold p50%':>9s} {'retried%':>8s} {'kept%':>6s}")
     for name, g in groups.items():
         if not g:
             continue
@@ -176,7 +179,9 @@ def shapedb_table(
               f"{_pct([r['base_faces'] for r in g], 50):8.0f} "
               f"{_pct([r['base_faces'] for r in g], 90):8.0f} "
               f"{_pct([r['parts'] for r in g], 50):9.0f} "
-              f"{_pct([r['flipped_pct'] for r in g], 50):9.2f}")
+              f"{_pct([r['flipped_pct'] for r in g], 50):9.2f} "
+              f"{100 * np.mean([r['retried'] is not None for r in g]):8.1f} "
+              f"{100 * np.mean([r['retried'] == 'retry' for r in g]):6.1f}")
     worst = sorted(ok, key=lambda r: -r["hausdorff_pct"])[:8]
     print("largest Hausdorff: "
           + ", ".join(f"{r['name']} {r['hausdorff_pct']:.1f}%" for r in worst))
@@ -193,11 +198,14 @@ def main() -> None:
     ap.add_argument("--rows", type=Path, default=None, help="--shapedb: write rows as JSON lines")
     ap.add_argument("--open-parts", default="double", choices=("double", "reconstruct"),
                     help="--shapedb: what becomes of open parts (RemeshConfig.open_parts)")
+    ap.add_argument("--no-fold-retry", action="store_true",
+                    help="--shapedb: RemeshConfig.fold_retry off (the remesher before it)")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, "
           f"{__import__('os').cpu_count()} cores, python {platform.python_version()}")
     if args.shapedb:
-        shapedb_table(args.data, args.limit, args.rows, args.open_parts)
+        shapedb_table(args.data, args.limit, args.rows, args.open_parts,
+                      fold_retry=not args.no_fold_retry)
         return
     cases = _cases(args.data, args.psb_count)
     # warm every kernel (numba cache load / compile) before timing

@@ -249,8 +249,11 @@ def export_checkpoint(
 
         outs.append(TensorSpec(FEATURES, "float32", add_features_output(onnx_path, net.task)))
     remesh_cfg = dict(ckpt.get("remesh") or {})
+    # remeshes recorded before the fold retry existed were made without it
+    remesh_cfg.setdefault("fold_retry", False)
     base = int(remesh_cfg.get("base_faces", RemeshConfig().base_faces))
     growth = float(remesh_cfg.get("max_base_growth", RemeshConfig().max_base_growth))
+    growth *= 2 if remesh_cfg["fold_retry"] else 1  # the retry doubles the base
     manifest = Manifest(
         name=name or ckpt.get("name") or f"{net.task}-{net.architecture}",
         task=net.task,

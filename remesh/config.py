@@ -38,6 +38,12 @@ class RemeshConfig:
     #: copy of itself along its boundary: a closed zero-thickness shell exactly on the input) or
     #: "reconstruct" (watertight reconstruction of those parts together)
     open_parts: str = "double"
+    #: when more than ``FOLD_RETRY_SHARE`` (``remesh.pipeline``) of the output faces come out
+    #: folded, remesh once more at twice the base size, refusing simplifications that fold
+    #: against the input, and keep whichever has fewer folds (``docs/remeshing.md``). Models
+    #: trained before it pin ``false`` in their manifest's ``remesh``, so they are served the
+    #: surfaces they were trained on
+    fold_retry: bool = True
 
     def __post_init__(self) -> None:
         if self.base_faces < 4 or self.base_faces % 2:

@@ -10,6 +10,7 @@ pool, the benchmarks directly.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Callable
@@ -19,7 +20,12 @@ from typing import Any, TypeVar
 import numpy as np
 
 from .config import RemeshConfig
-from .errors import BaseSizeUnreachableError, RemeshTimeoutError, TooManyFacesError
+from .errors import (
+    BaseSizeUnreachableError,
+    RemeshFailedError,
+    RemeshTimeoutError,
+    TooManyFacesError,
+)
 from .hierarchy import MeshHierarchy, build_hierarchy
 from .io import load
 from .maps import SelfParameterization, decimate
@@ -40,6 +46,11 @@ T = TypeVar("T")
 
 #: seed offset between consecutive parts of one mesh (part 0 uses the seed itself)
 PART_SEED_STRIDE = 1_000_003
+#: ``RemeshConfig.fold_retry``: remesh again at twice the base size when more than this share
+#: of the output faces is folded. Measured on 42 psb meshes (every 6th, base 96, depth 3):
+#: 12 of them retry, and the meshes over 1% flipped faces against the input go from 6 to 2
+#: (``docs/remeshing.md``)
+FOLD_RETRY_SHARE = 0.005
 
 
 @dataclass(frozen=True)
@@ -113,7 +124,34 @@ def remesh_repaired(
     clock = _clock or _Clock(config.timeout_s)
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
-    param, rows = _decimate_parts(rep, config, clock)
+    att = _attempt(rep, config, clock)
+    retry_steps: list[str] = []
+    retry: dict[str, Any] | None = None
+    if config.fold_retry and att.fold_share > FOLD_RETRY_SHARE:
+        grown = 2 * config.base_faces
+        try:
+            second = _attempt(rep, dataclasses.replace(
+                config, base_faces=grown, work_faces=max(config.work_faces, grown)),
+                clock, check_folds=True)  # fmt: skip
+        except (RemeshFailedError, RemeshTimeoutError) as e:
+            log.info("fold retry at base %d failed: %s", grown, e)
+            second = None
+        kept = second is not None and second.fold_share < att.fold_share
+        retry = {"first_base_faces": att.base_faces, "first_folded": round(att.fold_share, 6),
+                 "retry_base_faces": second.base_faces if second else None,
+                 "retry_folded": round(second.fold_share, 6) if second else None,
+                 "kept": "retry" if kept else "first"}  # fmt: skip
+        first = f"{100 * att.fold_share:.2f}% of the output faces folded at base {att.base_faces}"
+        if second is None:
+            retry_steps.append(f"{first}; the retry at base {grown} failed, kept the first")
+        else:
+            retry_steps.append(f"{first}; remeshed at base {second.base_faces} "
+                               f"({100 * second.fold_share:.2f}% folded)"
+                               + ("" if kept else ", kept the first"))  # fmt: skip
+        if kept:
+            att = second
+    param, rows, surf_report = att.decimated, att.rows, att.surface_report
+    out_vertices, level_faces = att.vertices, att.level_faces
     done = [r for r in rows if r["kept"]]
     spent = [r for r in rows if not r["kept"]]
     rep_steps_extra = [
@@ -121,10 +159,6 @@ def remesh_repaired(
         f"({100 * sum(r['area_fraction'] for r in spent):.2f}% of the area): the base "
         f"budget was spent on larger parts"
     ] if spent else []  # fmt: skip
-    surf_report: dict[str, Any] = {}
-    out_vertices, level_faces = clock.run(
-        "subdivide", lambda: remesh_surface(param.param, config.depth, report=surf_report)
-    )
     flipped = int(surf_report.get("flipped", 0))
     hierarchy = clock.run(
         "hierarchy",
@@ -135,7 +169,7 @@ def remesh_repaired(
     )
     base = int(hierarchy.base_faces)
     report = {
-        "steps": list(rep.steps) + rep_steps_extra,
+        "steps": list(rep.steps) + rep_steps_extra + retry_steps,
         "reconstructed": bool(rep.reconstructed),
         "input_faces": int(len(faces)),
         "repaired_faces": int(len(rep.faces)),
@@ -148,6 +182,7 @@ def remesh_repaired(
         "depth": int(config.depth),
         "seed": int(config.seed),
         "flipped_faces": flipped,
+        "fold_retry": retry,
         "n_parts": len(done),
         "area_kept": round(float(sum(r["area_fraction"] for r in done)), 6),
         "parts": rows + [p.as_dict() for p in rep.parts if not p.kept],
@@ -156,7 +191,7 @@ def remesh_repaired(
     if report["base_grew"]:
         report["steps"].append(
             f"base size grew from {config.base_faces} to {base} faces "
-            f"({_grew_why(done)})"
+            f"({_grew_why(done, retry is not None and retry['kept'] == 'retry')})"
         )
     return RemeshResult(hierarchy=hierarchy, report=report)
 
@@ -169,8 +204,39 @@ class _Decimated:
     base_group: np.ndarray
 
 
+@dataclass(frozen=True)
+class _Attempt:
+    """One remesh of the repaired mesh: decimated parts, their report rows, the subdivided
+    surface and its fold report (``remesh_surface``)."""
+
+    decimated: _Decimated
+    rows: list[dict[str, Any]]
+    vertices: np.ndarray
+    level_faces: list[np.ndarray]
+    surface_report: dict[str, Any]
+
+    @property
+    def base_faces(self) -> int:
+        return int(len(self.level_faces[0]))
+
+    @property
+    def fold_share(self) -> float:
+        """Share of the output faces left folded (the remesher's own check)."""
+        return self.surface_report.get("flipped", 0) / max(1, len(self.level_faces[-1]))
+
+
+def _attempt(rep: RepairResult, config: RemeshConfig, clock: _Clock,
+             check_folds: bool = False) -> _Attempt:
+    param, rows = _decimate_parts(rep, config, clock, check_folds=check_folds)
+    report: dict[str, Any] = {}
+    vertices, levels = clock.run(
+        "subdivide", lambda: remesh_surface(param.param, config.depth, report=report)
+    )
+    return _Attempt(param, rows, vertices, levels, report)
+
+
 def _decimate_parts(
-    rep: RepairResult, config: RemeshConfig, clock: _Clock
+    rep: RepairResult, config: RemeshConfig, clock: _Clock, check_folds: bool = False
 ) -> tuple[_Decimated, list[dict[str, Any]]]:
     """Simplify and decimate every kept part on its own (the base budget shared by area, see
     :func:`remesh.parts.part_budget`) and join their maps. Part ``k`` uses seed
@@ -200,7 +266,7 @@ def _decimate_parts(
         t = int(targets[k])
         w = max(int(work[k]), t) if len(kept) > 1 else config.work_faces
         simp = clock.run("simplify", lambda pv=pv, pf=pf, w=w, seed=seed: simplify(
-            pv, pf, w, seed=seed))  # fmt: skip
+            pv, pf, w, seed=seed, check_folds=check_folds))  # fmt: skip
         cap = int(t * config.max_base_growth) if len(kept) == 1 else max(
             int(t * config.max_base_growth), t + 8 + 16 * info.genus)  # fmt: skip
         try:
@@ -242,7 +308,9 @@ def _joined(methods: Any) -> str:
     return "+".join(seen) if seen else "none"
 
 
-def _grew_why(rows: list[dict[str, Any]]) -> str:
+def _grew_why(rows: list[dict[str, Any]], folds: bool = False) -> str:
+    if folds:
+        return "remeshed at twice the base size: too many folded faces"
     if len(rows) > 1:
         return f"{len(rows)} parts, at least {MIN_PART_FACES} faces each, genus or geometry"
     return "genus or geometry"

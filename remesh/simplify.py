@@ -3,7 +3,8 @@
 fast-simplification (QEM, Garland & Heckbert 1997) is fast but does not check the link
 condition, so it can pinch, tear or fold the surface. Its output is verified (closed 2-manifold,
 consistent orientation with the same sign of volume, same Euler characteristic, no degenerate
-faces). If any check fails, QEM runs again in halving stages (``..., 4t, 2t`` faces), each
+faces; with ``check_folds``, also no face folded against the input: see :func:`fold_count`).
+If any check fails, QEM runs again in halving stages (``..., 4t, 2t`` faces), each
 verified, and the topology-preserving edge-collapse decimator
 ``remesh.maps.decimate(..., record=False)`` takes the last verified stage (or the input) down to
 the target: that often starts it from 2-8x the target instead of up to 14x (1.0-1.5 s of
@@ -20,7 +21,7 @@ import numpy as np
 from .tolerances import tol
 from .topology import compact, euler_characteristic, is_closed_manifold
 
-__all__ = ["SimplifyResult", "simplify", "verify_simplified"]
+__all__ = ["SimplifyResult", "simplify", "verify_simplified", "fold_count"]
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +68,23 @@ def verify_simplified(
     return None
 
 
+def fold_count(vertices: np.ndarray, faces: np.ndarray, ref_vertices: np.ndarray,
+               ref_faces: np.ndarray) -> int:
+    """Faces of ``(vertices, faces)`` folded against the surface ``(ref_vertices, ref_faces)``:
+    their normal has a negative dot product with that of the reference face closest to their
+    centre. QEM can leave such folds where it moves a vertex across a thin or flat region
+    (psb 351: 101 of 4,000 faces, all in flat faces of the input, none caught by the checks
+    of :func:`verify_simplified`); the bijective map then carries them into the remesh."""
+    from .closest import closest_faces
+    from .quality import face_normals
+
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    nearest, _ = closest_faces(v[f].mean(axis=1), ref_vertices, ref_faces)
+    n_ref = face_normals(np.asarray(ref_vertices, dtype=np.float64), ref_faces)[nearest]
+    return int(np.count_nonzero(np.einsum("ij,ij->i", face_normals(v, f), n_ref) < 0.0))
+
+
 #: fast-simplification's ``agg`` (how many collapses per sweep it accepts; its default is 7).
 #: Measured on all psb meshes -> 4000 faces: agg 7 broke the topology of 75/246 (30%), agg 3
 #: of 14/246 (5.7%) at about the same speed; agg <= 2 often stalls far above the target.
@@ -89,21 +107,30 @@ def _qem(v: np.ndarray, f: np.ndarray, target_faces: int) -> tuple[np.ndarray, n
 
 
 def _check_qem(
-    vs: np.ndarray, fs: np.ndarray, target_faces: int, euler: int, sign: float
+    vs: np.ndarray, fs: np.ndarray, target_faces: int, euler: int, sign: float,
+    reference: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> str | None:
+    """Why the QEM result ``(vs, fs)`` is refused, or None; ``reference``: the input, when
+    folds against it count too."""
     if len(fs) > QEM_SLACK * target_faces:
         return f"stalled at {len(fs)} faces (target {target_faces})"
-    return verify_simplified(vs, fs, euler, sign)
+    why = verify_simplified(vs, fs, euler, sign)
+    if why is None and reference is not None and (n := fold_count(vs, fs, *reference)):
+        why = f"{n} faces folded against the input"
+    return why
 
 
 def simplify(
-    vertices: np.ndarray, faces: np.ndarray, target_faces: int, seed: int = 0
+    vertices: np.ndarray, faces: np.ndarray, target_faces: int, seed: int = 0,
+    check_folds: bool = False,
 ) -> SimplifyResult:
     """Simplify ``vertices: [V, 3] f64``, ``faces: [F, 3] i64`` (closed, oriented, one
     component) to about ``target_faces`` faces (QEM may land a few faces off the target).
 
     ``F <= target_faces``: returned unchanged (method "none"). ``seed`` only changes the
-    collapse order of the fallback. Errors of the fallback (``BaseSizeUnreachableError``,
+    collapse order of the fallback. ``check_folds`` also refuses a QEM result (or stage) with a
+    face folded against the input (:func:`fold_count`; one closest-face query, 15-60 ms on
+    psb). Errors of the fallback (``BaseSizeUnreachableError``,
     ``RemeshTimeoutError``) propagate.
     """
     v = np.asarray(vertices, dtype=np.float64)
@@ -114,16 +141,17 @@ def simplify(
         return SimplifyResult(vertices, faces, "none")
     euler = euler_characteristic(f)
     sign = np.sign(_signed_volume(v, f)) or 1.0
+    reference = (v, f) if check_folds else None
     why: str | None
     try:
         vs, fs = _qem(v, f, target_faces)
-        why = _check_qem(vs, fs, target_faces, euler, sign)
+        why = _check_qem(vs, fs, target_faces, euler, sign, reference)
     except Exception as e:  # the C++ extension may raise anything; the fallback decides
         why = f"fast-simplification raised {type(e).__name__}: {e}"
     if why is None:
         return SimplifyResult(vs, fs, "qem")
     log.info("simplify: QEM to %d faces rejected (%s); staged QEM + collapse", target_faces, why)
-    v, f = _staged_qem(v, f, target_faces, euler, sign)
+    v, f = _staged_qem(v, f, target_faces, euler, sign, reference)
     from .maps import decimate
 
     base = decimate(v, f, target_faces, seed=seed, record=False)
@@ -135,7 +163,8 @@ def simplify(
 
 
 def _staged_qem(
-    v: np.ndarray, f: np.ndarray, target_faces: int, euler: int, sign: float
+    v: np.ndarray, f: np.ndarray, target_faces: int, euler: int, sign: float,
+    reference: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """QEM in halving stages ``..., 8t, 4t, 2t`` (``t = target_faces``), each verified; stops at
     the first rejected stage and returns the last verified mesh (the input if none), so the
@@ -148,7 +177,7 @@ def _staged_qem(
     for t in reversed(stages):
         try:
             vs, fs = _qem(v, f, t)
-            why = _check_qem(vs, fs, t, euler, sign)
+            why = _check_qem(vs, fs, t, euler, sign, reference)
         except Exception as e:  # noqa: BLE001 - see simplify
             why = f"raised {type(e).__name__}"
         if why is not None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import trimesh
@@ -87,3 +89,62 @@ def test_timeout_is_typed():
     with pytest.raises(RemeshTimeoutError):
         remesh_mesh(v, f, RemeshConfig(base_faces=96, depth=3, timeout_s=1e-4))
     assert issubclass(RemeshTimeoutError, MeshError)
+
+
+# ----------------------------------------------------------------------------- fold retry
+def _folds(result) -> float:
+    return result.report["flipped_faces"] / result.report["faces"]
+
+
+def test_fold_retry_remeshes_at_twice_the_base_and_keeps_the_less_folded(monkeypatch):
+    from remesh import pipeline
+
+    v, f = _bumpy_sphere(3)
+    cfg = RemeshConfig(base_faces=48, depth=2)
+    first = remesh_mesh(v, f, dataclasses.replace(cfg, fold_retry=False))
+    assert first.report["fold_retry"] is None
+    monkeypatch.setattr(pipeline, "FOLD_RETRY_SHARE", -1.0)  # every remesh retries
+    r = remesh_mesh(v, f, cfg)
+    retry = r.report["fold_retry"]
+    assert retry["first_base_faces"] == first.report["base_faces"]
+    assert retry["first_folded"] == pytest.approx(_folds(first), abs=1e-6)
+    assert retry["retry_base_faces"] >= 2 * cfg.base_faces
+    kept = retry["retry_base_faces"] if retry["kept"] == "retry" else retry["first_base_faces"]
+    assert r.report["base_faces"] == r.hierarchy.base_faces == kept
+    assert (retry["kept"] == "retry") == (retry["retry_folded"] < retry["first_folded"])
+    assert _folds(r) == pytest.approx(min(retry["first_folded"], retry["retry_folded"]), abs=1e-6)
+    assert any("folded at base" in s for s in r.report["steps"])
+    r.hierarchy.validate()
+    if retry["kept"] == "first":  # the first remesh, exactly
+        assert np.array_equal(r.hierarchy.vertices, first.hierarchy.vertices)
+
+
+def test_fold_retry_not_triggered_changes_nothing():
+    v, f = _bumpy_sphere(3)
+    cfg = RemeshConfig(base_faces=48, depth=2)
+    on = remesh_mesh(v, f, cfg)
+    off = remesh_mesh(v, f, dataclasses.replace(cfg, fold_retry=False))
+    assert _folds(on) <= 0.005 and on.report["fold_retry"] is None
+    assert np.array_equal(on.hierarchy.vertices, off.hierarchy.vertices)
+    pairs = zip(on.hierarchy.faces, off.hierarchy.faces, strict=True)
+    assert all(np.array_equal(a, b) for a, b in pairs)
+
+
+def test_fold_retry_that_fails_keeps_the_first(monkeypatch):
+    from remesh import pipeline
+    from remesh.errors import BaseSizeUnreachableError
+
+    real = pipeline._decimate_parts
+
+    def stalls_when_retried(rep, config, clock, check_folds=False):
+        if check_folds:
+            raise BaseSizeUnreachableError("stalled")
+        return real(rep, config, clock, check_folds)
+
+    monkeypatch.setattr(pipeline, "FOLD_RETRY_SHARE", -1.0)
+    monkeypatch.setattr(pipeline, "_decimate_parts", stalls_when_retried)
+    v, f = _bumpy_sphere(3)
+    r = remesh_mesh(v, f, RemeshConfig(base_faces=48, depth=2))
+    assert r.report["fold_retry"]["kept"] == "first"
+    assert r.report["fold_retry"]["retry_base_faces"] is None
+    assert any("the retry at base 96 failed" in s for s in r.report["steps"])

@@ -10,8 +10,9 @@ import pytest
 
 from remesh import simplify as simplify_mod
 from remesh.io import load_path
+from remesh.quality import face_normals
 from remesh.repair import repair
-from remesh.simplify import SimplifyResult, simplify, verify_simplified
+from remesh.simplify import SimplifyResult, fold_count, simplify, verify_simplified
 from remesh.topology import euler_characteristic, is_closed_manifold
 
 try:
@@ -90,6 +91,52 @@ def test_fallback_seed_changes_result(monkeypatch: pytest.MonkeyPatch) -> None:
     c = simplify(v, f, 200, seed=0)
     assert np.array_equal(a.vertices, c.vertices) and np.array_equal(a.faces, c.faces)
     assert not (a.vertices.shape == b.vertices.shape and np.allclose(a.vertices, b.vertices))
+
+
+def _grid(n: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """An ``n x n`` grid of unit squares in the plane z = 0, two faces each, normals +z."""
+    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    v = np.stack([i.ravel(), j.ravel(), np.zeros(i.size)], axis=1).astype(np.float64)
+    idx = (np.arange(n)[:, None] * (n + 1) + np.arange(n)[None]).ravel()
+    a, b, c, d = idx, idx + n + 1, idx + n + 2, idx + 1
+    return v, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int64)
+
+
+def test_fold_count_counts_faces_turned_over_in_the_plane() -> None:
+    v, f = _grid()
+    assert fold_count(v, f, v, f) == 0
+    w = v.copy()
+    centre = 4 * 9 + 4  # the grid vertex (4, 4)
+    w[centre, :2] += (2.5, 0.3)  # pushed across its neighbours: the faces it drags turn over
+    turned = int(np.count_nonzero(face_normals(w, f)[:, 2] < 0))
+    assert turned > 0
+    assert fold_count(w, f, v, f) == turned
+
+
+def _folded_sphere() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(v, f, w)``: an icosphere and a copy whose vertex 0 slid along the surface past its
+    neighbours, so a few faces face inward: a closed manifold that passes every check of
+    :func:`verify_simplified`, folded against the sphere."""
+    v, f = meshgen.icosphere(3)
+    ring = np.unique(f[np.any(f == 0, axis=1)])
+    step = v[ring[ring != 0][0]] - v[0]
+    w = v.copy()
+    w[0] = v[0] + 1.8 * step
+    w[0] *= np.linalg.norm(v[0]) / np.linalg.norm(w[0])
+    return v, f, w
+
+
+def test_check_folds_refuses_a_folded_qem_result(monkeypatch: pytest.MonkeyPatch) -> None:
+    v, f, w = _folded_sphere()
+    chi = euler_characteristic(f)
+    assert verify_simplified(w, f, chi, 1.0) is None
+    assert fold_count(w, f, v, f) > 0
+    monkeypatch.setattr(simplify_mod, "_qem", lambda vv, ff, t: (w, f))
+    assert simplify(v, f, target_faces=1000).method == "qem"  # without the check it passes
+    r = simplify(v, f, target_faces=1000, check_folds=True)
+    assert r.method == "collapse"
+    _assert_valid(r, chi)
+    assert fold_count(r.vertices, r.faces, v, f) == 0
 
 
 def _psb(ids: list[str] | None) -> list[Path]:

@@ -104,6 +104,8 @@ def test_smoke_classify_then_export(ds2, tmp_path) -> None:
     assert m.sha256 == sha256_file(tmp_path / "onnx" / "model.onnx")
     assert [t.name for t in m.inputs] == ["feats", "mask", "nbr0", "nbr1", "nbr2"]
     assert m.base_faces == 12 and m.outputs[0].shape == ["B", 2]
+    # remeshes that do not record the fold retry were made before it: served without it
+    assert m.remesh["fold_retry"] is False and m.base_faces_max == 30
     # the exported model reproduces the checkpoint's torch model on a remeshed file
     from model_export.data import collate
     from model_export.export import load_checkpoint_model, make_session, run_onnx
