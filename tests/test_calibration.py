@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("evaluation.calibration")
-from evaluation.calibration import fit_calibration  # noqa: E402
+from evaluation.calibration import calibrated_eces, fit_calibration  # noqa: E402
 from remesh.metrics import softmax  # noqa: E402
 
 
@@ -57,6 +57,42 @@ def test_noise_floor_falls_with_the_answers_and_bounds_a_calibrated_model() -> N
     assert few["ece_before"] < 3 * few["ece_noise_floor"]
     assert many["ece_noise_floor"] < few["ece_noise_floor"] / 4
     assert many["ece_before"] < 0.03 and many["temperature"] == pytest.approx(1.0, rel=0.1)
+
+
+def test_noise_floor_by_shape_draws_the_answers_of_a_shape_together() -> None:
+    """Two entries of one shape with the same answers (as uploaded and turned, where the frame
+    makes them alike): by shape, the floor is that of one copy; drawn as independent answers,
+    it falls by about sqrt(2), so only the by-shape p-value is fair to such a model."""
+    logits, labels = _calibrated(80, 2, remeshings=2)
+    groups = [str(i) for i in range(80)]
+    once = fit_calibration("classify", logits, labels, groups=groups)
+    twice = fit_calibration("classify", logits * 2, labels * 2, groups=groups * 2)
+    for key in ("ece_noise_floor_by_shape", "ece_voted_noise_floor_by_shape"):
+        assert twice[key] == pytest.approx(once[key], rel=0.15), key
+    for key in ("ece_noise_floor", "ece_voted_noise_floor"):
+        assert twice[key] < 0.85 * twice[f"{key}_by_shape"], key
+    assert twice["ece_voted_noise_floor"] < 0.85 * once["ece_voted_noise_floor"]
+
+
+def test_p_value_tells_miscalibration_from_noise() -> None:
+    from remesh.metrics import expected_calibration_error as ece
+
+    rng = np.random.default_rng(7)
+    z = rng.normal(0.0, 3.0, size=(400, 6))
+    p = softmax(z, axis=1)
+    fair = np.array([rng.choice(6, p=row) for row in p])  # drawn from the answers themselves
+    sure = np.array([rng.choice(6, p=row) for row in softmax(z / 2.5, axis=1)])  # 2.5x too sure
+    draws = calibrated_eces(p, np.random.default_rng(0))
+    assert np.mean(draws >= ece(p, fair)) > 0.05
+    assert np.mean(draws >= ece(p, sure)) == 0.0
+    # calibrated shapes answered twice alike: the by-shape p-value is that of fair answers
+    # (spread over (0, 1], median about 0.5); counted as two answers each, they look worse
+    cals = [fit_calibration("classify", *_calibrated(300, seed, remeshings=2))
+            for seed in range(10)]
+    by_shape = np.array([c["ece_p_value_by_shape"] for c in cals])
+    apart = np.array([c["ece_p_value"] for c in cals])
+    assert 0.2 < np.median(by_shape) < 0.8
+    assert np.median(apart) < np.median(by_shape) and np.all(apart <= by_shape + 0.05)
 
 
 def test_entries_of_one_shape_are_cross_fitted_together() -> None:
