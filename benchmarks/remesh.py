@@ -2,6 +2,7 @@
 
     python benchmarks/remesh.py [--data ../shared/data] [--repeats 3] [--psb-count 20] [--cold]
     python benchmarks/remesh.py --shapedb [--limit N] [--rows OUT.jsonl]   # real-world table
+    python benchmarks/remesh.py --psb-folds [--no-fold-retry]   # flipped faces, 42 psb meshes
 
 Prints one table of timings (warm process: every kernel compiled / loaded from cache before timing),
 one of quality (Hausdorff and mean distance to the input as % of the bounding-box diagonal, share
@@ -10,6 +11,10 @@ of flipped faces, minimum angle), and with ``--cold`` the first-call time in a f
 ``--shapedb`` remeshes every mesh of ``shapedb/`` (real-world, multi-part, open, messy) once at
 base 96 / depth 3 and prints the success rate, total time (median, 95th percentile) and the
 two-sided distance to the *whole* input (median, 90th percentile), overall and by strategy.
+``--no-fold-retry`` runs it with ``RemeshConfig.fold_retry`` off (the remesher before it).
+
+``--psb-folds`` remeshes every 6th psb mesh (42, the set of ``tests/test_datasets.py``) at base
+96 / depth 3 and prints each mesh over 1% flipped faces against the input, with the medians.
 """
 
 from __future__ import annotations
@@ -187,6 +192,38 @@ def shapedb_table(
           + ", ".join(f"{r['name']} {r['hausdorff_pct']:.1f}%" for r in worst))
 
 
+def psb_folds_table(data: Path, fold_retry: bool = True) -> None:
+    paths = sorted((data / "psb" / "meshes").glob("*.off"))[::6]
+    config = RemeshConfig(base_faces=96, depth=3, fold_retry=fold_retry)
+    rows = []
+    for i, p in enumerate(paths):
+        vertices, faces = load(p.read_bytes(), "off")
+        t0 = time.perf_counter()
+        result = remesh_mesh(vertices, faces, config)
+        seconds = time.perf_counter() - t0
+        h = result.hierarchy
+        q = remesh_quality(vertices, faces, h.vertices, h.faces[-1], samples=10000)
+        rows.append((p.stem, q, seconds, h.base_faces, result.report["fold_retry"]))
+        if i == 0:  # the first call compiled the kernels: time it again, warm
+            t0 = time.perf_counter()
+            remesh_mesh(vertices, faces, config)
+            rows[-1] = (*rows[-1][:2], time.perf_counter() - t0, *rows[-1][3:])
+    print(f"\npsb, every 6th mesh ({len(rows)}), base 96 / depth 3, fold retry: "
+          f"{'on' if fold_retry else 'off'}")
+    print(f"{'mesh':>6s} {'flip%':>7s} {'hausd%':>7s} {'base':>5s} {'secs':>6s} retry")
+    for name, q, secs, base, retry in rows:
+        if q.flipped_share > 0.01:
+            print(f"{name:>6s} {100 * q.flipped_share:7.2f} {q.hausdorff_pct:7.2f} {base:5d} "
+                  f"{secs:6.2f} {(retry or {}).get('kept', '-')}")
+    hd = [q.hausdorff_pct for _, q, *_ in rows]
+    print(f"over 1% flipped: {sum(q.flipped_share > 0.01 for _, q, *_ in rows)} of {len(rows)}; "
+          f"retried {sum(r[4] is not None for r in rows)}; "
+          f"median flipped {100 * np.median([q.flipped_share for _, q, *_ in rows]):.2f}%; "
+          f"Hausdorff p50 {_pct(hd, 50):.2f}% p90 {_pct(hd, 90):.2f}% max {max(hd):.2f}%; "
+          f"mean p50 {np.median([q.mean_pct for _, q, *_ in rows]):.3f}%; "
+          f"time p50 {np.median([r[2] for r in rows]):.2f} s max {max(r[2] for r in rows):.2f} s")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
@@ -198,11 +235,16 @@ def main() -> None:
     ap.add_argument("--rows", type=Path, default=None, help="--shapedb: write rows as JSON lines")
     ap.add_argument("--open-parts", default="double", choices=("double", "reconstruct"),
                     help="--shapedb: what becomes of open parts (RemeshConfig.open_parts)")
+    ap.add_argument("--psb-folds", action="store_true",
+                    help="flipped faces on every 6th psb mesh (the tests' 42)")
     ap.add_argument("--no-fold-retry", action="store_true",
-                    help="--shapedb: RemeshConfig.fold_retry off (the remesher before it)")
+                    help="--shapedb, --psb-folds: RemeshConfig.fold_retry off")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, "
           f"{__import__('os').cpu_count()} cores, python {platform.python_version()}")
+    if args.psb_folds:
+        psb_folds_table(args.data, fold_retry=not args.no_fold_retry)
+        return
     if args.shapedb:
         shapedb_table(args.data, args.limit, args.rows, args.open_parts,
                       fold_retry=not args.no_fold_retry)

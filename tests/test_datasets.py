@@ -115,12 +115,20 @@ def test_psb_quality_medians():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known gap of the remesher: 6 of these 42 psb meshes have "
-                   "more than 1% flipped faces (351 Bearing 15.3%, 258 Bird 4.8%, 292 1.8%, "
-                   "82 1.1%, 299 1.1%, 284 1.0%; measured 2026-12-15). A wider fold repair "
-                   "(every vertex movable, widening rounds) leaves 2 but raises the median "
-                   "Hausdorff 1.67 -> 1.98% (383: 4.3 -> 8.1%), so it is not used; strict, so "
-                   "fixing it turns this test red until the mark goes")
+def test_psb_fold_retry_leaves_at_most_two_meshes_over_one_percent():
+    """The fold retry (RemeshConfig.fold_retry) on the same 42 meshes: 6 over 1% without it."""
+    over = {s: round(q.flipped_share, 4) for s, q in _psb_quality() if q.flipped_share > 0.01}
+    assert len(over) <= 2 and max(over.values(), default=0.0) <= 0.04, over
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="known gap of the remesher: 2 of these 42 psb meshes have "
+                   "more than 1% flipped faces with the fold retry (258 Bird 3.7%: thin wings, "
+                   "folds left at base 420; 351 Bearing 2.2%: the working mesh folds against the "
+                   "input where QEM and the collapse fallback both fold its flat faces); without "
+                   "the retry 6 (351 15.3%, 258 4.8%, 292 1.8%, 82 1.1%, 299 1.1%, 284 1.0%; "
+                   "measured 2026-12-15). Strict, so fixing it turns this test red until the "
+                   "mark goes")
 def test_psb_flipped_faces_every_mesh():
     worst = {s: round(q.flipped_share, 4) for s, q in _psb_quality() if q.flipped_share > 0.01}
     assert not worst, worst
