@@ -99,6 +99,7 @@ def remesh_one(path: str, seed: int, config: RemeshConfig, out: str, save_mesh: 
             steps=rep["steps"],
             timings=rep["timings"],
             flipped_faces=rep["flipped_faces"],
+            fold_retry=rep["fold_retry"],
             reconstructed=rep["reconstructed"],
             area_kept=rep["area_kept"],
             parts=rep["parts"],

@@ -32,6 +32,7 @@ def test_remesh_cli_writes_npz_obj_and_report(tmp_path):
     assert len(rows) == 6
     cfg = json.loads((out / "remesh_config.json").read_text())
     assert cfg["base_faces"] == 32 and cfg["depth"] == 2 and cfg["seeds"] == 2
+    assert cfg["fold_retry"] is True  # recorded, so a model trained on it is served with it
     keys = {"input", "seed", "status", "error", "seconds", "base_faces", "faces", "steps"}
     for r in rows:
         assert keys <= set(r)
@@ -43,6 +44,7 @@ def test_remesh_cli_writes_npz_obj_and_report(tmp_path):
             part = r["parts"][0]
             assert part["kept"] and part["strategy"] == "closed"
             assert part["base_faces"] == r["base_faces"] and part["faces_in"] > 0
+            assert "fold_retry" in r  # None, or the two tries and which was kept
     assert all(r["error"]["type"].endswith("Error") and r["error"]["message"] for r in bad)
     for stem in ("ball", "box"):
         for seed in (0, 1):
