@@ -66,6 +66,22 @@ def test_answers_through_the_service_pipeline(registry, name) -> None:
         assert emb.shape == (m.embedding_dim,) and abs(np.linalg.norm(emb) - 1.0) < 1e-5
 
 
+#: models trained on remeshes made with the fold retry (``RemeshConfig.fold_retry``); the
+#: others predate it and are served without it
+FOLD_RETRY: set[str] = set()
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_served_with_the_remesher_it_was_trained_on(registry, name) -> None:
+    from service.remeshing import remesh_config
+
+    m = registry.resolve(SHIPPED[name], name).manifest
+    assert remesh_config(m).fold_retry is (name in FOLD_RETRY)
+    if name not in FOLD_RETRY:
+        card = (MODELS / name / "README.md").read_text()
+        assert "without the fold retry" in card
+
+
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_model_card_and_figures(name) -> None:
     d = MODELS / name
