@@ -5,11 +5,7 @@ answers the service gives by default: **one remeshing per request** (``votes=1``
 ``rotations`` the answer is already their vote). Every remeshing of a validation shape is one
 such answer, and ``subdivnet evaluate --calibrate`` pools them as uploaded and under random
 SO(3) turns, as real uploads come in any orientation. For a segmenter the fit samples every
-mesh's uploaded faces. A fitted ``T`` is used only where the shapes call for it: when the 5-95%
-interval of ``T`` over resamples of the shapes holds 1, ``T`` stays 1 (``temperature_nll`` and
-``temperature_intervals`` record the fit). Measured on shapedb-classifier (fine-tuned): the NLL
-optimum 1.042 raised the ECE of its single answers from 0.030 to 0.044 (0.051 cross-fitted), and
-its interval holds 1. A vote over several remeshings is less sure than each of them, so the
+mesh's uploaded faces. A vote over several remeshings is less sure than each of them, so the
 answers voted over ``v`` = 2..R of the validation remeshings get their own ``T``
 (``temperature_by_votes``), which the service applies to a ``votes=v`` request
 (``remesh.metrics.Calibration.temperature_for``).
@@ -72,8 +68,6 @@ FALSE_ALARM = 0.05
 _FACES_PER_MESH = 2000
 #: label draws of the noise floor
 _FLOOR_DRAWS = 100
-#: resamples of the shapes for the interval of a fitted temperature
-_BOOTSTRAP = 30
 
 
 def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarray],
@@ -129,40 +123,20 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
                 ts.append(np.tile(y[pick], n))
         return fit_temperature(np.concatenate(zs, axis=1), np.concatenate(ts))
 
-    names = sorted(set(groups))
-    shape_of = np.array([names.index(g) for g in groups])
-    intervals: dict[int, list[float]] = {}
-
-    def fit_kept(votes: int, entries: Sequence[int]) -> float:
-        """:func:`fit`, kept at 1 where the shapes do not call for scaling: the 5-95% interval
-        of ``T`` over ``_BOOTSTRAP`` resamples of the shapes (with all their entries) holds 1."""
-        entries = np.asarray(entries)
-        t = fit(votes, entries)
-        of = shape_of[entries]
-        shapes = np.unique(of)
-        boot_rng = np.random.default_rng(votes)
-        boot = [fit(votes, np.concatenate([entries[of == k] for k in
-                                           boot_rng.choice(shapes, len(shapes))]))
-                for _ in range(_BOOTSTRAP)]  # fmt: skip
-        lo, hi = np.percentile(boot, [5, 95])
-        if len(entries) == len(answers):
-            intervals[votes] = [round(float(lo), 6), round(float(hi), 6)]
-        return 1.0 if lo <= 1.0 <= hi else t
-
     everyone = range(len(answers))
-    t_nll = fit(1, everyone)
-    t = fit_kept(1, everyone)
+    t = fit(1, everyone)
     most = min(len(z) for z in answers)  # remeshings every entry has
-    by_votes = {v: fit_kept(v, everyone) for v in range(2, most + 1)}
-    # cross-fitting: fit T (and the rule that keeps it at 1) on one half of the shapes, score
-    # the other half
+    by_votes = {v: fit(v, everyone) for v in range(2, most + 1)}
+    # cross-fitting: fit T on one half of the shapes, score the other half
+    names = sorted(set(groups))
     half = dict(zip(names, rng.permutation(len(names)) % 2, strict=True))
     fold = np.array([half[g] for g in groups])
     temps = np.ones(len(answers))
     for k in (0, 1):
         if np.any(fold != k):
-            temps[fold == k] = fit_kept(1, np.flatnonzero(fold != k))
+            temps[fold == k] = fit(1, np.flatnonzero(fold != k))
     ones = np.ones(len(answers))
+    shape_of = np.array([names.index(g) for g in groups])
 
     def floors(prefix: str, scored: tuple[np.ndarray, ...]) -> dict[str, float]:
         """Noise floor and p-value of the answers ``scored``, independent and by shape."""
@@ -200,8 +174,6 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
     else:
         scores = np.array([float(np.mean(energy(a, t))) for z in answers for a in z])
     extra["temperature_by_votes"] = {str(v): round(tv, 6) for v, tv in by_votes.items()}
-    extra["temperature_nll"] = round(t_nll, 6)
-    extra["temperature_intervals"] = {str(v): iv for v, iv in sorted(intervals.items())}
     threshold = float(np.quantile(scores, 1.0 - FALSE_ALARM, method="higher"))
     return {
         "temperature": round(t, 6),

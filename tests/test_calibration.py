@@ -95,18 +95,6 @@ def test_p_value_tells_miscalibration_from_noise() -> None:
     assert np.median(apart) < np.median(by_shape) and np.all(apart <= by_shape + 0.05)
 
 
-def test_a_temperature_is_used_only_where_the_shapes_call_for_it() -> None:
-    """Calibrated answers keep T = 1 (the fit's interval over resampled shapes holds it); 2.5x
-    over-confident ones are scaled. The NLL optimum and the interval are recorded."""
-    kept = fit_calibration("classify", *_calibrated(200, 4, remeshings=2))
-    lo, hi = kept["temperature_intervals"]["1"]
-    assert lo <= 1.0 <= hi and kept["temperature"] == 1.0
-    assert kept["temperature_nll"] != 1.0 and lo <= kept["temperature_nll"] <= hi
-    scaled = fit_calibration("classify", *_overconfident(200, 4))
-    lo, hi = scaled["temperature_intervals"]["1"]
-    assert 1.0 < lo <= scaled["temperature"] == scaled["temperature_nll"] <= hi
-
-
 def test_entries_of_one_shape_are_cross_fitted_together() -> None:
     """The same shapes entered twice (as uploaded and turned, here with equal logits) give the
     figures of one entry each when grouped by shape; ungrouped, copies leak across the halves."""
