@@ -21,8 +21,8 @@ lower bound of the floor) and ``_by_shape``, every answer of a shape drawn with 
 number (right where it is under the answer's confidence: a shape is easy or hard for all its
 answers alike; for a segmenter, per shape and face), the upper bound. Measured on
 shapedb-classifier's 284 validation shapes: the 4-vote answers as uploaded and turned agree on
-right or wrong for 95% of the shapes (confidence correlation 0.97), and their floor is 0.063 by
-shape against 0.051 as 568 independent answers. On a few dozen shapes the floor of the voted
+right or wrong for 95% of the shapes (confidence correlation 0.97), and their floor is 0.064 by
+shape against 0.052 as 568 independent answers. On a few dozen shapes the floor of the voted
 answers is 0.05 to 0.07, so only a figure well above its floor says the model is
 miscalibrated. ``ece_after`` is in-sample
 (``T`` fitted on the same shapes); ``ece_after_cross_fitted`` scores each half of the shapes
