@@ -60,7 +60,7 @@ from remesh.metrics import (
     vote,
 )
 
-__all__ = ["FALSE_ALARM", "fit_calibration", "ece_noise_floor", "calibrated_eces", "turned_upload"]
+__all__ = ["FALSE_ALARM", "fit_calibration", "calibrated_eces", "turned_upload"]
 
 #: share of validation answers the out-of-distribution threshold flags
 FALSE_ALARM = 0.05
@@ -233,12 +233,6 @@ def calibrated_eces(probabilities: np.ndarray, rng: np.random.Generator | None =
         for _ in range(_FLOOR_DRAWS)
     ])
 
-
-def ece_noise_floor(probabilities: np.ndarray, rng: np.random.Generator | None = None,
-                    questions: np.ndarray | None = None) -> float:
-    """The mean of :func:`calibrated_eces`: what an ECE measured on these answers cannot tell
-    from zero."""
-    return float(calibrated_eces(probabilities, rng, questions).mean())
 
 
 def turned_upload(path: Any, turn: str, key: str) -> tuple[bytes, str]:

@@ -231,7 +231,7 @@ def export_checkpoint(
 
     ``rotations > 1`` (test-time voting over cube rotations, see ``Manifest.rotations``) is only
     meaningful for a model trained with ``--rotate``, and is refused otherwise."""
-    from remesh.config import RemeshConfig
+    from remesh.config import RemeshConfig, recorded_fold_retry
     from remesh.features import FEATURE_VERSION
 
     net, ckpt = load_checkpoint_model(checkpoint)
@@ -249,8 +249,7 @@ def export_checkpoint(
 
         outs.append(TensorSpec(FEATURES, "float32", add_features_output(onnx_path, net.task)))
     remesh_cfg = dict(ckpt.get("remesh") or {})
-    # remeshes recorded before the fold retry existed were made without it
-    remesh_cfg.setdefault("fold_retry", False)
+    remesh_cfg["fold_retry"] = recorded_fold_retry(remesh_cfg)
     base = int(remesh_cfg.get("base_faces", RemeshConfig().base_faces))
     growth = float(remesh_cfg.get("max_base_growth", RemeshConfig().max_base_growth))
     growth *= 2 if remesh_cfg["fold_retry"] else 1  # the retry doubles the base

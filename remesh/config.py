@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
-__all__ = ["RemeshConfig"]
+__all__ = ["RemeshConfig", "recorded_fold_retry"]
 
 
 @dataclass(frozen=True)
@@ -40,9 +42,8 @@ class RemeshConfig:
     open_parts: str = "double"
     #: when more than ``FOLD_RETRY_SHARE`` (``remesh.pipeline``) of the output faces come out
     #: folded, remesh once more at twice the base size, refusing simplifications that fold
-    #: against the input, and keep whichever has fewer folds (``docs/remeshing.md``). Models
-    #: trained before it pin ``false`` in their manifest's ``remesh``, so they are served the
-    #: surfaces they were trained on
+    #: against the input, and keep whichever has fewer folds (``docs/remeshing.md``). Recorded
+    #: settings that do not name it predate it: :func:`recorded_fold_retry`
     fold_retry: bool = True
 
     def __post_init__(self) -> None:
@@ -58,3 +59,10 @@ class RemeshConfig:
             raise ValueError(
                 f"work_faces ({self.work_faces}) must be >= base_faces ({self.base_faces})"
             )
+
+
+def recorded_fold_retry(settings: Mapping[str, Any]) -> bool:
+    """``fold_retry`` of recorded remesh settings (a manifest's ``remesh``, a checkpoint's,
+    ``remesh_config.json``): settings that do not name it were made before the retry existed,
+    so without it, and a model trained on them is served without it."""
+    return bool(settings.get("fold_retry", False))
