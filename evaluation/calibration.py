@@ -1,6 +1,7 @@
 """Score calibration of a classifier or segmenter, fitted on its validation answers.
 
-Temperature scaling (Guo et al. 2017) fits one ``T`` by the negative log-likelihood of the
+Temperature scaling (Guo et al. 2017) fits one ``T`` by the Brier score (or, as the models
+calibrated before it record, the negative log-likelihood: ``temperature_score``) of the
 answers the service gives by default: **one remeshing per request** (``votes=1``; with test-time
 ``rotations`` the answer is already their vote). Every remeshing of a validation shape is one
 such answer, and ``subdivnet evaluate --calibrate`` pools them as uploaded and under random
@@ -49,6 +50,7 @@ import numpy as np
 
 from remesh.manifest import sha256_file
 from remesh.metrics import (
+    TEMPERATURE_SCORES,
     energy,
     expected_calibration_error,
     fit_temperature,
@@ -74,13 +76,15 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
                     features: list[np.ndarray | None] | None = None,
                     train_features: list[np.ndarray] | None = None,
                     model_dir: Any = None, groups: Sequence[str] | None = None,
-                    rotations: int = 1) -> dict:
+                    rotations: int = 1, score: str = "brier") -> dict:
     """``logits[i]``: the raw logits of validation entry ``i`` (one shape, as uploaded or turned)
     over its remeshings, ``rotations`` consecutive rows per remeshing (classify ``[A * r, K]``;
     segment ``[A * r, F_in, K]``); ``targets[i]`` its class index (classify) or per-face channel
     ids ``[F_in]`` (segment, -1 for faces without a label); ``groups[i]`` the shape it is (entries
     of one shape under several turns share a group: the cross-fitting splits by shape; default:
-    every entry its own shape). Returns the manifest's ``calibration``: ``temperature``,
+    every entry its own shape). Every temperature minimises ``score`` (``brier`` or ``nll``:
+    ``remesh.metrics.fit_temperature``); the cross-fitted ECE is reported under both scores
+    (``ece_after_cross_fitted_by_score``). Returns the manifest's ``calibration``: ``temperature``,
     ``temperature_by_votes``, ``ood_threshold``, ``false_alarm_rate`` and the ECE figures of the
     module docstring, with the numbers of shapes and answers used.
 
@@ -107,7 +111,7 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
             ok = np.flatnonzero(ys[-1] >= 0)
             picks.append(rng.choice(ok, min(len(ok), _FACES_PER_MESH), replace=False))
 
-    def fit(votes: int, entries: Sequence[int]) -> float:
+    def fit(votes: int, entries: Sequence[int], by: str = score) -> float:
         """T of the answers voted over ``votes`` remeshings (every remeshing its own answer
         when 1), fitted on ``entries``."""
         zs, ts = [], []
@@ -121,7 +125,7 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
             else:
                 zs.append(np.concatenate(list(z[:, :, pick]), axis=1))  # [v*r, n * faces, K]
                 ts.append(np.tile(y[pick], n))
-        return fit_temperature(np.concatenate(zs, axis=1), np.concatenate(ts))
+        return fit_temperature(np.concatenate(zs, axis=1), np.concatenate(ts), by)
 
     everyone = range(len(answers))
     t = fit(1, everyone)
@@ -131,10 +135,15 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
     names = sorted(set(groups))
     half = dict(zip(names, rng.permutation(len(names)) % 2, strict=True))
     fold = np.array([half[g] for g in groups])
-    temps = np.ones(len(answers))
-    for k in (0, 1):
-        if np.any(fold != k):
-            temps[fold == k] = fit(1, np.flatnonzero(fold != k))
+
+    def cross_fitted(by: str) -> float:
+        temps = np.ones(len(answers))
+        for k in (0, 1):
+            if np.any(fold != k):
+                temps[fold == k] = fit(1, np.flatnonzero(fold != k), by)
+        return _ece(_answers(task, answers, ys, temps, votes=1))
+
+    by_score = {by: cross_fitted(by) for by in TEMPERATURE_SCORES}
     ones = np.ones(len(answers))
     shape_of = np.array([names.index(g) for g in groups])
 
@@ -151,7 +160,7 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
     ece = {
         "ece_before": _ece(_answers(task, answers, ys, ones, votes=1)),
         "ece_after": _ece(single),
-        "ece_after_cross_fitted": _ece(_answers(task, answers, ys, temps, votes=1)),
+        "ece_after_cross_fitted": by_score[score],
         **floors("ece_", single),
     }
     if by_votes:  # the answers voted over every remeshing, scaled by the T of that count
@@ -181,6 +190,8 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
         **extra,
         "false_alarm_rate": float(np.mean(scores > threshold)),
         **{k: round(v, 6) for k, v in ece.items()},
+        "ece_after_cross_fitted_by_score": {k: round(v, 6) for k, v in by_score.items()},
+        "temperature_score": score,
         "fitted_on": "single answers (votes=1)",
         "votes_voted": most,
         "shapes": len(names),

@@ -38,6 +38,8 @@ from typing import Any
 
 import numpy as np
 
+from remesh.metrics import TEMPERATURE_SCORES
+
 __all__ = ["register", "evaluate", "read_dataset", "Sample"]
 
 log = logging.getLogger(__name__)
@@ -71,6 +73,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="turn each input by a random rotation (seeded by its id) before upload")
     p.add_argument("--calibrate", action="store_true",
                    help="fit temperature + OOD threshold on these shapes, write the manifest")
+    p.add_argument("--temperature-score", default="brier", choices=TEMPERATURE_SCORES,
+                   help="what --calibrate fits the temperatures by (Brier score or NLL)")
     p.add_argument("--out", type=Path, default=None, help="write results JSON (+ PNG) here")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="run on a Ray cluster (auto | local | ray://host:10001), --workers actors")
@@ -240,11 +244,12 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
              limit: int | None = None, workers: int = 2, progress: bool = True,
              rotations: int | None = None, turn: str = "none",
              calibrate: bool = False, train_ids: set[str] | None = None,
-             ray: str | None = None) -> dict[str, Any]:
+             ray: str | None = None, temperature_score: str = "brier") -> dict[str, Any]:
     """Run the model on the folder; returns the figures (see the module docstring).
     ``rotations`` overrides the manifest's test-time rotations (``Manifest.rotations``);
     ``turn`` turns the inputs; ``calibrate`` fits and writes the manifest's calibration (the
-    feature statistics on ``train_ids``, temperature and threshold on the evaluated shapes).
+    feature statistics on ``train_ids``, temperature and threshold on the evaluated shapes;
+    the temperatures minimise ``temperature_score``, ``brier`` or ``nll``).
     ``ray``: a Ray cluster address to run the shapes on (``evaluation/ray_backend.py``)."""
     import dataclasses
 
@@ -289,7 +294,8 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
             for other in CALIBRATION_TURNS:  # uploads come as they are and turned
                 if other not in by_turn:
                     by_turn[other] = _run(run_entry, queries, votes, other, workers, progress, ray)
-            out["calibration"] = _calibrate(model_dir, run_entry, queries, by_turn, train, fit)
+            out["calibration"] = _calibrate(model_dir, run_entry, queries, by_turn, train, fit,
+                                            temperature_score)
     out["failed"] = {i: r["error"] for i, r in results.items() if "error" in r}
     secs = [r["seconds"] for r in results.values() if "seconds" in r]
     out["median_seconds_per_shape"] = float(np.median(secs)) if secs else None
@@ -329,7 +335,7 @@ def _predictions(entry: Any, samples: list[Sample], votes: int, turn: str, worke
 
 
 def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], by_turn: dict[str, dict],
-               train: list[Sample], train_results: dict) -> dict:
+               train: list[Sample], train_results: dict, score: str = "brier") -> dict:
     """Fit the calibration (feature statistics on ``train``, temperature and threshold on the
     evaluated ``queries``' answers under every turn of ``by_turn``, ``{turn: results}``) and
     write it into the model's manifest and ``ood.npz``."""
@@ -361,7 +367,7 @@ def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], by_turn: dict
     train_features = [r["features"] for s in train
                       if (r := train_results.get(s.id, {})).get("features") is not None]
     cal = fit_calibration(entry.task, logits, targets, features, train_features, model_dir,
-                          groups=groups, rotations=m.rotations)
+                          groups=groups, rotations=m.rotations, score=score)
     cal["turns"] = sorted(by_turn)
     path = model_dir / "manifest.json"
     Manifest.load(path)  # still valid before we touch it
@@ -388,7 +394,8 @@ def _main(args: argparse.Namespace) -> int:
     try:
         res = evaluate(args.model, args.data, args.votes, subset, args.limit, args.workers,
                        rotations=args.rotations, turn=args.turn, calibrate=args.calibrate,
-                       train_ids=train_ids, ray=args.ray)
+                       train_ids=train_ids, ray=args.ray,
+                       temperature_score=args.temperature_score)
     except BatchSetupError as e:  # --ray: no cluster there, a worker that cannot start
         log.error("%s", e)
         return 2

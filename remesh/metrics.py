@@ -20,6 +20,7 @@ __all__ = [
     "retrieval_metrics",
     "expected_calibration_error",
     "fit_temperature",
+    "TEMPERATURE_SCORES",
     "energy",
     "mahalanobis",
     "gaussian_fit",
@@ -87,16 +88,27 @@ def expected_calibration_error(
     return float(gap.sum() / len(y)) if n.sum() else 0.0
 
 
-def fit_temperature(logits: np.ndarray, labels: Sequence[int]) -> float:
-    """Temperature scaling (Guo et al. 2017): the ``T > 0`` minimising the mean negative
-    log-likelihood of ``softmax(logits / T)``, searched on ``log T`` in ``[log 0.05, log 20]``.
+#: what a temperature can be fitted by (:func:`fit_temperature`)
+TEMPERATURE_SCORES = ("nll", "brier")
 
-    ``logits [N, K]``, or ``[R, N, K]`` for ``R`` votes of each sample: then the likelihood is
+
+def fit_temperature(logits: np.ndarray, labels: Sequence[int], score: str = "nll") -> float:
+    """Temperature scaling (Guo et al. 2017): the ``T > 0`` minimising the mean ``score`` of
+    ``softmax(logits / T)``, searched on ``log T`` in ``[log 0.05, log 20]``: ``nll``, the
+    negative log-likelihood, or ``brier``, the Brier score (squared distance of the
+    probabilities to the one-hot label, Brier 1950). Both are proper scores; the log-likelihood
+    is ruled by the few answers that are sure and wrong, so where those are many it cools a
+    model more than its calibration gap asks, which the Brier score does not (measured on
+    shapedb-classifier: cross-fitted ECE 0.0505 by NLL, 0.035 by Brier).
+
+    ``logits [N, K]``, or ``[R, N, K]`` for ``R`` votes of each sample: then the score is
     that of the voted answer (:func:`vote`, the mean probability, as the service answers); a
     vote of several remeshings is less sure than each of them, so a ``T`` fitted on single
     votes over-corrects it. ``labels [N]``."""
     from scipy.optimize import minimize_scalar
 
+    if score not in TEMPERATURE_SCORES:
+        raise ValueError(f"temperature score {score!r} is not one of {TEMPERATURE_SCORES}")
     z = np.asarray(logits, dtype=np.float64)
     z = z[None] if z.ndim == 2 else z
     y = np.asarray(labels, dtype=np.int64)
@@ -104,11 +116,14 @@ def fit_temperature(logits: np.ndarray, labels: Sequence[int]) -> float:
         raise ValueError(f"need logits [N, K] or [R, N, K], labels [N]; got {z.shape}, {y.shape}")
     rows = np.arange(len(y))
 
-    def nll(log_t: float) -> float:
+    def loss(log_t: float) -> float:
         p = softmax(z / np.exp(log_t), axis=-1).mean(axis=0)  # [N, K]
-        return float(-np.mean(np.log(np.maximum(p[rows, y], 1e-300))))
+        if score == "nll":
+            return float(-np.mean(np.log(np.maximum(p[rows, y], 1e-300))))
+        p[rows, y] -= 1.0
+        return float(np.mean(np.sum(p * p, axis=1)))
 
-    res = minimize_scalar(nll, bounds=(np.log(0.05), np.log(20.0)), method="bounded",
+    res = minimize_scalar(loss, bounds=(np.log(0.05), np.log(20.0)), method="bounded",
                           options={"xatol": 1e-4})  # fmt: skip
     return float(np.exp(res.x))
 

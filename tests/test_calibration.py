@@ -122,8 +122,9 @@ def test_rotation_rows_form_one_answer() -> None:
         fit_calibration("classify", [z[:3] for z in doubled], labels, rotations=2)
 
 
-def test_single_answers_are_what_the_temperature_fits() -> None:
-    """Remeshings that disagree: the T of single answers is the NLL minimum over every
+@pytest.mark.parametrize("score", ["brier", "nll"])
+def test_single_answers_are_what_the_temperature_fits(score) -> None:
+    """Remeshings that disagree: the T of single answers is the score's minimum over every
     remeshing as its own answer, not over their vote."""
     from remesh.metrics import fit_temperature
 
@@ -131,17 +132,39 @@ def test_single_answers_are_what_the_temperature_fits() -> None:
     logits = [rng.normal(0.0, 4.0, size=(4, 6)) for _ in range(200)]
     labels = [int(z.mean(0).argmax()) if rng.random() < 0.7 else int(rng.integers(6))
               for z in logits]
-    cal = fit_calibration("classify", logits, labels)
-    single = fit_temperature(np.concatenate(logits), np.repeat(labels, 4))
-    voted = fit_temperature(np.stack(logits, axis=1), np.array(labels))
+    cal = fit_calibration("classify", logits, labels, score=score)
+    assert cal["temperature_score"] == score
+    single = fit_temperature(np.concatenate(logits), np.repeat(labels, 4), score)
+    voted = fit_temperature(np.stack(logits, axis=1), np.array(labels), score)
     assert cal["temperature"] == pytest.approx(single, rel=1e-3)
     assert abs(single - voted) > 0.05  # the two fits differ on this data
     # answers voted over all four remeshings get their own T, over two the T of pairs
     assert cal["votes_voted"] == 4 and sorted(cal["temperature_by_votes"]) == ["2", "3", "4"]
     assert cal["temperature_by_votes"]["4"] == pytest.approx(voted, rel=1e-3)
     pairs = fit_temperature(np.concatenate([np.stack([z[:2], z[2:]], axis=1) for z in logits],
-                                           axis=1), np.repeat(labels, 2))
+                                           axis=1), np.repeat(labels, 2), score)
     assert cal["temperature_by_votes"]["2"] == pytest.approx(pairs, rel=1e-3)
+
+
+def test_the_cross_fitted_ece_is_reported_under_both_scores() -> None:
+    """A model sure and wrong on a few answers: the NLL cools it for them, the Brier score
+    much less, and the manifest records both cross-fitted ECEs and which one it fitted by."""
+    logits, labels = _calibrated(600, 7, remeshings=2)
+    rng = np.random.default_rng(8)
+    for i in rng.choice(600, 30, replace=False):  # 5% confidently wrong
+        z = logits[i][0]
+        labels[i] = int((z.argmax() + 1) % 5)
+        logits[i] = np.repeat((z + 12.0 * (np.arange(5) == z.argmax()))[None], 2, axis=0)
+    brier = fit_calibration("classify", logits, labels)
+    nll = fit_calibration("classify", logits, labels, score="nll")
+    assert brier["temperature_score"] == "brier" and nll["temperature_score"] == "nll"
+    assert brier["ece_after_cross_fitted_by_score"] == nll["ece_after_cross_fitted_by_score"]
+    by = brier["ece_after_cross_fitted_by_score"]
+    assert brier["ece_after_cross_fitted"] == by["brier"]
+    assert nll["ece_after_cross_fitted"] == by["nll"]
+    # measured: T 2.39 by NLL, 0.95 by Brier; cross-fitted ECE 0.27 against 0.11
+    assert abs(np.log(brier["temperature"])) < 0.1 < 0.5 < np.log(nll["temperature"])
+    assert by["brier"] < 0.5 * by["nll"]
 
 
 def test_the_service_scales_a_voted_answer_by_the_temperature_of_its_count() -> None:

@@ -53,7 +53,8 @@ def test_ece_golden_values() -> None:
     assert expected_calibration_error(perfect, np.array([0, 1])) == 0.0
 
 
-def test_fit_temperature_recovers_the_generating_temperature() -> None:
+@pytest.mark.parametrize("score", ["nll", "brier"])
+def test_fit_temperature_recovers_the_generating_temperature(score) -> None:
     from remesh.metrics import expected_calibration_error, fit_temperature, softmax
 
     rng = np.random.default_rng(0)
@@ -61,7 +62,7 @@ def test_fit_temperature_recovers_the_generating_temperature() -> None:
     true_t = 2.5  # labels drawn from softmax(z / 2.5): the logits are over-confident
     p = softmax(z / true_t, axis=1)
     y = np.array([rng.choice(6, p=row) for row in p])
-    t = fit_temperature(z, y)
+    t = fit_temperature(z, y, score)
     assert t == pytest.approx(true_t, rel=0.1)
     before = expected_calibration_error(softmax(z, axis=1), y)
     after = expected_calibration_error(softmax(z / t, axis=1), y)
@@ -117,3 +118,13 @@ def test_fit_temperature_of_the_voted_answer() -> None:
     t = fit_temperature(z, y)
     assert nll(t) <= min(nll(0.9 * t), nll(1.1 * t))
     assert fit_temperature(z[:1], y) == pytest.approx(fit_temperature(z[0], y))
+
+    def brier(t: float) -> float:  # by hand: squared distance to the one-hot label
+        p = softmax(z / t, axis=-1).mean(axis=0)
+        return float(np.mean(((p - np.eye(5)[y]) ** 2).sum(axis=1)))
+
+    tb = fit_temperature(z, y, "brier")
+    assert brier(tb) <= min(brier(0.9 * tb), brier(1.1 * tb))
+    assert abs(tb - t) > 0.01  # a different minimum
+    with pytest.raises(ValueError, match="temperature score"):
+        fit_temperature(z, y, "ece")
