@@ -41,6 +41,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--work-faces", type=int, default=RemeshConfig.work_faces)
     p.add_argument("--timeout", type=float, default=RemeshConfig.timeout_s,
                    help="seconds per remesh")
+    p.add_argument("--no-fold-retry", action="store_true",
+                   help="never remesh again at twice the base when the output folds "
+                        "(RemeshConfig.fold_retry; the remesher before it)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--save-mesh", action="store_true", help="also write the finest level as OBJ")
@@ -214,7 +217,7 @@ def _main(args: argparse.Namespace) -> int:
         logging.getLogger("remesh").setLevel(logging.WARNING)
     config = RemeshConfig(
         base_faces=args.base, depth=args.depth, work_faces=max(args.work_faces, args.base),
-        timeout_s=args.timeout,
+        timeout_s=args.timeout, fold_retry=not args.no_fold_retry,
     )
     try:
         inputs = expand_inputs(args.inputs)

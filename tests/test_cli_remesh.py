@@ -65,3 +65,15 @@ def test_remesh_dataset_resumes(tmp_path):
     rows = remesh_dataset(inputs, out, cfg, seeds=2, workers=1, progress=False)
     assert npz.stat().st_mtime_ns == mtime  # done work is skipped
     assert [r["seed"] for r in rows] == [0, 1] and all(r["status"] == "ok" for r in rows)
+
+
+def test_remesh_cli_without_the_fold_retry_records_it(tmp_path):
+    """``--no-fold-retry`` (the remesher before the retry) is recorded in the cache, so a
+    model trained on it is served without it."""
+    src = _write_inputs(tmp_path)
+    out = tmp_path / "out"
+    main(["remesh", str(src / "ball.obj"), "--base", "32", "--depth", "1", "--out", str(out),
+          "--workers", "1", "--no-fold-retry"])
+    assert json.loads((out / "remesh_config.json").read_text())["fold_retry"] is False
+    rows = json.loads((out / "report.json").read_text())
+    assert [r["status"] for r in rows] == ["ok"]
