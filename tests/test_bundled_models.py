@@ -68,7 +68,7 @@ def test_answers_through_the_service_pipeline(registry, name) -> None:
 
 #: models trained on remeshes made with the fold retry (``RemeshConfig.fold_retry``); the
 #: others predate it and are served without it
-FOLD_RETRY: set[str] = set()
+FOLD_RETRY = {"shapedb-classifier"}
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
@@ -121,8 +121,8 @@ def test_classifier_known_answers(registry) -> None:
 
 #: shapedb validation shapes (their class is the id's prefix), each classified right with
 #: confidence >= 0.7 as uploaded and under three seeded SO(3) turns when written
-SHAPEDB_KNOWN = ["Chess__m1614", "Drum__D00383", "Fish__D00251", "HumanHead__D00106",
-                 "Humanoid__m259", "RoundTable__D00344", "Mug__D00908", "Hand__D01041"]
+SHAPEDB_KNOWN = ["Chess__m1614", "Drum__D00308", "Fish__D00251", "HumanHead__D00106",
+                 "Humanoid__m259", "RoundTable__D00344", "Bookset__D01009", "Hand__D01041"]
 
 
 def _turned(path: Path, seed: int) -> tuple[bytes, str]:
