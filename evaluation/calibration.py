@@ -1,7 +1,7 @@
 """Score calibration of a classifier or segmenter, fitted on its validation answers.
 
-Temperature scaling (Guo et al. 2017) fits one ``T`` by the Brier score (or, as the models
-calibrated before it record, the negative log-likelihood: ``temperature_score``) of the
+Temperature scaling (Guo et al. 2017) fits one ``T`` by the negative log-likelihood (or, with
+``score="brier"``, the Brier score; the manifest records which: ``temperature_score``) of the
 answers the service gives by default: **one remeshing per request** (``votes=1``; with test-time
 ``rotations`` the answer is already their vote). Every remeshing of a validation shape is one
 such answer, and ``subdivnet evaluate --calibrate`` pools them as uploaded and under random
@@ -76,7 +76,7 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
                     features: list[np.ndarray | None] | None = None,
                     train_features: list[np.ndarray] | None = None,
                     model_dir: Any = None, groups: Sequence[str] | None = None,
-                    rotations: int = 1, score: str = "brier") -> dict:
+                    rotations: int = 1, score: str = "nll") -> dict:
     """``logits[i]``: the raw logits of validation entry ``i`` (one shape, as uploaded or turned)
     over its remeshings, ``rotations`` consecutive rows per remeshing (classify ``[A * r, K]``;
     segment ``[A * r, F_in, K]``); ``targets[i]`` its class index (classify) or per-face channel

@@ -73,8 +73,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="turn each input by a random rotation (seeded by its id) before upload")
     p.add_argument("--calibrate", action="store_true",
                    help="fit temperature + OOD threshold on these shapes, write the manifest")
-    p.add_argument("--temperature-score", default="brier", choices=TEMPERATURE_SCORES,
-                   help="what --calibrate fits the temperatures by (Brier score or NLL)")
+    p.add_argument("--temperature-score", default="nll", choices=TEMPERATURE_SCORES,
+                   help="what --calibrate fits the temperatures by (NLL or Brier score)")
     p.add_argument("--out", type=Path, default=None, help="write results JSON (+ PNG) here")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="run on a Ray cluster (auto | local | ray://host:10001), --workers actors")
@@ -244,7 +244,7 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
              limit: int | None = None, workers: int = 2, progress: bool = True,
              rotations: int | None = None, turn: str = "none",
              calibrate: bool = False, train_ids: set[str] | None = None,
-             ray: str | None = None, temperature_score: str = "brier") -> dict[str, Any]:
+             ray: str | None = None, temperature_score: str = "nll") -> dict[str, Any]:
     """Run the model on the folder; returns the figures (see the module docstring).
     ``rotations`` overrides the manifest's test-time rotations (``Manifest.rotations``);
     ``turn`` turns the inputs; ``calibrate`` fits and writes the manifest's calibration (the
@@ -335,7 +335,7 @@ def _predictions(entry: Any, samples: list[Sample], votes: int, turn: str, worke
 
 
 def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], by_turn: dict[str, dict],
-               train: list[Sample], train_results: dict, score: str = "brier") -> dict:
+               train: list[Sample], train_results: dict, score: str = "nll") -> dict:
     """Fit the calibration (feature statistics on ``train``, temperature and threshold on the
     evaluated ``queries``' answers under every turn of ``by_turn``, ``{turn: results}``) and
     write it into the model's manifest and ``ood.npz``."""

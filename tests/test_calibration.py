@@ -155,8 +155,8 @@ def test_the_cross_fitted_ece_is_reported_under_both_scores() -> None:
         z = logits[i][0]
         labels[i] = int((z.argmax() + 1) % 5)
         logits[i] = np.repeat((z + 12.0 * (np.arange(5) == z.argmax()))[None], 2, axis=0)
-    brier = fit_calibration("classify", logits, labels)
-    nll = fit_calibration("classify", logits, labels, score="nll")
+    brier = fit_calibration("classify", logits, labels, score="brier")
+    nll = fit_calibration("classify", logits, labels)
     assert brier["temperature_score"] == "brier" and nll["temperature_score"] == "nll"
     assert brier["ece_after_cross_fitted_by_score"] == nll["ece_after_cross_fitted_by_score"]
     by = brier["ece_after_cross_fitted_by_score"]
