@@ -68,7 +68,7 @@ def test_answers_through_the_service_pipeline(registry, name) -> None:
 
 #: models trained on remeshes made with the fold retry (``RemeshConfig.fold_retry``); the
 #: others predate it and are served without it
-FOLD_RETRY = {"shapedb-classifier"}
+FOLD_RETRY = {"shapedb-classifier", "psb-classifier"}
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
