@@ -99,10 +99,11 @@ def fit_temperature(logits: np.ndarray, labels: Sequence[int], score: str = "nll
     probabilities to the one-hot label, Brier 1950). Both are proper scores. The log-likelihood
     is ruled by the few answers that are sure and wrong, so where those are many it can cool a
     model more than its calibration gap asks, which the Brier score does not (measured on
-    shapedb-classifier, 50% right: cross-fitted ECE 0.0505 by NLL, 0.035 by Brier). But the
-    Brier score is bounded: on few answers that are nearly all right it can run ``T`` toward 0
-    (psb-classifier's 144 answers voted over 4 remeshings, 92% right: T 0.089, every score near
-    1), which the log-likelihood of a wrong answer forbids; so ``nll`` is the default.
+    shapedb-classifier, 50% right: cross-fitted ECE 0.0505 by NLL, 0.035 by Brier). But on
+    psb-classifier's 144 answers voted over 4 remeshings (92% right) the Brier fit came out at
+    T 0.089, every score near 1, where the NLL fit gave 0.764: a bounded score lets a few wrong
+    answers cost little at any sharpness, which the log-likelihood of a wrong answer forbids.
+    So ``nll`` is the default.
 
     ``logits [N, K]``, or ``[R, N, K]`` for ``R`` votes of each sample: then the score is
     that of the voted answer (:func:`vote`, the mean probability, as the service answers); a
