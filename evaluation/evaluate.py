@@ -73,7 +73,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="turn each input by a random rotation (seeded by its id) before upload")
     p.add_argument("--calibrate", action="store_true",
                    help="fit temperature + OOD threshold on these shapes, write the manifest")
-    p.add_argument("--temperature-score", default="nll", choices=TEMPERATURE_SCORES,
+    p.add_argument("--temperature-score", default=TEMPERATURE_SCORES[0], choices=TEMPERATURE_SCORES,
                    help="what --calibrate fits the temperatures by (NLL or Brier score)")
     p.add_argument("--out", type=Path, default=None, help="write results JSON (+ PNG) here")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
@@ -335,7 +335,7 @@ def _predictions(entry: Any, samples: list[Sample], votes: int, turn: str, worke
 
 
 def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], by_turn: dict[str, dict],
-               train: list[Sample], train_results: dict, score: str = "nll") -> dict:
+               train: list[Sample], train_results: dict, score: str) -> dict:
     """Fit the calibration (feature statistics on ``train``, temperature and threshold on the
     evaluated ``queries``' answers under every turn of ``by_turn``, ``{turn: results}``) and
     write it into the model's manifest and ``ood.npz``."""

@@ -88,7 +88,7 @@ def expected_calibration_error(
     return float(gap.sum() / len(y)) if n.sum() else 0.0
 
 
-#: what a temperature can be fitted by (:func:`fit_temperature`)
+#: what a temperature can be fitted by (:func:`fit_temperature`), the default first
 TEMPERATURE_SCORES = ("nll", "brier")
 
 
