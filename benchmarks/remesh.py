@@ -2,7 +2,7 @@
 
     python benchmarks/remesh.py [--data ../shared/data] [--repeats 3] [--psb-count 20] [--cold]
     python benchmarks/remesh.py --shapedb [--limit N] [--rows OUT.jsonl]   # real-world table
-    python benchmarks/remesh.py --psb-folds [--no-fold-retry]   # flipped faces, 42 psb meshes
+    python benchmarks/remesh.py --psb-folds [--psb-step 1] [--no-fold-retry]   # flipped faces
 
 Prints one table of timings (warm process: every kernel compiled / loaded from cache before timing),
 one of quality (Hausdorff and mean distance to the input as % of the bounding-box diagonal, share
@@ -11,10 +11,12 @@ of flipped faces, minimum angle), and with ``--cold`` the first-call time in a f
 ``--shapedb`` remeshes every mesh of ``shapedb/`` (real-world, multi-part, open, messy) once at
 base 96 / depth 3 and prints the success rate, total time (median, 95th percentile) and the
 two-sided distance to the *whole* input (median, 90th percentile), overall and by strategy.
-``--no-fold-retry`` runs it with ``RemeshConfig.fold_retry`` off (the remesher before it).
+``--no-fold-retry`` / ``--no-tiny-edge-chart`` run it with ``RemeshConfig.fold_retry`` /
+``tiny_edge_chart`` off (the remesher before them).
 
 ``--psb-folds`` remeshes every 6th psb mesh (42, the set of ``tests/test_datasets.py``) at base
-96 / depth 3 and prints each mesh over 1% flipped faces against the input, with the medians.
+96 / depth 3 (``--psb-step 1``: all of psb) and prints each mesh over 1% flipped faces against
+the input, with the medians.
 """
 
 from __future__ import annotations
@@ -135,15 +137,21 @@ def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
+def _features(config: RemeshConfig) -> str:
+    """The later remesher features of ``config``, as the tables' headers name them."""
+    return (f"fold retry: {'on' if config.fold_retry else 'off'}, "
+            f"tiny-edge chart: {'on' if config.tiny_edge_chart else 'off'}")  # fmt: skip
+
+
 def shapedb_table(
     data: Path, limit: int | None, rows_out: Path | None, open_parts: str = "double",
-    fold_retry: bool = True,
+    **features: bool,
 ) -> None:
     root = data / "shapedb" / "meshes"
     paths = sorted(root.glob("*.ply"))
     if limit:
         paths = paths[:: max(1, len(paths) // limit)][:limit]
-    config = RemeshConfig(base_faces=96, depth=3, open_parts=open_parts, fold_retry=fold_retry)
+    config = RemeshConfig(base_faces=96, depth=3, open_parts=open_parts, **features)
     shapedb_row(paths[0], config)  # warm every kernel before timing
     rows = []
     out = rows_out.open("w") if rows_out else None
@@ -159,8 +167,7 @@ def shapedb_table(
     for r in rows:
         if r["status"] != "ok":
             errors[r["error"]] = errors.get(r["error"], 0) + 1
-    print(f"\nshapedb, base 96 / depth 3, open parts: {open_parts}, fold retry: "
-          f"{'on' if fold_retry else 'off'}, one seed: "
+    print(f"\nshapedb, base 96 / depth 3, open parts: {open_parts}, {_features(config)}, one seed: "
           f"{len(ok)}/{len(rows)} remeshed "
           f"({100 * len(ok) / max(len(rows), 1):.1f}%); typed errors: {errors or 'none'}")
     groups = {
@@ -192,9 +199,9 @@ def shapedb_table(
           + ", ".join(f"{r['name']} {r['hausdorff_pct']:.1f}%" for r in worst))
 
 
-def psb_folds_table(data: Path, fold_retry: bool = True) -> None:
-    paths = sorted((data / "psb" / "meshes").glob("*.off"))[::6]
-    config = RemeshConfig(base_faces=96, depth=3, fold_retry=fold_retry)
+def psb_folds_table(data: Path, step: int = 6, **features: bool) -> None:
+    paths = sorted((data / "psb" / "meshes").glob("*.off"))[::step]
+    config = RemeshConfig(base_faces=96, depth=3, **features)
     rows = []
     for i, p in enumerate(paths):
         vertices, faces = load(p.read_bytes(), "off")
@@ -208,8 +215,8 @@ def psb_folds_table(data: Path, fold_retry: bool = True) -> None:
             t0 = time.perf_counter()
             remesh_mesh(vertices, faces, config)
             rows[-1] = (*rows[-1][:2], time.perf_counter() - t0, *rows[-1][3:])
-    print(f"\npsb, every 6th mesh ({len(rows)}), base 96 / depth 3, fold retry: "
-          f"{'on' if fold_retry else 'off'}")
+    every = "every mesh" if step == 1 else f"every {step}th mesh"
+    print(f"\npsb, {every} ({len(rows)}), base 96 / depth 3, {_features(config)}")
     print(f"{'mesh':>6s} {'flip%':>7s} {'hausd%':>7s} {'base':>5s} {'secs':>6s} retry")
     for name, q, secs, base, retry in rows:
         if q.flipped_share > 0.01:
@@ -237,17 +244,22 @@ def main() -> None:
                     help="--shapedb: what becomes of open parts (RemeshConfig.open_parts)")
     ap.add_argument("--psb-folds", action="store_true",
                     help="flipped faces on every 6th psb mesh (the tests' 42)")
+    ap.add_argument("--psb-step", type=int, default=6,
+                    help="--psb-folds: every Nth psb mesh (6: the 42 of the tests; 1: all)")
     ap.add_argument("--no-fold-retry", action="store_true",
                     help="--shapedb, --psb-folds: RemeshConfig.fold_retry off")
+    ap.add_argument("--no-tiny-edge-chart", action="store_true",
+                    help="--shapedb, --psb-folds: RemeshConfig.tiny_edge_chart off")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, "
           f"{__import__('os').cpu_count()} cores, python {platform.python_version()}")
+    features = {"fold_retry": not args.no_fold_retry,
+                "tiny_edge_chart": not args.no_tiny_edge_chart}  # fmt: skip
     if args.psb_folds:
-        psb_folds_table(args.data, fold_retry=not args.no_fold_retry)
+        psb_folds_table(args.data, step=args.psb_step, **features)
         return
     if args.shapedb:
-        shapedb_table(args.data, args.limit, args.rows, args.open_parts,
-                      fold_retry=not args.no_fold_retry)
+        shapedb_table(args.data, args.limit, args.rows, args.open_parts, **features)
         return
     cases = _cases(args.data, args.psb_count)
     # warm every kernel (numba cache load / compile) before timing

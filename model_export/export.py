@@ -231,7 +231,7 @@ def export_checkpoint(
 
     ``rotations > 1`` (test-time voting over cube rotations, see ``Manifest.rotations``) is only
     meaningful for a model trained with ``--rotate``, and is refused otherwise."""
-    from remesh.config import RemeshConfig, recorded_fold_retry
+    from remesh.config import RemeshConfig, recorded_features
     from remesh.features import FEATURE_VERSION
 
     net, ckpt = load_checkpoint_model(checkpoint)
@@ -249,7 +249,7 @@ def export_checkpoint(
 
         outs.append(TensorSpec(FEATURES, "float32", add_features_output(onnx_path, net.task)))
     remesh_cfg = dict(ckpt.get("remesh") or {})
-    remesh_cfg["fold_retry"] = recorded_fold_retry(remesh_cfg)
+    remesh_cfg.update(recorded_features(remesh_cfg))
     base = int(remesh_cfg.get("base_faces", RemeshConfig().base_faces))
     growth = float(remesh_cfg.get("max_base_growth", RemeshConfig().max_base_growth))
     growth *= 2 if remesh_cfg["fold_retry"] else 1  # the retry doubles the base

@@ -6,7 +6,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["RemeshConfig", "recorded_fold_retry"]
+__all__ = ["LATER_FEATURES", "RemeshConfig", "recorded_features", "recorded_fold_retry"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,11 @@ class RemeshConfig:
     #: against the input, and keep whichever has fewer folds (``docs/remeshing.md``). Recorded
     #: settings that do not name it predate it: :func:`recorded_fold_retry`
     fold_retry: bool = True
+    #: the decimation may flatten the patch of a tiny edge (under ``remesh.maps.TINY_EDGE`` of
+    #: the typical edge) with the Tutte fallback chart when its LSCM chart is degenerate, so
+    #: near-degenerate faces leave the base mesh (``docs/remeshing.md``). Recorded settings that
+    #: do not name it predate it: :func:`recorded_features`
+    tiny_edge_chart: bool = True
 
     def __post_init__(self) -> None:
         if self.base_faces < 4 or self.base_faces % 2:
@@ -61,8 +66,17 @@ class RemeshConfig:
             )
 
 
+#: remesher features added after the first models were trained, on by default since
+LATER_FEATURES = ("fold_retry", "tiny_edge_chart")
+
+
+def recorded_features(settings: Mapping[str, Any]) -> dict[str, bool]:
+    """Each of :data:`LATER_FEATURES` in recorded remesh settings (a manifest's ``remesh``, a
+    checkpoint's, ``remesh_config.json``): settings that do not name one were made before it
+    existed, so without it, and a model trained on them is served without it."""
+    return {k: bool(settings.get(k, False)) for k in LATER_FEATURES}
+
+
 def recorded_fold_retry(settings: Mapping[str, Any]) -> bool:
-    """``fold_retry`` of recorded remesh settings (a manifest's ``remesh``, a checkpoint's,
-    ``remesh_config.json``): settings that do not name it were made before the retry existed,
-    so without it, and a model trained on them is served without it."""
-    return bool(settings.get("fold_retry", False))
+    """``fold_retry`` of recorded remesh settings (see :func:`recorded_features`)."""
+    return recorded_features(settings)["fold_retry"]

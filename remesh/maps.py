@@ -49,7 +49,7 @@ from .errors import (
 from .tolerances import tol
 from .topology import is_closed_manifold
 
-__all__ = ["SelfParameterization", "decimate", "warmup"]
+__all__ = ["TINY_EDGE", "SelfParameterization", "decimate", "warmup"]
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +66,12 @@ _STRETCH = 2.0
 _STRETCH_REL = 1.1
 #: Tutte-embedding fallback chart when LSCM folds (valid by construction, more distortion)
 _FALLBACK = False
+#: ... but always for an edge shorter than this share of the typical edge of the current mesh
+#: (the edge of an equilateral face of mean area; ``decimate(tiny_edge=)``): the LSCM charts of
+#: near-degenerate faces fold, so without it they could never be collapsed and stay in the base
+#: mesh. Measured on psb 351 (base 96): 0.05 -> reaches 96 faces, none under 1% of the median
+#: area; 0 -> stalls at 208 faces, 53 of them under 1%
+TINY_EDGE = 0.05
 #: when the strict checks stall between the target and ``max_faces``: one more pass with
 #: these settings (same layout as a ``_RELAX`` step), or None to accept the stall. Measured on
 #: psb (QEM to 4k, base 96): (2.0, 1.0, 0.9, 0.2, True) reaches the target on 3 of 4 stalled
@@ -176,7 +182,8 @@ def _grow(a: np.ndarray) -> np.ndarray:
     return out
 
 
-def _init_state(V: np.ndarray, F: np.ndarray, target_faces: int, seed: int, record: bool) -> dict:
+def _init_state(V: np.ndarray, F: np.ndarray, target_faces: int, seed: int, record: bool,
+                tiny_edge: float = TINY_EDGE) -> dict:  # fmt: skip
     """Kernel state (layout: ``remesh.decimation.kernels``): mesh, heap, control, charts."""
     n_v, n_f = len(V), len(F)
     P = V.copy()
@@ -197,8 +204,11 @@ def _init_state(V: np.ndarray, F: np.ndarray, target_faces: int, seed: int, reco
     hv = np.empty((len(hc), 4), dtype=np.int64)
     st = np.zeros(20, dtype=np.int64)
     st[1], st[3] = n_f, 1
+    tri = V[F]
+    area = 0.5 * float(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]),
+                                      axis=1).sum())  # fmt: skip
     fp = np.array([_LENGTH_WEIGHT, _ORDER_NOISE, tol.quality, tol.quality_rel, tol.normal_dot,
-                   tol.zero, _STRETCH, _STRETCH_REL])  # fmt: skip
+                   tol.zero, _STRETCH, _STRETCH_REL, tiny_edge, area])  # fmt: skip
     ip = np.array([target_faces, _VALENCE_CAP, int(record), _MAX_ROUNDS, int(_FALLBACK),
                    _POSITIONS], dtype=np.int64)  # fmt: skip
     rng = np.array([(int(seed) * 0x9E3779B97F4A7C15 + 0x632BE59BD9B4E019) % 2**64 or 1],
@@ -225,6 +235,7 @@ def decimate(
     max_faces: int | None = None,
     deadline: float | None = None,
     record: bool = True,
+    tiny_edge: float = TINY_EDGE,
 ) -> SelfParameterization:
     """Decimate a closed 2-manifold to ``target_faces`` faces, recording a bijective map.
 
@@ -233,6 +244,8 @@ def decimate(
     (default ``2.5 * target_faces``), else :class:`BaseSizeUnreachableError`. Past ``deadline``
     (a ``time.monotonic()`` value) :class:`RemeshTimeoutError`. ``record=False`` skips the
     charts (only ``base_vertices`` / ``base_faces`` are meaningful; ``locate`` raises).
+    ``tiny_edge``: share of the typical edge under which a collapse may use the fallback chart
+    (:data:`TINY_EDGE`; 0: never, the remesher before it).
     The genus (Euler characteristic) never changes.
     """
     t0 = time.monotonic()
@@ -240,7 +253,7 @@ def decimate(
     F = np.ascontiguousarray(faces, dtype=np.int64)
     _validate(V, F, target_faces)
     max_faces = int(2.5 * target_faces) if max_faces is None else int(max_faces)
-    k = _init_state(V, F, target_faces, seed, record)
+    k = _init_state(V, F, target_faces, seed, record, tiny_edge)
     relax = _collapse_loop(k, target_faces, max_faces, deadline)
     st = k["ctl"][0]
     reached = int(st[1])

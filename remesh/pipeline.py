@@ -28,7 +28,7 @@ from .errors import (
 )
 from .hierarchy import MeshHierarchy, build_hierarchy
 from .io import load
-from .maps import SelfParameterization, decimate
+from .maps import TINY_EDGE, SelfParameterization, decimate
 from .parts import KEEP_AREA, MIN_PART_FACES, part_budget, union
 from .repair import RepairResult, repair
 from .simplify import simplify
@@ -255,6 +255,7 @@ def _decimate_parts(
     work = np.maximum(np.round(config.work_faces * share).astype(np.int64), 8 * targets)
     params, rows, kept_groups = [], [], []
     budget = int(config.base_faces * config.part_budget_growth)
+    tiny = TINY_EDGE if config.tiny_edge_chart else 0.0
     total = 0
     for k, ((pv, pf), info) in enumerate(zip(meshes, kept, strict=True)):
         if info.area_fraction < KEEP_AREA and total >= budget:
@@ -270,14 +271,14 @@ def _decimate_parts(
         cap = int(t * config.max_base_growth) if len(kept) == 1 else max(
             int(t * config.max_base_growth), t + 8 + 16 * info.genus)  # fmt: skip
         try:
-            param = _decimate_part(simp, t, seed, cap, clock)
+            param = _decimate_part(simp, t, seed, cap, clock, tiny)
         except BaseSizeUnreachableError:
             if len(kept) > 1:  # one small part of many stalled: the whole budget counts
-                param = _decimate_part(simp, t, seed, 4 * cap, clock)
+                param = _decimate_part(simp, t, seed, 4 * cap, clock, tiny)
             elif rep.reconstructed:  # a whole shape rebuilt as one surface (foliage: high
                 # genus) may take the budget of the parts it replaced
                 whole = int(config.base_faces * config.part_budget_growth)
-                param = _decimate_part(simp, t, seed, max(cap, whole), clock)
+                param = _decimate_part(simp, t, seed, max(cap, whole), clock, tiny)
             else:
                 raise
         params.append(param)
@@ -293,11 +294,11 @@ def _decimate_parts(
     return _Decimated(joined, groups[base_part]), rows
 
 
-def _decimate_part(simp: Any, target: int, seed: int, cap: int, clock: _Clock) -> Any:
+def _decimate_part(simp: Any, target: int, seed: int, cap: int, clock: _Clock,
+                   tiny_edge: float) -> Any:  # fmt: skip
     def run() -> SelfParameterization:
-        return decimate(
-            simp.vertices, simp.faces, target, seed=seed, max_faces=cap, deadline=clock.deadline
-        )
+        return decimate(simp.vertices, simp.faces, target, seed=seed, max_faces=cap,
+                        deadline=clock.deadline, tiny_edge=tiny_edge)  # fmt: skip
 
     return clock.run("decimate", run)
 

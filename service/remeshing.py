@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from remesh.config import RemeshConfig, recorded_fold_retry
+from remesh.config import RemeshConfig, recorded_features
 from remesh.manifest import Manifest
 
 __all__ = [
@@ -68,7 +68,7 @@ def remesh_config(manifest: Manifest, seed: int = 0, timeout_s: float | None = N
                   max_input_faces: int | None = None) -> RemeshConfig:
     """The :class:`RemeshConfig` a model was trained with (manifest remesh, depth, base)."""
     kw: dict[str, Any] = {k: v for k, v in manifest.remesh.items() if k in _REMESH_FIELDS}
-    kw["fold_retry"] = recorded_fold_retry(manifest.remesh)
+    kw.update(recorded_features(manifest.remesh))
     kw["base_faces"] = manifest.base_faces
     kw["depth"] = manifest.depth
     if manifest.base_faces_max and "max_base_growth" not in manifest.remesh:

@@ -77,6 +77,7 @@ def test_served_with_the_remesher_it_was_trained_on(registry, name) -> None:
 
     m = registry.resolve(SHIPPED[name], name).manifest
     assert remesh_config(m).fold_retry is (name in FOLD_RETRY)
+    assert remesh_config(m).tiny_edge_chart is False  # all trained before the tiny-edge chart
     if name not in FOLD_RETRY:
         card = (MODELS / name / "README.md").read_text()
         assert "without the fold retry" in card

@@ -47,6 +47,33 @@ def test_psb_subset(name):
     _check_ok(DATA / "psb" / "meshes" / f"{name}.off", PSB)
 
 
+def _tiny_base_faces(param) -> int:
+    tri = param.base_vertices[param.base_faces]
+    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    return int((area < 0.01 * np.median(area)).sum())
+
+
+@pytest.mark.parametrize("tiny_edge", [0.0, None], ids=["before", "tiny-edge-chart"])
+def test_psb_351_tiny_edges_leave_the_base(tiny_edge):
+    """psb 351 (Bearing) simplified to 4000 faces holds near-degenerate faces whose LSCM charts
+    fold: without the tiny-edge fallback chart the decimation stalls at 208 faces (target 96),
+    53 of them under 1% of the median area, and their children came out flipped (15% of the
+    output faces); with it the target is reached with none."""
+    from remesh.maps import TINY_EDGE, decimate
+    from remesh.repair import repair
+    from remesh.simplify import simplify
+
+    v, f = load_path(DATA / "psb" / "meshes" / "351.off")
+    rep = repair(v, f, PSB)
+    simp = simplify(rep.vertices, rep.faces, PSB.work_faces, seed=0)
+    param = decimate(simp.vertices, simp.faces, 96, seed=0, max_faces=240,
+                     tiny_edge=TINY_EDGE if tiny_edge is None else tiny_edge)  # fmt: skip
+    if tiny_edge == 0.0:
+        assert param.n_base_faces > 150 and _tiny_base_faces(param) > 20
+    else:
+        assert param.n_base_faces <= 96 and _tiny_base_faces(param) == 0
+
+
 def test_human_seg_subset_including_pinched_scape():
     files = _files("human_seg/meshes", "*.obj")
     scape = [p for p in files if "scape" in p.name.lower()][:2]
@@ -125,13 +152,13 @@ def test_psb_fold_retry_leaves_at_most_two_meshes_over_one_percent():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known gap of the remesher: 2 of these 42 psb meshes have "
-                   "more than 1% flipped faces with the fold retry (258 Bird 3.7%: thin wings, "
-                   "folds left at base 420; 351 Bearing 2.2%: the working mesh folds against the "
-                   "input where QEM and the collapse fallback both fold its flat faces); without "
-                   "the retry 6 (351 15.3%, 258 4.8%, 292 1.8%, 82 1.1%, 299 1.1%, 284 1.0%; "
-                   "measured 2026-12-15). Strict, so fixing it turns this test red until the "
-                   "mark goes")
+@pytest.mark.xfail(strict=True, reason="known gap of the remesher: 1 of these 42 psb meshes has "
+                   "more than 1% flipped faces with the fold retry and the tiny-edge chart (258 "
+                   "Bird 3.5%: thin wings, folds left at base 454; 351 Bearing went from 2.2% to "
+                   "under 1% with the tiny-edge chart); without the retry 6 (351 15.3%, 258 4.8%, "
+                   "292 1.8%, 82 1.1%, 299 1.1%, 284 1.0%; measured 2026-12-15). All 252 psb "
+                   "meshes: 7 over 1% (114, 256, 257, 258, 285, 287, 290; 2026-12-21). Strict, "
+                   "so fixing it turns this test red until the mark goes")
 def test_psb_flipped_faces_every_mesh():
     worst = {s: round(q.flipped_share, 4) for s, q in _psb_quality() if q.flipped_share > 0.01}
     assert not worst, worst

@@ -68,15 +68,17 @@ def test_registry_loads_and_resolves(service_models_dir):
     assert (cfg.base_faces, cfg.depth, cfg.seed, cfg.work_faces) == (64, 2, 3, 2000)
     assert cfg.max_base_growth == pytest.approx(2.0)
     assert cfg.fold_retry is False  # its remesh settings predate the retry: served without it
+    assert cfg.tiny_edge_chart is False
 
 
-def test_remesh_config_serves_the_fold_retry_a_model_was_trained_with(service_models_dir):
+@pytest.mark.parametrize("feature", ["fold_retry", "tiny_edge_chart"])
+def test_remesh_config_serves_the_features_a_model_was_trained_with(service_models_dir, feature):
     import dataclasses
 
     m = ModelRegistry.load(service_models_dir).entries["tiny_classify"].manifest
     for pinned in (True, False):
-        changed = dataclasses.replace(m, remesh={**m.remesh, "fold_retry": pinned})
-        assert remesh_config(changed).fold_retry is pinned
+        changed = dataclasses.replace(m, remesh={**m.remesh, feature: pinned})
+        assert getattr(remesh_config(changed), feature) is pinned
 
 
 def test_registry_defaults(service_models_dir):

@@ -35,6 +35,10 @@ REJECT_REASONS = (
 )  # fmt: skip
 
 
+#: squared edge of an equilateral triangle of unit area
+_EQ_EDGE2 = 4.0 / np.sqrt(3.0)
+
+
 @njit(cache=True)
 def _unit(n):
     ln = np.sqrt(n[0] ** 2 + n[1] ** 2 + n[2] ** 2)
@@ -115,9 +119,10 @@ def _after_check(Pn, lf, is_del, m, uv, uvn, eps, thruv, smax) -> int:
 
 
 @njit(cache=True)
-def _place(P, lv, lf, is_del, n, m, uv, pn, thr3, thruv, smax, eps, fp, ip) -> tuple:
+def _place(P, lv, lf, is_del, n, m, uv, pn, thr3, thruv, smax, eps, fp, ip, fallback) -> tuple:
     """3D and after-chart checks with the merged vertex at ``pn``: ``(code, Pn [m, 3, 3],
-    uvn [2])``; code 0 when every check passes (6 normal, 7 quality, 8/9/10 after-chart)."""
+    uvn [2])``; code 0 when every check passes (6 normal, 7 quality, 8/9/10 after-chart).
+    ``fallback``: when the one-vertex LSCM UV fails, try the mean of the ring."""
     Pn = np.empty((m, 3, 3))
     uvn = np.zeros(2)
     for t in range(m):
@@ -139,7 +144,7 @@ def _place(P, lv, lf, is_del, n, m, uv, pn, thr3, thruv, smax, eps, fp, ip) -> t
     ok, un, vn = _new_uv(Pn, lf, is_del, m, uv)
     uvn[0], uvn[1] = un, vn
     code = _after_check(Pn, lf, is_del, m, uv, uvn, eps, thruv, smax) if ok else 8
-    if code and ip[4]:  # fallback: the mean of the ring (inside a convex ring)
+    if code and fallback:  # the mean of the ring (inside a convex ring)
         uvn[0], uvn[1] = uv[2:n, 0].mean(), uv[2:n, 1].mean()
         code = _after_check(Pn, lf, is_del, m, uv, uvn, eps, thruv, smax)
     return code, Pn, uvn
@@ -163,11 +168,15 @@ def try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, 
         return 3
     code, q3, quv, sb = 3, 1.0, 1.0, 1.0
     eps = fp[5] * L * L
+    # a tiny edge (fp[8] of the typical edge length of the current mesh, the surface area
+    # fp[9] over the live faces) may use the fallback chart: its patch holds near-degenerate
+    # triangles, whose LSCM chart is degenerate too, and they would never go otherwise
+    fallback = ip[4] != 0 or L * L < fp[8] * fp[8] * _EQ_EDGE2 * fp[9] / st[1]
     if ip[2]:  # charts are recorded: flatten and check them
         ok, uv = _lscm_patch(P, lv, lf, n, m, L)
         if ok:
             code, q3, quv, sb = _chart_stats(P, lv, lf, m, uv, eps)
-        if code and ip[4]:  # fallback: Tutte embedding on a circle (valid in exact arithmetic)
+        if code and fallback:  # Tutte embedding on a circle (valid in exact arithmetic)
             ok, uv = tutte_patch(P, lv, lf, is_del, n, m)
             eps = fp[5]
             if ok:
@@ -191,7 +200,8 @@ def try_collapse(P, Fc, falive, valive, vf, vfn, Q, vstamp, hc, hv, st, fp, ip, 
     pn, code, Pn, uvn = cand[0].copy(), 0, np.empty((m, 3, 3)), np.zeros(2)
     for ci in range(min(n_try, 4)):
         pn = cand[ci].copy()
-        code, Pn, uvn = _place(P, lv, lf, is_del, n, m, uv, pn, thr3, thruv, smax, eps, fp, ip)
+        code, Pn, uvn = _place(P, lv, lf, is_del, n, m, uv, pn, thr3, thruv, smax, eps, fp, ip,
+                               fallback)  # fmt: skip
         if code == 0:
             break
     if code:

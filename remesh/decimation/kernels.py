@@ -6,8 +6,9 @@ All state lives in arrays owned by the caller, so the collapse loop runs in boun
 ``st [20] int64`` counters: 0 heap size, 1 live faces, 2 collapses done, 3 collapses since the
 last heap refill, 4 refill rounds, 5 before-chart records, 6 after-chart records, 8..17
 rejections by reason (``remesh.decimation.collapse.REJECT_REASONS``).
-``fp [8] f64``: lam (edge-length term), sigma (order perturbation), quality floor, relative
-quality factor, normal dot floor, zero, stretch floor, relative stretch factor.
+``fp [10] f64``: lam (edge-length term), sigma (order perturbation), quality floor, relative
+quality factor, normal dot floor, zero, stretch floor, relative stretch factor, tiny-edge share
+(of the typical edge: fallback chart below it), surface area of the input.
 ``ip [6] int64``: target faces, valence cap, record (0/1), max refill rounds, fallback chart
 (0/1), merged-vertex positions to try (1..4).
 ``rng [1] uint64``: xorshift state (seeded by the caller).
