@@ -154,11 +154,12 @@ def test_psb_fold_retry_leaves_at_most_two_meshes_over_one_percent():
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="known gap of the remesher: 1 of these 42 psb meshes has "
                    "more than 1% flipped faces with the fold retry and the tiny-edge chart (258 "
-                   "Bird 3.5%: thin wings, folds left at base 454; 351 Bearing went from 2.2% to "
-                   "under 1% with the tiny-edge chart); without the retry 6 (351 15.3%, 258 4.8%, "
-                   "292 1.8%, 82 1.1%, 299 1.1%, 284 1.0%; measured 2026-12-15). All 252 psb "
-                   "meshes: 7 over 1% (114, 256, 257, 258, 285, 287, 290; 2026-12-21). Strict, "
-                   "so fixing it turns this test red until the mark goes")
+                   "Bird 3.5%: thin wings, folds left at base 454; 351 Bearing went from 2.2% "
+                   "to 0.29% at base 96 with the tiny-edge chart); without the retry 6 (351 "
+                   "15.3%, 258 4.8%, 292 1.8%, 82 1.1%, 299 1.1%, 284 1.0%; measured "
+                   "2026-12-15). All 252 psb meshes: 7 over 1% (114, 256, 257, 258, 285, 287, "
+                   "290; 2026-12-21). Strict, so fixing it turns this test red until the mark "
+                   "goes")
 def test_psb_flipped_faces_every_mesh():
     worst = {s: round(q.flipped_share, 4) for s, q in _psb_quality() if q.flipped_share > 0.01}
     assert not worst, worst
