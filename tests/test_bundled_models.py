@@ -10,6 +10,7 @@ these tests were written (one remeshing, seed 0, the API's default), through the
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -81,6 +82,24 @@ def test_served_with_the_remesher_it_was_trained_on(registry, name) -> None:
     if name not in FOLD_RETRY:
         card = (MODELS / name / "README.md").read_text()
         assert "without the fold retry" in card
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_card_remeshes_as_the_model_is_served(registry, name) -> None:
+    """The last ``subdivnet remesh`` of the card's Reproduce section (the remeshes the shipped
+    weights last trained on) turns off exactly the later remesher features the model is served
+    without (``remesh.config.LATER_FEATURES``), so following the card rebuilds its data."""
+    from remesh.config import LATER_FEATURES
+    from service.remeshing import remesh_config
+
+    card = (MODELS / name / "README.md").read_text()
+    reproduce = card.split("## Reproduce", 1)[1].split("\n## ", 1)[0]
+    commands = re.findall(r"subdivnet remesh (?:[^\n]*\\\n)*[^\n]*", reproduce)
+    assert commands, name
+    served = remesh_config(registry.resolve(SHIPPED[name], name).manifest)
+    for feature in LATER_FEATURES:
+        flag = "--no-" + feature.replace("_", "-")
+        assert (flag in commands[-1].split()) is (not getattr(served, feature)), (name, flag)
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
