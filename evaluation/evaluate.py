@@ -20,6 +20,8 @@ validation subset) fits the temperature and the out-of-distribution threshold
 (:mod:`evaluation.calibration`) on the answers as uploaded and under SO(3) turns
 (``CALIBRATION_TURNS``, the run's own turn reused) and writes them into the model's
 ``manifest.json``; the result reports the expected calibration error (ECE) before and after.
+``--save-answers A.npz`` keeps the answers it fitted on; ``subdivnet replay-calibration A.npz``
+fits again from them without running the model (``--temperature-score``, ``--write MODEL``).
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ import numpy as np
 
 from remesh.metrics import TEMPERATURE_SCORES
 
-__all__ = ["register", "evaluate", "read_dataset", "Sample"]
+__all__ = ["register", "evaluate", "read_dataset", "replay_calibration", "Sample"]
 
 log = logging.getLogger(__name__)
 
@@ -75,10 +77,19 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fit temperature + OOD threshold on these shapes, write the manifest")
     p.add_argument("--temperature-score", default=TEMPERATURE_SCORES[0], choices=TEMPERATURE_SCORES,
                    help="what --calibrate fits the temperatures by (NLL or Brier score)")
+    p.add_argument("--save-answers", type=Path, default=None, metavar="NPZ",
+                   help="--calibrate: also keep the answers it fits on, for replay-calibration")
     p.add_argument("--out", type=Path, default=None, help="write results JSON (+ PNG) here")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="run on a Ray cluster (auto | local | ray://host:10001), --workers actors")
     p.set_defaults(handler=_main)
+    r = sub.add_parser("replay-calibration",
+                       help="fit a calibration again from answers saved by evaluate --calibrate")
+    r.add_argument("answers", type=Path, help="the .npz of evaluate --save-answers")
+    r.add_argument("--temperature-score", default=TEMPERATURE_SCORES[0], choices=TEMPERATURE_SCORES)
+    r.add_argument("--write", type=Path, default=None, metavar="MODEL_DIR",
+                   help="write the fit into this model's manifest (and its ood.npz)")
+    r.set_defaults(handler=_replay_main)
 
 
 def read_dataset(folder: Path) -> tuple[str, list[Sample]]:
@@ -244,12 +255,14 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
              limit: int | None = None, workers: int = 2, progress: bool = True,
              rotations: int | None = None, turn: str = "none",
              calibrate: bool = False, train_ids: set[str] | None = None,
-             ray: str | None = None, temperature_score: str = "nll") -> dict[str, Any]:
+             ray: str | None = None, temperature_score: str = "nll",
+             save_answers: Path | None = None) -> dict[str, Any]:
     """Run the model on the folder; returns the figures (see the module docstring).
     ``rotations`` overrides the manifest's test-time rotations (``Manifest.rotations``);
     ``turn`` turns the inputs; ``calibrate`` fits and writes the manifest's calibration (the
     feature statistics on ``train_ids``, temperature and threshold on the evaluated shapes;
-    the temperatures minimise ``temperature_score``, ``brier`` or ``nll``).
+    the temperatures minimise ``temperature_score``, ``brier`` or ``nll``; ``save_answers``:
+    keep the answers fitted on there, :mod:`evaluation.answers`).
     ``ray``: a Ray cluster address to run the shapes on (``evaluation/ray_backend.py``)."""
     import dataclasses
 
@@ -295,7 +308,7 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
                 if other not in by_turn:
                     by_turn[other] = _run(run_entry, queries, votes, other, workers, progress, ray)
             out["calibration"] = _calibrate(model_dir, run_entry, queries, by_turn, train, fit,
-                                            temperature_score)
+                                            temperature_score, save_answers)
     out["failed"] = {i: r["error"] for i, r in results.items() if "error" in r}
     secs = [r["seconds"] for r in results.values() if "seconds" in r]
     out["median_seconds_per_shape"] = float(np.median(secs)) if secs else None
@@ -335,14 +348,11 @@ def _predictions(entry: Any, samples: list[Sample], votes: int, turn: str, worke
 
 
 def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], by_turn: dict[str, dict],
-               train: list[Sample], train_results: dict, score: str) -> dict:
+               train: list[Sample], train_results: dict, score: str,
+               save_answers: Path | None = None) -> dict:
     """Fit the calibration (feature statistics on ``train``, temperature and threshold on the
     evaluated ``queries``' answers under every turn of ``by_turn``, ``{turn: results}``) and
-    write it into the model's manifest and ``ood.npz``."""
-    import dataclasses
-
-    from remesh.manifest import Manifest
-
+    write it into the model's manifest and ``ood.npz``; ``save_answers``: keep the answers."""
     from .calibration import fit_calibration
 
     m = entry.manifest
@@ -366,14 +376,66 @@ def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], by_turn: dict
                 groups.append(s.id)
     train_features = [r["features"] for s in train
                       if (r := train_results.get(s.id, {})).get("features") is not None]
+    if save_answers is not None:
+        from .answers import save_answers as _save
+
+        _save(save_answers, entry.task, logits, targets, features, train_features, groups,
+              m.rotations, sorted(by_turn))  # fmt: skip
+        log.info("answers kept in %s", save_answers)
     cal = fit_calibration(entry.task, logits, targets, features, train_features, model_dir,
                           groups=groups, rotations=m.rotations, score=score)
     cal["turns"] = sorted(by_turn)
+    _write_calibration(model_dir, cal)
+    return cal
+
+
+def _write_calibration(model_dir: Path, cal: dict) -> None:
+    import dataclasses
+
+    from remesh.manifest import Manifest
+
     path = model_dir / "manifest.json"
     Manifest.load(path)  # still valid before we touch it
     dataclasses.replace(Manifest.load(path), calibration=cal).save(path)
     log.info("calibration written to %s: %s", path, cal)
+
+
+def replay_calibration(answers: Path, score: str = TEMPERATURE_SCORES[0],
+                       model_dir: Path | None = None) -> dict:
+    """Fit the calibration again from answers saved by ``evaluate(save_answers=)``; with
+    ``model_dir`` write it there (manifest and ``ood.npz``; the model must have the answers'
+    task), else only return it (the feature statistics go to a scratch folder)."""
+    import tempfile
+
+    from remesh.manifest import Manifest
+
+    from .answers import load_answers
+    from .calibration import fit_calibration
+
+    a = load_answers(answers)
+    if model_dir is not None:
+        m = Manifest.load(model_dir / "manifest.json")
+        if m.task != a["task"] or m.rotations != a["rotations"]:
+            raise ValueError(f"{model_dir} is a {m.task} model with {m.rotations} rotations; "
+                             f"the answers are {a['task']} with {a['rotations']}")  # fmt: skip
+    with tempfile.TemporaryDirectory() as scratch:
+        cal = fit_calibration(a["task"], a["logits"], a["targets"], a["features"],
+                              a["train_features"], model_dir or Path(scratch),
+                              groups=a["groups"], rotations=a["rotations"], score=score)
+    cal["turns"] = a["turns"]
+    if model_dir is not None:
+        _write_calibration(model_dir, cal)
     return cal
+
+
+def _replay_main(args: argparse.Namespace) -> int:
+    try:
+        cal = replay_calibration(args.answers, args.temperature_score, args.write)
+    except (OSError, ValueError) as e:
+        log.error("%s", e)
+        return 2
+    print(json.dumps(cal, indent=1))  # noqa: T201 - the command's output
+    return 0
 
 
 def _task_of(model_dir: Path) -> str:
@@ -383,6 +445,9 @@ def _task_of(model_dir: Path) -> str:
 
 
 def _main(args: argparse.Namespace) -> int:
+    if args.save_answers is not None and not args.calibrate:
+        log.error("--save-answers keeps the answers --calibrate fits on: add --calibrate")
+        return 2
     subset = None
     if args.split is not None:
         subset = {str(i) for i in json.loads(args.split.read_text())[args.subset]}
@@ -395,7 +460,7 @@ def _main(args: argparse.Namespace) -> int:
         res = evaluate(args.model, args.data, args.votes, subset, args.limit, args.workers,
                        rotations=args.rotations, turn=args.turn, calibrate=args.calibrate,
                        train_ids=train_ids, ray=args.ray,
-                       temperature_score=args.temperature_score)
+                       temperature_score=args.temperature_score, save_answers=args.save_answers)
     except BatchSetupError as e:  # --ray: no cluster there, a worker that cannot start
         log.error("%s", e)
         return 2

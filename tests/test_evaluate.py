@@ -171,3 +171,35 @@ def test_calibrate_pools_the_uploads_and_their_turns(service_models_dir, psb_fol
     assert Manifest.load(models / "tiny_classify" / "manifest.json").calibration == cal
     entry = ModelRegistry.load(models).resolve("classify", "tiny_classify")
     assert entry.manifest.calibration["temperature"] == cal["temperature"]
+
+
+def test_saved_answers_replay_the_calibration(service_models_dir, psb_folder, tmp_path):
+    """``--save-answers`` keeps what ``--calibrate`` fitted on; ``replay-calibration`` fits the
+    same calibration from it without the model, another score on request, and ``--write``
+    puts a replayed fit into the manifest."""
+    import shutil
+
+    from evaluation.evaluate import replay_calibration
+    from remesh.manifest import Manifest
+
+    models = tmp_path / "models"
+    shutil.copytree(service_models_dir / "tiny_classify", models / "tiny_classify")
+    answers = tmp_path / "answers.npz"
+    res = evaluate(models / "tiny_classify", psb_folder, votes=2, workers=1, progress=False,
+                   subset_ids={"1", "2", "11", "12"}, calibrate=True, train_ids={"0", "10"},
+                   save_answers=answers)
+    cal = res["calibration"]
+    again = replay_calibration(answers, "nll")
+    assert again["answers"] == cal["answers"] and again["turns"] == cal["turns"]
+    assert again["temperature"] == pytest.approx(cal["temperature"], rel=1e-6)
+    assert again["ood_threshold"] == pytest.approx(cal["ood_threshold"], rel=1e-5)
+    rc = main(["replay-calibration", str(answers), "--temperature-score", "brier",
+               "--write", str(models / "tiny_classify")])
+    written = Manifest.load(models / "tiny_classify" / "manifest.json").calibration
+    assert rc == 0 and written["temperature_score"] == "brier"
+    assert written["answers"] == cal["answers"]
+    assert main(["replay-calibration", str(tmp_path / "missing.npz")]) == 2
+    with pytest.raises(ValueError, match="classify"):  # a model of another task is refused
+        replay_calibration(answers, "nll", service_models_dir / "tiny_segment")
+    assert main(["evaluate", str(models / "tiny_classify"), str(psb_folder),
+                 "--save-answers", str(answers)]) == 2  # without --calibrate
