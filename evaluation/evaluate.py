@@ -395,8 +395,7 @@ def _write_calibration(model_dir: Path, cal: dict) -> None:
     from remesh.manifest import Manifest
 
     path = model_dir / "manifest.json"
-    Manifest.load(path)  # still valid before we touch it
-    dataclasses.replace(Manifest.load(path), calibration=cal).save(path)
+    dataclasses.replace(Manifest.load(path), calibration=cal).save(path)  # valid before we touch it
     log.info("calibration written to %s: %s", path, cal)
 
 

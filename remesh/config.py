@@ -6,7 +6,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["LATER_FEATURES", "RemeshConfig", "recorded_features", "recorded_fold_retry"]
+__all__ = ["LATER_FEATURES", "RemeshConfig", "recorded_features"]
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,7 @@ class RemeshConfig:
     #: when more than ``FOLD_RETRY_SHARE`` (``remesh.pipeline``) of the output faces come out
     #: folded, remesh once more at twice the base size, refusing simplifications that fold
     #: against the input, and keep whichever has fewer folds (``docs/remeshing.md``). Recorded
-    #: settings that do not name it predate it: :func:`recorded_fold_retry`
+    #: settings that do not name it predate it: :func:`recorded_features`
     fold_retry: bool = True
     #: the decimation may flatten the patch of a tiny edge (under ``remesh.maps.TINY_EDGE`` of
     #: the typical edge) with the Tutte fallback chart when its LSCM chart is degenerate, so
@@ -76,7 +76,3 @@ def recorded_features(settings: Mapping[str, Any]) -> dict[str, bool]:
     existed, so without it, and a model trained on them is served without it."""
     return {k: bool(settings.get(k, False)) for k in LATER_FEATURES}
 
-
-def recorded_fold_retry(settings: Mapping[str, Any]) -> bool:
-    """``fold_retry`` of recorded remesh settings (see :func:`recorded_features`)."""
-    return recorded_features(settings)["fold_retry"]
