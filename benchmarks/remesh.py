@@ -140,7 +140,8 @@ def _pct(values: list[float], q: float) -> float:
 def _features(config: RemeshConfig) -> str:
     """The later remesher features of ``config``, as the tables' headers name them."""
     return (f"fold retry: {'on' if config.fold_retry else 'off'}, "
-            f"tiny-edge chart: {'on' if config.tiny_edge_chart else 'off'}")  # fmt: skip
+            f"tiny-edge chart: {'on' if config.tiny_edge_chart else 'off'}, "
+            f"input fold retry: {'on' if config.input_fold_retry else 'off'}")  # fmt: skip
 
 
 def shapedb_table(
@@ -250,11 +251,14 @@ def main() -> None:
                     help="--shapedb, --psb-folds: RemeshConfig.fold_retry off")
     ap.add_argument("--no-tiny-edge-chart", action="store_true",
                     help="--shapedb, --psb-folds: RemeshConfig.tiny_edge_chart off")
+    ap.add_argument("--no-input-fold-retry", action="store_true",
+                    help="--shapedb, --psb-folds: RemeshConfig.input_fold_retry off")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, "
           f"{__import__('os').cpu_count()} cores, python {platform.python_version()}")
     features = {"fold_retry": not args.no_fold_retry,
-                "tiny_edge_chart": not args.no_tiny_edge_chart}  # fmt: skip
+                "tiny_edge_chart": not args.no_tiny_edge_chart,
+                "input_fold_retry": not args.no_input_fold_retry}  # fmt: skip
     if args.psb_folds:
         psb_folds_table(args.data, step=args.psb_step, **features)
         return

@@ -233,6 +233,7 @@ def export_checkpoint(
     meaningful for a model trained with ``--rotate``, and is refused otherwise."""
     from remesh.config import RemeshConfig, recorded_features
     from remesh.features import FEATURE_VERSION
+    from remesh.pipeline import FOLD_RETRY_GROWTHS
 
     net, ckpt = load_checkpoint_model(checkpoint)
     if rotations > 1 and not (ckpt.get("config") or {}).get("rotate"):
@@ -252,7 +253,8 @@ def export_checkpoint(
     remesh_cfg.update(recorded_features(remesh_cfg))
     base = int(remesh_cfg.get("base_faces", RemeshConfig().base_faces))
     growth = float(remesh_cfg.get("max_base_growth", RemeshConfig().max_base_growth))
-    growth *= 2 if remesh_cfg["fold_retry"] else 1  # the retry doubles the base
+    if remesh_cfg["fold_retry"]:  # the retry grows the base: doubled, or up to 8x by input folds
+        growth *= FOLD_RETRY_GROWTHS[-1 if remesh_cfg["input_fold_retry"] else 0]
     manifest = Manifest(
         name=name or ckpt.get("name") or f"{net.task}-{net.architecture}",
         task=net.task,

@@ -47,6 +47,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-tiny-edge-chart", action="store_true",
                    help="never flatten a tiny edge's patch with the fallback chart "
                         "(RemeshConfig.tiny_edge_chart; the remesher before it)")
+    p.add_argument("--no-input-fold-retry", action="store_true",
+                   help="trigger and choose the fold retry by the remesher's own check only, "
+                        "one retry (RemeshConfig.input_fold_retry; the remesher before it)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--save-mesh", action="store_true", help="also write the finest level as OBJ")
@@ -222,6 +225,7 @@ def _main(args: argparse.Namespace) -> int:
         base_faces=args.base, depth=args.depth, work_faces=max(args.work_faces, args.base),
         timeout_s=args.timeout, fold_retry=not args.no_fold_retry,
         tiny_edge_chart=not args.no_tiny_edge_chart,
+        input_fold_retry=not args.no_input_fold_retry,
     )
     try:
         inputs = expand_inputs(args.inputs)

@@ -50,6 +50,13 @@ class RemeshConfig:
     #: near-degenerate faces leave the base mesh (``docs/remeshing.md``). Recorded settings that
     #: do not name it predate it: :func:`recorded_features`
     tiny_edge_chart: bool = True
+    #: the fold retry also counts folds against the repaired input on closed parts (the own
+    #: check compares with the simplified working surface, which may itself fold), and keeps
+    #: doubling the base (up to ``remesh.pipeline.FOLD_RETRY_GROWTHS``) while they exceed
+    #: ``remesh.pipeline.INPUT_FOLD_SHARE``; the attempt with the fewest such folds is kept
+    #: (``docs/remeshing.md``). Needs ``fold_retry``. Recorded settings that do not name it
+    #: predate it: :func:`recorded_features`
+    input_fold_retry: bool = True
 
     def __post_init__(self) -> None:
         if self.base_faces < 4 or self.base_faces % 2:
@@ -67,7 +74,7 @@ class RemeshConfig:
 
 
 #: remesher features added after the first models were trained, on by default since
-LATER_FEATURES = ("fold_retry", "tiny_edge_chart")
+LATER_FEATURES = ("fold_retry", "tiny_edge_chart", "input_fold_retry")
 
 
 def recorded_features(settings: Mapping[str, Any]) -> dict[str, bool]:

@@ -31,7 +31,7 @@ from .io import load
 from .maps import TINY_EDGE, SelfParameterization, decimate
 from .parts import KEEP_AREA, MIN_PART_FACES, part_budget, union
 from .repair import RepairResult, repair
-from .simplify import simplify
+from .simplify import fold_count, simplify
 from .subdivide import remesh_surface
 from .topology import compact
 
@@ -51,6 +51,16 @@ PART_SEED_STRIDE = 1_000_003
 #: 12 of them retry, and the meshes over 1% flipped faces against the input go from 6 to 2
 #: (``docs/remeshing.md``)
 FOLD_RETRY_SHARE = 0.005
+#: ``RemeshConfig.input_fold_retry``: retry while more than this share of the output faces on
+#: closed parts is folded against the repaired input (the psb bar: at most 1% flipped faces)
+INPUT_FOLD_SHARE = 0.01
+#: base sizes the fold retry tries, as multiples of the requested one; without
+#: ``input_fold_retry`` only the first. Measured on the 7 psb meshes over 1% flipped faces
+#: (``docs/remeshing.md``): 4 need 4x or 8x
+FOLD_RETRY_GROWTHS = (2, 4, 8)
+#: part strategies whose remesh is compared with the repaired input for folds: real closed
+#: surfaces (a doubled open sheet has no outside, a reconstruction is not the input's surface)
+INPUT_FOLD_STRATEGIES = ("closed", "holes filled")
 
 
 @dataclass(frozen=True)
@@ -127,29 +137,8 @@ def remesh_repaired(
     att = _attempt(rep, config, clock)
     retry_steps: list[str] = []
     retry: dict[str, Any] | None = None
-    if config.fold_retry and att.fold_share > FOLD_RETRY_SHARE:
-        grown = 2 * config.base_faces
-        try:
-            second = _attempt(rep, dataclasses.replace(
-                config, base_faces=grown, work_faces=max(config.work_faces, grown)),
-                clock, check_folds=True)  # fmt: skip
-        except (RemeshFailedError, RemeshTimeoutError) as e:
-            log.info("fold retry at base %d failed: %s", grown, e)
-            second = None
-        kept = second is not None and second.fold_share < att.fold_share
-        retry = {"first_base_faces": att.base_faces, "first_folded": round(att.fold_share, 6),
-                 "retry_base_faces": second.base_faces if second else None,
-                 "retry_folded": round(second.fold_share, 6) if second else None,
-                 "kept": "retry" if kept else "first"}  # fmt: skip
-        first = f"{100 * att.fold_share:.2f}% of the output faces folded at base {att.base_faces}"
-        if second is None:
-            retry_steps.append(f"{first}; the retry at base {grown} failed, kept the first")
-        else:
-            retry_steps.append(f"{first}; remeshed at base {second.base_faces} "
-                               f"({100 * second.fold_share:.2f}% folded)"
-                               + ("" if kept else ", kept the first"))  # fmt: skip
-        if kept:
-            att = second
+    if config.fold_retry:
+        att, retry, retry_steps = _fold_retry(rep, config, clock, att)
     param, rows, surf_report = att.decimated, att.rows, att.surface_report
     out_vertices, level_faces = att.vertices, att.level_faces
     done = [r for r in rows if r["kept"]]
@@ -194,6 +183,87 @@ def remesh_repaired(
             f"({_grew_why(done, retry is not None and retry['kept'] == 'retry')})"
         )
     return RemeshResult(hierarchy=hierarchy, report=report)
+
+
+def _fold_retry(
+    rep: RepairResult, config: RemeshConfig, clock: _Clock, att: _Attempt
+) -> tuple[_Attempt, dict[str, Any] | None, list[str]]:
+    """``RemeshConfig.fold_retry``: while the kept remesh has too many folded faces, remesh at
+    the next base of :data:`FOLD_RETRY_GROWTHS` (refusing folded simplifications), and keep the
+    attempt whose larger fold share (own check; with ``input_fold_retry`` also against the
+    repaired input on closed parts) is lowest. Returns ``(kept, report row or None, steps)``."""
+    by_input = config.input_fold_retry
+    growths = FOLD_RETRY_GROWTHS if by_input else FOLD_RETRY_GROWTHS[:1]
+
+    def folds(a: _Attempt) -> tuple[float, float]:  # (own, against the input)
+        return a.fold_share, _input_fold_share(rep, a) if by_input else 0.0
+
+    def too_many(f: tuple[float, float]) -> bool:
+        return f[0] > FOLD_RETRY_SHARE or f[1] > INPUT_FOLD_SHARE
+
+    first_f = folds(att)
+    if not too_many(first_f):
+        return att, None, []
+    tried: list[tuple[int, _Attempt | None, tuple[float, float]]] = []
+    for g in growths:
+        grown = g * config.base_faces
+        try:
+            nxt = _attempt(rep, dataclasses.replace(
+                config, base_faces=grown, work_faces=max(config.work_faces, grown)),
+                clock, check_folds=True)  # fmt: skip
+        except (RemeshFailedError, RemeshTimeoutError) as e:
+            log.info("fold retry at base %d failed: %s", grown, e)
+            tried.append((grown, None, (np.nan, np.nan)))
+            break  # a larger base fails the same way or later
+        tried.append((grown, nxt, folds(nxt)))
+        if not too_many(tried[-1][2]):
+            break
+    done = [t for t in tried if t[1] is not None]
+    best = min(done, key=lambda t: max(t[2]), default=None)
+    kept = best is not None and max(best[2]) < max(first_f)
+    _, second, second_f = best if best is not None else tried[-1]
+    row = {"first_base_faces": att.base_faces, "first_folded": round(first_f[0], 6),
+           "first_input_folded": round(first_f[1], 6) if by_input else None,
+           "retry_base_faces": second.base_faces if second else None,
+           "retry_folded": round(second_f[0], 6) if second else None,
+           "retry_input_folded": round(second_f[1], 6) if second and by_input else None,
+           "kept": "retry" if kept else "first",
+           "attempts": [{"requested_base_faces": g, "base_faces": a.base_faces if a else None,
+                         "folded": round(f[0], 6) if a else None,
+                         "input_folded": round(f[1], 6) if a and by_input else None}
+                        for g, a, f in tried]}  # fmt: skip
+    steps = [_fold_step(att.base_faces, first_f, by_input, first=True)]
+    for g, a, f in tried:
+        steps.append(f"the retry at base {g} failed" if a is None
+                     else _fold_step(a.base_faces, f, by_input))  # fmt: skip
+    end = ", kept the first" if not kept else (
+        f", kept base {second.base_faces}" if len(done) > 1 else "")  # fmt: skip
+    return (second if kept else att), row, ["; ".join(steps) + end]
+
+
+def _fold_step(base: int, f: tuple[float, float], by_input: bool, first: bool = False) -> str:
+    vs = f", {100 * f[1]:.2f}% against the input" if by_input else ""
+    if first:
+        return f"{100 * f[0]:.2f}% of the output faces folded at base {base}" + (
+            f" ({vs[2:]})" if vs else "")  # fmt: skip
+    return f"remeshed at base {base} ({100 * f[0]:.2f}% folded{vs})"
+
+
+def _input_fold_share(rep: RepairResult, att: _Attempt) -> float:
+    """Share of the finest faces on closed parts (:data:`INPUT_FOLD_STRATEGIES`) whose normal
+    opposes that of the repaired input face closest to their centre (``simplify.fold_count``);
+    0 where no kept part is closed."""
+    kept = rep.kept_parts
+    part_group = np.array([p.group for p in kept], dtype=np.int64)
+    closed = np.unique([p.group for p in kept if p.strategy in INPUT_FOLD_STRATEGIES])
+    if not len(closed):
+        return 0.0
+    fine, f0 = att.level_faces[-1], len(att.level_faces[0])
+    on = np.isin(att.decimated.base_group[np.arange(len(fine)) % f0], closed)
+    ref = np.isin(part_group[rep.face_part], closed)
+    if not on.any() or not ref.any():
+        return 0.0
+    return fold_count(att.vertices, fine[on], rep.vertices, rep.faces[ref]) / int(on.sum())
 
 
 @dataclass(frozen=True)
@@ -311,7 +381,7 @@ def _joined(methods: Any) -> str:
 
 def _grew_why(rows: list[dict[str, Any]], folds: bool = False) -> str:
     if folds:
-        return "remeshed at twice the base size: too many folded faces"
+        return "remeshed at a larger base size: too many folded faces"
     if len(rows) > 1:
         return f"{len(rows)} parts, at least {MIN_PART_FACES} faces each, genus or geometry"
     return "genus or geometry"

@@ -33,7 +33,7 @@ def test_remesh_cli_writes_npz_obj_and_report(tmp_path):
     cfg = json.loads((out / "remesh_config.json").read_text())
     assert cfg["base_faces"] == 32 and cfg["depth"] == 2 and cfg["seeds"] == 2
     assert cfg["fold_retry"] is True  # recorded, so a model trained on it is served with it
-    assert cfg["tiny_edge_chart"] is True
+    assert cfg["tiny_edge_chart"] is True and cfg["input_fold_retry"] is True
     keys = {"input", "seed", "status", "error", "seconds", "base_faces", "faces", "steps"}
     for r in rows:
         assert keys <= set(r)
@@ -69,13 +69,15 @@ def test_remesh_dataset_resumes(tmp_path):
 
 
 def test_remesh_cli_without_the_later_features_records_it(tmp_path):
-    """``--no-fold-retry`` and ``--no-tiny-edge-chart`` (the remesher before them) are recorded
+    """``--no-fold-retry``, ``--no-tiny-edge-chart`` and ``--no-input-fold-retry`` (the remesher
+    before them) are recorded
     in the cache, so a model trained on it is served without them."""
     src = _write_inputs(tmp_path)
     out = tmp_path / "out"
     main(["remesh", str(src / "ball.obj"), "--base", "32", "--depth", "1", "--out", str(out),
-          "--workers", "1", "--no-fold-retry", "--no-tiny-edge-chart"])
+          "--workers", "1", "--no-fold-retry", "--no-tiny-edge-chart", "--no-input-fold-retry"])
     cfg = json.loads((out / "remesh_config.json").read_text())
     assert cfg["fold_retry"] is False and cfg["tiny_edge_chart"] is False
+    assert cfg["input_fold_retry"] is False
     rows = json.loads((out / "report.json").read_text())
     assert [r["status"] for r in rows] == ["ok"]

@@ -86,8 +86,8 @@ def test_test_meshes_remesh(path):
     """Every mesh of test_meshes/ remeshes (each did, in 0.1-2 s, when this was written: a
     typed error here is a regression), to a base within the allowed growth: one part within
     ``max_base_growth``; several parts within the parts' budget (the parts of at least 1% of
-    the area are always kept, so twice ``part_budget_growth`` bounds a runaway); twice that
-    where the fold retry's remesh was kept."""
+    the area are always kept, so twice ``part_budget_growth`` bounds a runaway); that times
+    the retry's growth (up to 8x) where the fold retry's remesh was kept."""
     cfg = RemeshConfig(base_faces=96, depth=3, timeout_s=60.0)
     v, f = load_path(path)
     r = remesh_mesh(v, f, cfg)
@@ -95,8 +95,9 @@ def test_test_meshes_remesh(path):
     base, rep = r.hierarchy.base_faces, r.report
     assert base == sum(p["base_faces"] for p in rep["parts"] if p["kept"])
     growth = cfg.max_base_growth if rep["n_parts"] == 1 else 2 * cfg.part_budget_growth
-    if (rep["fold_retry"] or {}).get("kept") == "retry":  # remeshed at twice the base
-        growth *= 2
+    if (rep["fold_retry"] or {}).get("kept") == "retry":  # remeshed at a larger base
+        tried = rep["fold_retry"]["attempts"]
+        growth *= max(a["requested_base_faces"] for a in tried) / cfg.base_faces
     assert cfg.base_faces <= base <= cfg.base_faces * growth, (base, rep["n_parts"])
     assert len(r.hierarchy.input_to_remeshed) == len(f)
 

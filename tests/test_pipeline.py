@@ -148,3 +148,85 @@ def test_fold_retry_that_fails_keeps_the_first(monkeypatch):
     assert r.report["fold_retry"]["kept"] == "first"
     assert r.report["fold_retry"]["retry_base_faces"] is None
     assert any("the retry at base 96 failed" in s for s in r.report["steps"])
+
+
+# ------------------------------------------------------------------ input fold retry
+def test_input_fold_share_matches_the_quality_check():
+    """The retry's count of folds against the input (closed parts, nearest input face at each
+    finest face's centre) is the flipped share of ``remesh.quality`` on a one-part input."""
+    from remesh import pipeline
+    from remesh.repair import repair
+
+    v, f = _bumpy_sphere(3)
+    cfg = RemeshConfig(base_faces=48, depth=2, fold_retry=False)
+    rep = repair(v, f, cfg)
+    att = pipeline._attempt(rep, cfg, pipeline._Clock(60.0))
+    share = pipeline._input_fold_share(rep, att)
+    q = remesh_quality(v, f, att.vertices, att.level_faces[-1])
+    assert share == pytest.approx(q.flipped_share, abs=2.0 / len(att.level_faces[-1]))
+
+
+def test_input_fold_share_skips_doubled_open_sheets():
+    """A doubled open sheet has no outside: its folds against the input are not counted."""
+    from remesh import pipeline
+    from remesh.repair import repair
+
+    m = trimesh.creation.icosphere(3)
+    keep = m.vertices[m.faces].mean(axis=1)[:, 2] > -0.3  # a cap: open
+    v, f = np.asarray(m.vertices), np.asarray(m.faces[keep], dtype=np.int64)
+    cfg = RemeshConfig(base_faces=48, depth=1, fold_retry=False)
+    rep = repair(v, f, cfg)
+    assert [p.strategy for p in rep.kept_parts] == ["doubled"]
+    att = pipeline._attempt(rep, cfg, pipeline._Clock(60.0))
+    assert pipeline._input_fold_share(rep, att) == 0.0
+
+
+def _scripted_input_folds(monkeypatch, shares: dict[int, float]) -> None:
+    """``_input_fold_share`` answers ``shares[requested base]`` (the first attempt: 48)."""
+    from remesh import pipeline
+
+    real = pipeline._attempt
+
+    def attempt(rep, config, clock, check_folds=False):
+        a = real(rep, config, clock, check_folds)
+        object.__setattr__(a, "rows", [{**r, "_req": config.base_faces} for r in a.rows])
+        return a
+
+    monkeypatch.setattr(pipeline, "_attempt", attempt)
+    monkeypatch.setattr(pipeline, "_input_fold_share",
+                        lambda rep, a: shares[a.rows[0]["_req"]])  # fmt: skip
+
+
+def test_input_fold_retry_grows_the_base_until_the_input_folds_are_under_the_bar(monkeypatch):
+    """Too many folds against the input retry though the own check is clean; the base grows
+    (2x, 4x, ...) until they are under ``INPUT_FOLD_SHARE``, and the least folded is kept."""
+    v, f = _bumpy_sphere(3)
+    cfg = RemeshConfig(base_faces=48, depth=2)
+    _scripted_input_folds(monkeypatch, {48: 0.05, 96: 0.08, 192: 0.004, 384: 0.0})
+    r = remesh_mesh(v, f, cfg)
+    retry = r.report["fold_retry"]
+    assert [a["requested_base_faces"] for a in retry["attempts"]] == [96, 192]  # stopped
+    assert [a["input_folded"] for a in retry["attempts"]] == [0.08, 0.004]
+    assert retry["kept"] == "retry" and retry["first_input_folded"] == 0.05
+    assert retry["retry_base_faces"] == r.hierarchy.base_faces == retry["attempts"][1]["base_faces"]
+    assert 192 <= r.hierarchy.base_faces <= 192 * cfg.max_base_growth
+    assert "against the input" in r.report["steps"][-2] and "kept base" in r.report["steps"][-2]
+    r.hierarchy.validate()
+    # without the feature the input folds are not looked at: the own check is clean, no retry
+    off = remesh_mesh(v, f, dataclasses.replace(cfg, input_fold_retry=False))
+    assert off.report["fold_retry"] is None and off.hierarchy.base_faces < 96
+
+
+def test_input_fold_retry_keeps_the_first_when_no_retry_is_better(monkeypatch):
+    from remesh import pipeline
+
+    v, f = _bumpy_sphere(3)
+    cfg = RemeshConfig(base_faces=48, depth=2)
+    _scripted_input_folds(monkeypatch, {48: 0.02, 96: 0.03, 192: 0.05, 384: 0.04})
+    first = remesh_mesh(v, f, dataclasses.replace(cfg, fold_retry=False))
+    r = remesh_mesh(v, f, cfg)
+    retry = r.report["fold_retry"]
+    assert len(retry["attempts"]) == len(pipeline.FOLD_RETRY_GROWTHS)  # never under the bar
+    assert retry["kept"] == "first" and retry["retry_input_folded"] == 0.03  # the best retry
+    assert np.array_equal(r.hierarchy.vertices, first.hierarchy.vertices)
+    assert r.report["steps"][-1].endswith("kept the first")

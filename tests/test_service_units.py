@@ -68,10 +68,10 @@ def test_registry_loads_and_resolves(service_models_dir):
     assert (cfg.base_faces, cfg.depth, cfg.seed, cfg.work_faces) == (64, 2, 3, 2000)
     assert cfg.max_base_growth == pytest.approx(2.0)
     assert cfg.fold_retry is False  # its remesh settings predate the retry: served without it
-    assert cfg.tiny_edge_chart is False
+    assert cfg.tiny_edge_chart is False and cfg.input_fold_retry is False
 
 
-@pytest.mark.parametrize("feature", ["fold_retry", "tiny_edge_chart"])
+@pytest.mark.parametrize("feature", ["fold_retry", "tiny_edge_chart", "input_fold_retry"])
 def test_remesh_config_serves_the_features_a_model_was_trained_with(service_models_dir, feature):
     import dataclasses
 
