@@ -69,7 +69,7 @@ def test_answers_through_the_service_pipeline(registry, name) -> None:
 
 #: models trained on remeshes made with the fold retry (``RemeshConfig.fold_retry``); the
 #: others predate it and are served without it
-FOLD_RETRY = {"shapedb-classifier", "psb-classifier"}
+FOLD_RETRY = {"shapedb-classifier", "psb-classifier", "human-seg"}
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
@@ -79,6 +79,7 @@ def test_served_with_the_remesher_it_was_trained_on(registry, name) -> None:
     m = registry.resolve(SHIPPED[name], name).manifest
     assert remesh_config(m).fold_retry is (name in FOLD_RETRY)
     assert remesh_config(m).tiny_edge_chart is False  # all trained before the tiny-edge chart
+    assert remesh_config(m).input_fold_retry is False  # and before the input fold retry
     if name not in FOLD_RETRY:
         card = (MODELS / name / "README.md").read_text()
         assert "without the fold retry" in card
