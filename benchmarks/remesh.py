@@ -229,7 +229,9 @@ def psb_folds_table(data: Path, step: int = 6, **features: bool) -> None:
           f"median flipped {100 * np.median([q.flipped_share for _, q, *_ in rows]):.2f}%; "
           f"Hausdorff p50 {_pct(hd, 50):.2f}% p90 {_pct(hd, 90):.2f}% max {max(hd):.2f}%; "
           f"mean p50 {np.median([q.mean_pct for _, q, *_ in rows]):.3f}%; "
-          f"time p50 {np.median([r[2] for r in rows]):.2f} s max {max(r[2] for r in rows):.2f} s")
+          f"time p50 {np.median([r[2] for r in rows]):.2f} s max {max(r[2] for r in rows):.2f} s; "
+          f"base p50 {_pct([r[3] for r in rows], 50):.0f} p90 {_pct([r[3] for r in rows], 90):.0f} "
+          f"max {max(r[3] for r in rows)}")
 
 
 def main() -> None:

@@ -188,10 +188,12 @@ def remesh_repaired(
 def _fold_retry(
     rep: RepairResult, config: RemeshConfig, clock: _Clock, att: _Attempt
 ) -> tuple[_Attempt, dict[str, Any] | None, list[str]]:
-    """``RemeshConfig.fold_retry``: while the kept remesh has too many folded faces, remesh at
-    the next base of :data:`FOLD_RETRY_GROWTHS` (refusing folded simplifications), and keep the
-    attempt whose larger fold share (own check; with ``input_fold_retry`` also against the
-    repaired input on closed parts) is lowest. Returns ``(kept, report row or None, steps)``."""
+    """``RemeshConfig.fold_retry``: when the remesh has too many folded faces (own check over
+    :data:`FOLD_RETRY_SHARE`, or with ``input_fold_retry`` against the repaired input on closed
+    parts over :data:`INPUT_FOLD_SHARE`), remesh at twice the base (refusing folded
+    simplifications); with ``input_fold_retry``, go on to the next base of
+    :data:`FOLD_RETRY_GROWTHS` while the folds against the input stay over theirs. Keeps the
+    attempt whose larger fold share is lowest. Returns ``(kept, report row or None, steps)``."""
     by_input = config.input_fold_retry
     growths = FOLD_RETRY_GROWTHS if by_input else FOLD_RETRY_GROWTHS[:1]
 
@@ -216,8 +218,8 @@ def _fold_retry(
             tried.append((grown, None, (np.nan, np.nan)))
             break  # a larger base fails the same way or later
         tried.append((grown, nxt, folds(nxt)))
-        if not too_many(tried[-1][2]):
-            break
+        if tried[-1][2][1] <= INPUT_FOLD_SHARE:  # the own check asks for one retry only: on
+            break  # doubled open sheets it stays near 1% at any base (shapedb fold p50 1.3%)
     done = [t for t in tried if t[1] is not None]
     best = min(done, key=lambda t: max(t[2]), default=None)
     kept = best is not None and max(best[2]) < max(first_f)

@@ -29,7 +29,9 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class SimplifyResult:
     """``vertices: [V, 3] f64``, ``faces: [F, 3] i64``; ``method``: "none" (already small
-    enough, the input arrays), "qem" (fast-simplification, verified) or "collapse" (fallback)."""
+    enough, or kept whole by ``check_folds``: the input arrays), "qem" (fast-simplification,
+    verified), "collapse" (fallback) or "qem-staged" (``check_folds``: the fallback's verified
+    QEM stage, where its collapse folded)."""
 
     vertices: np.ndarray
     faces: np.ndarray
@@ -91,6 +93,9 @@ def fold_count(vertices: np.ndarray, faces: np.ndarray, ref_vertices: np.ndarray
 QEM_AGGRESSIVENESS = 3
 #: a QEM result above ``QEM_SLACK * target_faces`` faces counts as failed (it stalled)
 QEM_SLACK = 1.5
+#: ``check_folds``: when the collapse fallback folds against the input, the last verified
+#: mesh (fold-free) is kept instead if it has at most this many times the target faces
+FOLD_FREE_SLACK = 5
 
 
 def _qem(v: np.ndarray, f: np.ndarray, target_faces: int) -> tuple[np.ndarray, np.ndarray]:
@@ -130,7 +135,9 @@ def simplify(
     ``F <= target_faces``: returned unchanged (method "none"). ``seed`` only changes the
     collapse order of the fallback. ``check_folds`` also refuses a QEM result (or stage) with a
     face folded against the input (:func:`fold_count`; one closest-face query, 15-60 ms on
-    psb). Errors of the fallback (``BaseSizeUnreachableError``,
+    psb), and where the fallback's collapse folds, keeps the last verified mesh instead (method
+    "qem-staged", or "none": the input) when it has at most ``FOLD_FREE_SLACK`` times the
+    target faces. Errors of the fallback (``BaseSizeUnreachableError``,
     ``RemeshTimeoutError``) propagate.
     """
     v = np.asarray(vertices, dtype=np.float64)
@@ -151,15 +158,20 @@ def simplify(
     if why is None:
         return SimplifyResult(vs, fs, "qem")
     log.info("simplify: QEM to %d faces rejected (%s); staged QEM + collapse", target_faces, why)
-    v, f = _staged_qem(v, f, target_faces, euler, sign, reference)
+    vq, fq = _staged_qem(v, f, target_faces, euler, sign, reference)
     from .maps import decimate
 
-    base = decimate(v, f, target_faces, seed=seed, record=False)
-    return SimplifyResult(
-        np.asarray(base.base_vertices, dtype=np.float64),
-        np.asarray(base.base_faces, dtype=np.int64),
-        "collapse",
-    )
+    base = decimate(vq, fq, target_faces, seed=seed, record=False)
+    vc = np.asarray(base.base_vertices, dtype=np.float64)
+    fc = np.asarray(base.base_faces, dtype=np.int64)
+    if (reference is not None and len(fq) <= FOLD_FREE_SLACK * target_faces
+            and fold_count(vc, fc, *reference) > 0):  # fmt: skip
+        # the collapse folded against the input (psb 114: 26 of 4,000 faces, which then hold
+        # 98% of the remesh's folded faces); the last verified mesh has none: keep it
+        log.info("simplify: the collapse to %d faces folds; kept the verified %d faces",
+                 target_faces, len(fq))  # fmt: skip
+        return SimplifyResult(vq, fq, "qem-staged" if fq is not f else "none")
+    return SimplifyResult(vc, fc, "collapse")
 
 
 def _staged_qem(

@@ -109,6 +109,7 @@ def test_fold_retry_remeshes_at_twice_the_base_and_keeps_the_less_folded(monkeyp
     assert retry["first_base_faces"] == first.report["base_faces"]
     assert retry["first_folded"] == pytest.approx(_folds(first), abs=1e-6)
     assert retry["retry_base_faces"] >= 2 * cfg.base_faces
+    assert len(retry["attempts"]) == 1  # the own check asks for one retry (no input folds here)
     kept = retry["retry_base_faces"] if retry["kept"] == "retry" else retry["first_base_faces"]
     assert r.report["base_faces"] == r.hierarchy.base_faces == kept
     assert (retry["kept"] == "retry") == (retry["retry_folded"] < retry["first_folded"])
