@@ -57,7 +57,7 @@ INPUT_FOLD_SHARE = 0.01
 #: base sizes the fold retry tries, as multiples of the requested one; without
 #: ``input_fold_retry`` only the first. Measured on the 7 psb meshes over 1% flipped faces
 #: (``docs/remeshing.md``): 4 need 4x or 8x
-FOLD_RETRY_GROWTHS = (2, 4, 8)
+FOLD_RETRY_GROWTHS = (2, 4, 8, 16)
 #: part strategies whose remesh is compared with the repaired input for folds: real closed
 #: surfaces (a doubled open sheet has no outside, a reconstruction is not the input's surface)
 INPUT_FOLD_STRATEGIES = ("closed", "holes filled")
@@ -209,6 +209,8 @@ def _fold_retry(
     tried: list[tuple[int, _Attempt | None, tuple[float, float]]] = []
     for g in growths:
         grown = g * config.base_faces
+        if any(a is not None and a.base_faces >= grown for _, a, _ in tried):
+            continue  # an attempt already stalled above this base: it would come out the same
         try:
             nxt = _attempt(rep, dataclasses.replace(
                 config, base_faces=grown, work_faces=max(config.work_faces, grown)),

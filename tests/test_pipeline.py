@@ -203,7 +203,7 @@ def test_input_fold_retry_grows_the_base_until_the_input_folds_are_under_the_bar
     (2x, 4x, ...) until they are under ``INPUT_FOLD_SHARE``, and the least folded is kept."""
     v, f = _bumpy_sphere(3)
     cfg = RemeshConfig(base_faces=48, depth=2)
-    _scripted_input_folds(monkeypatch, {48: 0.05, 96: 0.08, 192: 0.004, 384: 0.0})
+    _scripted_input_folds(monkeypatch, {48: 0.05, 96: 0.08, 192: 0.004, 384: 0.0, 768: 0.0})
     r = remesh_mesh(v, f, cfg)
     retry = r.report["fold_retry"]
     assert [a["requested_base_faces"] for a in retry["attempts"]] == [96, 192]  # stopped
@@ -223,7 +223,7 @@ def test_input_fold_retry_keeps_the_first_when_no_retry_is_better(monkeypatch):
 
     v, f = _bumpy_sphere(3)
     cfg = RemeshConfig(base_faces=48, depth=2)
-    _scripted_input_folds(monkeypatch, {48: 0.02, 96: 0.03, 192: 0.05, 384: 0.04})
+    _scripted_input_folds(monkeypatch, {48: 0.02, 96: 0.03, 192: 0.05, 384: 0.04, 768: 0.045})
     first = remesh_mesh(v, f, dataclasses.replace(cfg, fold_retry=False))
     r = remesh_mesh(v, f, cfg)
     retry = r.report["fold_retry"]
@@ -231,3 +231,19 @@ def test_input_fold_retry_keeps_the_first_when_no_retry_is_better(monkeypatch):
     assert retry["kept"] == "first" and retry["retry_input_folded"] == 0.03  # the best retry
     assert np.array_equal(r.hierarchy.vertices, first.hierarchy.vertices)
     assert r.report["steps"][-1].endswith("kept the first")
+
+
+def test_input_fold_retry_skips_a_base_an_attempt_already_passed(monkeypatch):
+    """An attempt whose decimation stalled above the next requested base (psb 258: asked for
+    192, got 440) makes the retry at that base pointless: it is skipped."""
+    from remesh import pipeline
+
+    v, f = _bumpy_sphere(3)
+    cfg = RemeshConfig(base_faces=48, depth=1, max_base_growth=8.0)
+    real = pipeline._decimate_part
+    monkeypatch.setattr(pipeline, "_decimate_part", lambda simp, target, *a: real(
+        simp, 3 * target if target == 96 else target, *a))  # fmt: skip (96 comes out >= 192)
+    _scripted_input_folds(monkeypatch, {48: 0.05, 96: 0.05, 192: 0.05, 384: 0.0, 768: 0.0})
+    retry = remesh_mesh(v, f, cfg).report["fold_retry"]
+    assert [a["requested_base_faces"] for a in retry["attempts"]] == [96, 384]
+    assert 192 <= retry["attempts"][0]["base_faces"] < 384
