@@ -55,8 +55,9 @@ FOLD_RETRY_SHARE = 0.005
 #: closed parts is folded against the repaired input (the psb bar: at most 1% flipped faces)
 INPUT_FOLD_SHARE = 0.01
 #: base sizes the fold retry tries, as multiples of the requested one; without
-#: ``input_fold_retry`` only the first. Measured on the 7 psb meshes over 1% flipped faces
-#: (``docs/remeshing.md``): 4 need 4x or 8x
+#: ``input_fold_retry`` only the first. Measured on all 252 psb meshes at base 96
+#: (``docs/remeshing.md``): 7 over 1% flipped faces with the first retry alone, 2 with up to
+#: 8x, none with 16x (258 Bird, thin feathers, needs base 1,536)
 FOLD_RETRY_GROWTHS = (2, 4, 8, 16)
 #: part strategies whose remesh is compared with the repaired input for folds: real closed
 #: surfaces (a doubled open sheet has no outside, a reconstruction is not the input's surface)

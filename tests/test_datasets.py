@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import statistics
 from pathlib import Path
 
@@ -146,23 +147,35 @@ def test_psb_quality_medians():
 
 
 @pytest.mark.slow
-def test_psb_fold_retry_leaves_at_most_two_meshes_over_one_percent():
-    """The fold retry (RemeshConfig.fold_retry) on the same 42 meshes: 6 over 1% without it."""
-    over = {s: round(q.flipped_share, 4) for s, q in _psb_quality() if q.flipped_share > 0.01}
+def test_psb_first_fold_retry_leaves_at_most_two_meshes_over_one_percent():
+    """The remesher the shipped psb models are served with (one retry at twice the base, by its
+    own check; no input fold retry) on the same 42 meshes: 1 over 1% (258 3.5%) when this was
+    written, 6 without any retry."""
+    cfg = dataclasses.replace(PSB, input_fold_retry=False)
+    over = {}
+    for path in _files("psb/meshes", "*.off")[::6]:
+        v, f = load_path(path)
+        h = remesh_mesh(v, f, cfg).hierarchy
+        q = remesh_quality(v, f, h.vertices, h.faces[-1], samples=10000)
+        if q.flipped_share > 0.01:
+            over[path.stem] = round(q.flipped_share, 4)
     assert len(over) <= 2 and max(over.values(), default=0.0) <= 0.04, over
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known gap of the remesher: 1 of these 42 psb meshes has "
-                   "more than 1% flipped faces with the fold retry and the tiny-edge chart (258 "
-                   "Bird 3.5%: thin wings, folds left at base 454; 351 Bearing went from 2.2% "
-                   "to 0.29% at base 96 with the tiny-edge chart); without the retry 6 (351 "
-                   "15.3%, 258 4.8%, 292 1.8%, 82 1.1%, 299 1.1%, 284 1.0%; measured "
-                   "2026-12-15). All 252 psb meshes: 7 over 1% (114, 256, 257, 258, 285, 287, "
-                   "290; 2026-12-21). Strict, so fixing it turns this test red until the mark "
-                   "goes")
 def test_psb_flipped_faces_every_mesh():
-    worst = {s: round(q.flipped_share, 4) for s, q in _psb_quality() if q.flipped_share > 0.01}
+    """The bar: at most 1% flipped faces against the input on every one of the 252 psb meshes
+    (the input fold retry; before it 7 were over, 114 5.4% the worst, and without any retry 6
+    of the 42 above). About 3 minutes."""
+    worst = {}
+    for path in _files("psb/meshes", "*.off"):
+        q = _PSB_QUALITY.get(path.stem)
+        if q is None:
+            v, f = load_path(path)
+            h = remesh_mesh(v, f, PSB).hierarchy
+            q = remesh_quality(v, f, h.vertices, h.faces[-1], samples=10000)
+        if q.flipped_share > 0.01:
+            worst[path.stem] = round(q.flipped_share, 4)
     assert not worst, worst
 
 
