@@ -26,12 +26,13 @@ from .errors import (
     RemeshTimeoutError,
     TooManyFacesError,
 )
-from .hierarchy import MeshHierarchy, build_hierarchy
+from .hierarchy import MeshHierarchy, build_hierarchy, map_faces_to_surface
 from .io import load
 from .maps import TINY_EDGE, SelfParameterization, decimate
 from .parts import KEEP_AREA, MIN_PART_FACES, part_budget, union
+from .quality import face_normals
 from .repair import RepairResult, repair
-from .simplify import fold_count, simplify
+from .simplify import simplify
 from .subdivide import remesh_surface
 from .topology import compact
 
@@ -256,19 +257,27 @@ def _fold_step(base: int, f: tuple[float, float], by_input: bool, first: bool = 
 
 def _input_fold_share(rep: RepairResult, att: _Attempt) -> float:
     """Share of the finest faces on closed parts (:data:`INPUT_FOLD_STRATEGIES`) whose normal
-    opposes that of the repaired input face closest to their centre (``simplify.fold_count``);
-    0 where no kept part is closed."""
+    opposes that of the closest repaired input face *of their own part group* to their centre
+    (where parts pass through each other, another part's face may be closer); 0 where no kept
+    part is closed."""
     kept = rep.kept_parts
     part_group = np.array([p.group for p in kept], dtype=np.int64)
     closed = np.unique([p.group for p in kept if p.strategy in INPUT_FOLD_STRATEGIES])
     if not len(closed):
         return 0.0
     fine, f0 = att.level_faces[-1], len(att.level_faces[0])
-    on = np.isin(att.decimated.base_group[np.arange(len(fine)) % f0], closed)
-    ref = np.isin(part_group[rep.face_part], closed)
+    fine_group = att.decimated.base_group[np.arange(len(fine)) % f0]
+    on = np.isin(fine_group, closed)
+    ref_group = part_group[rep.face_part]
+    ref = np.isin(ref_group, closed)
     if not on.any() or not ref.any():
         return 0.0
-    return fold_count(att.vertices, fine[on], rep.vertices, rep.faces[ref]) / int(on.sum())
+    ref_faces = rep.faces[ref]
+    nearest = map_faces_to_surface(att.vertices, fine[on], rep.vertices, ref_faces,
+                                   input_group=fine_group[on], remeshed_group=ref_group[ref])
+    dots = np.einsum("ij,ij->i", face_normals(att.vertices, fine[on]),
+                     face_normals(rep.vertices, ref_faces)[nearest])  # fmt: skip
+    return float(np.mean(dots < 0.0))
 
 
 @dataclass(frozen=True)

@@ -247,3 +247,38 @@ def test_input_fold_retry_skips_a_base_an_attempt_already_passed(monkeypatch):
     retry = remesh_mesh(v, f, cfg).report["fold_retry"]
     assert [a["requested_base_faces"] for a in retry["attempts"]] == [96, 384]
     assert 192 <= retry["attempts"][0]["base_faces"] < 384
+
+
+def test_input_fold_share_of_several_parts_matches_a_per_part_reference():
+    """Three closed parts side by side (a box, a sphere, a thin plate just over the box): each
+    finest face is compared with the closest repaired face of its own part (point-cloud-utils
+    here, the numba grid in the pipeline)."""
+    import point_cloud_utils as pcu
+
+    from remesh import pipeline
+    from remesh.quality import face_normals
+    from remesh.repair import repair
+
+    box = trimesh.creation.box(extents=(1, 1, 1)).subdivide().subdivide()
+    ball = trimesh.creation.icosphere(3, radius=0.5)
+    ball.apply_translation((1.02, 0, 0))
+    plate = trimesh.creation.box(extents=(0.6, 0.6, 0.02)).subdivide().subdivide()
+    plate.apply_translation((0, 0, 0.511))
+    m = trimesh.util.concatenate([box, ball, plate])
+    v, f = np.asarray(m.vertices), np.asarray(m.faces, dtype=np.int64)
+    cfg = RemeshConfig(base_faces=32, depth=2, fold_retry=False)
+    rep = repair(v, f, cfg)
+    assert [p.strategy for p in rep.kept_parts] == ["closed"] * 3
+    att = pipeline._attempt(rep, cfg, pipeline._Clock(60.0))
+    fine, f0 = att.level_faces[-1], len(att.level_faces[0])
+    fine_group = att.decimated.base_group[np.arange(len(fine)) % f0]
+    ref_group = np.array([p.group for p in rep.kept_parts])[rep.face_part]
+    n_fine, n_ref = face_normals(att.vertices, fine), face_normals(rep.vertices, rep.faces)
+    folded = 0
+    for g in np.unique(fine_group):
+        mine, theirs = fine_group == g, np.flatnonzero(ref_group == g)
+        _, fid, _ = pcu.closest_points_on_mesh(
+            att.vertices[fine[mine]].mean(axis=1), rep.vertices, rep.faces[theirs])
+        folded += int(np.sum(np.einsum("ij,ij->i", n_fine[mine], n_ref[theirs][fid]) < 0))
+    assert len(np.unique(fine_group)) == 3 and folded > 0
+    assert pipeline._input_fold_share(rep, att) == pytest.approx(folded / len(fine), abs=1e-9)
