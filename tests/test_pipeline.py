@@ -282,3 +282,17 @@ def test_input_fold_share_of_several_parts_matches_a_per_part_reference():
         folded += int(np.sum(np.einsum("ij,ij->i", n_fine[mine], n_ref[theirs][fid]) < 0))
     assert len(np.unique(fine_group)) == 3 and folded > 0
     assert pipeline._input_fold_share(rep, att) == pytest.approx(folded / len(fine), abs=1e-9)
+
+
+def test_input_fold_retry_of_several_parts_retries_once(monkeypatch):
+    """Several parts share the base budget with per-part floors and caps: the base grows past
+    twice only for one part, however the input folds stand."""
+    a, _ = _bumpy_sphere(3)
+    v = np.concatenate([a, a + (4.0, 0.0, 0.0)])
+    f1 = _bumpy_sphere(3)[1]
+    f = np.concatenate([f1, f1 + len(a)])
+    cfg = RemeshConfig(base_faces=48, depth=1)
+    _scripted_input_folds(monkeypatch, {48: 0.05, 96: 0.05, 192: 0.05, 384: 0.05, 768: 0.05})
+    r = remesh_mesh(v, f, cfg)
+    assert r.report["n_parts"] == 2
+    assert [a["requested_base_faces"] for a in r.report["fold_retry"]["attempts"]] == [96]
