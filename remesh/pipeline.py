@@ -60,6 +60,10 @@ INPUT_FOLD_SHARE = 0.01
 #: (``docs/remeshing.md``): 7 over 1% flipped faces with the first retry alone, 2 with up to
 #: 8x, none with 16x (258 Bird, thin feathers, needs base 1,536)
 FOLD_RETRY_GROWTHS = (2, 4, 8, 16)
+#: a further fold-retry attempt starts only with this many times the previous one's duration
+#: left before the deadline (``RemeshConfig.timeout_s``): the attempts so far stand, where a
+#: larger base could time the whole remesh out
+RETRY_TIME_MARGIN = 3.0
 #: part strategies whose remesh is compared with the repaired input for folds: real closed
 #: surfaces (a doubled open sheet has no outside, a reconstruction is not the input's surface)
 INPUT_FOLD_STRATEGIES = ("closed", "holes filled")
@@ -213,10 +217,16 @@ def _fold_retry(
     if not too_many(first_f):
         return att, None, []
     tried: list[tuple[int, _Attempt | None, tuple[float, float]]] = []
+    last_s = 0.0
     for g in growths:
         grown = g * config.base_faces
         if any(a is not None and a.base_faces >= grown for _, a, _ in tried):
             continue  # an attempt already stalled above this base: it would come out the same
+        left = clock.deadline - time.monotonic()
+        if tried and left < RETRY_TIME_MARGIN * last_s:  # a larger base takes longer still;
+            log.info("fold retry: %.1f s left, no attempt at base %d", left, grown)
+            break  # the remesh would time out where the attempts so far stand
+        t0 = time.monotonic()
         try:
             nxt = _attempt(rep, dataclasses.replace(
                 config, base_faces=grown, work_faces=max(config.work_faces, grown)),
@@ -226,6 +236,7 @@ def _fold_retry(
             tried.append((grown, None, (np.nan, np.nan)))
             break  # a larger base fails the same way or later
         tried.append((grown, nxt, folds(nxt)))
+        last_s = time.monotonic() - t0
         if tried[-1][2][1] <= INPUT_FOLD_SHARE:  # the own check asks for one retry only: on
             break  # doubled open sheets it stays near 1% at any base (shapedb fold p50 1.3%)
     done = [t for t in tried if t[1] is not None]

@@ -296,3 +296,16 @@ def test_input_fold_retry_of_several_parts_retries_once(monkeypatch):
     r = remesh_mesh(v, f, cfg)
     assert r.report["n_parts"] == 2
     assert [a["requested_base_faces"] for a in r.report["fold_retry"]["attempts"]] == [96]
+
+
+def test_input_fold_retry_stops_growing_before_the_deadline(monkeypatch):
+    """With too little time left for a larger base (``RETRY_TIME_MARGIN`` times the last
+    attempt), the attempts so far stand: the remesh does not time out."""
+    from remesh import pipeline
+
+    v, f = _bumpy_sphere(3)
+    _scripted_input_folds(monkeypatch, {48: 0.05, 96: 0.05, 192: 0.05, 384: 0.05, 768: 0.05})
+    monkeypatch.setattr(pipeline, "RETRY_TIME_MARGIN", 1e9)  # never time enough for another
+    r = remesh_mesh(v, f, RemeshConfig(base_faces=48, depth=1))
+    assert [a["requested_base_faces"] for a in r.report["fold_retry"]["attempts"]] == [96]
+    r.hierarchy.validate()
