@@ -197,15 +197,12 @@ def _fold_retry(
     """``RemeshConfig.fold_retry``: when the remesh has too many folded faces (own check over
     :data:`FOLD_RETRY_SHARE`, or with ``input_fold_retry`` against the repaired input on closed
     parts over :data:`INPUT_FOLD_SHARE`), remesh at twice the base (refusing folded
-    simplifications); with ``input_fold_retry`` and one kept part, go on to the next base of
-    :data:`FOLD_RETRY_GROWTHS` while the folds against the input stay over theirs. Keeps the
-    attempt whose larger fold share is lowest. Returns ``(kept, report row or None, steps)``."""
-    by_input = config.input_fold_retry
-    # the base grows past twice only for one part: the budget of several parts is shared with
-    # per-part floors and caps, so a larger base does not refine the folded ones (shapedb, the
-    # 6 slowest of 200: the input folds stayed level in 3, for 3-5x the time)
-    one_part = len(rep.kept_parts) == 1
-    growths = FOLD_RETRY_GROWTHS if by_input and one_part else FOLD_RETRY_GROWTHS[:1]
+    simplifications); with ``input_fold_retry`` (one kept part: :func:`_by_input`) go on to the
+    next base of :data:`FOLD_RETRY_GROWTHS` while the folds against the input stay over theirs.
+    Keeps the attempt whose larger fold share is lowest. Returns ``(kept, report row or None,
+    steps)``."""
+    by_input = _by_input(config, rep)
+    growths = FOLD_RETRY_GROWTHS if by_input else FOLD_RETRY_GROWTHS[:1]
 
     def folds(a: _Attempt) -> tuple[float, float]:  # (own, against the input)
         return a.fold_share, _input_fold_share(rep, a) if by_input else 0.0
@@ -260,6 +257,15 @@ def _fold_retry(
     end = ", kept the first" if not kept else (
         f", kept base {second.base_faces}" if len(done) > 1 else "")  # fmt: skip
     return (second if kept else att), row, ["; ".join(steps) + end]
+
+
+def _by_input(config: RemeshConfig, rep: RepairResult) -> bool:
+    """``RemeshConfig.input_fold_retry`` applies: on, and one kept part. Several parts share
+    the base budget with per-part floors and caps, so a larger base does not refine the folded
+    ones (shapedb, the 6 slowest of 200: the input folds stayed level in 3, for 3-5x the time),
+    and the check alone, retrying at twice the base, changed no figure there (Hausdorff p90
+    6.85% against 6.65%) for 0.1 s a check: such meshes remesh as without it."""
+    return config.input_fold_retry and len(rep.kept_parts) == 1
 
 
 def _fold_step(base: int, f: tuple[float, float], by_input: bool, first: bool = False) -> str:
@@ -367,7 +373,8 @@ def _decimate_parts(
         t = int(targets[k])
         w = max(int(work[k]), t) if len(kept) > 1 else config.work_faces
         simp = clock.run("simplify", lambda pv=pv, pf=pf, w=w, seed=seed: simplify(
-            pv, pf, w, seed=seed, check_folds=check_folds))  # fmt: skip
+            pv, pf, w, seed=seed, check_folds=check_folds,
+            fold_free=check_folds and _by_input(config, rep)))  # fmt: skip
         cap = int(t * config.max_base_growth) if len(kept) == 1 else max(
             int(t * config.max_base_growth), t + 8 + 16 * info.genus)  # fmt: skip
         try:

@@ -93,7 +93,7 @@ def fold_count(vertices: np.ndarray, faces: np.ndarray, ref_vertices: np.ndarray
 QEM_AGGRESSIVENESS = 3
 #: a QEM result above ``QEM_SLACK * target_faces`` faces counts as failed (it stalled)
 QEM_SLACK = 1.5
-#: ``check_folds``: when the collapse fallback folds against the input, the last verified
+#: ``fold_free``: when the collapse fallback folds against the input, the last verified
 #: mesh (fold-free) is kept instead if it has at most this many times the target faces
 FOLD_FREE_SLACK = 5
 
@@ -127,7 +127,7 @@ def _check_qem(
 
 def simplify(
     vertices: np.ndarray, faces: np.ndarray, target_faces: int, seed: int = 0,
-    check_folds: bool = False,
+    check_folds: bool = False, fold_free: bool = False,
 ) -> SimplifyResult:
     """Simplify ``vertices: [V, 3] f64``, ``faces: [F, 3] i64`` (closed, oriented, one
     component) to about ``target_faces`` faces (QEM may land a few faces off the target).
@@ -135,9 +135,10 @@ def simplify(
     ``F <= target_faces``: returned unchanged (method "none"). ``seed`` only changes the
     collapse order of the fallback. ``check_folds`` also refuses a QEM result (or stage) with a
     face folded against the input (:func:`fold_count`; one closest-face query, 15-60 ms on
-    psb), and where the fallback's collapse folds, keeps the last verified mesh instead (method
-    "qem-staged", or "none": the input) when it has at most ``FOLD_FREE_SLACK`` times the
-    target faces. Errors of the fallback (``BaseSizeUnreachableError``,
+    psb); with ``fold_free`` too, where the fallback's collapse folds against the input, the
+    last verified mesh is kept instead (method "qem-staged", or "none": the input) when it has
+    at most ``FOLD_FREE_SLACK`` times the target faces (``RemeshConfig.input_fold_retry``).
+    Errors of the fallback (``BaseSizeUnreachableError``,
     ``RemeshTimeoutError``) propagate.
     """
     v = np.asarray(vertices, dtype=np.float64)
@@ -164,7 +165,7 @@ def simplify(
     base = decimate(vq, fq, target_faces, seed=seed, record=False)
     vc = np.asarray(base.base_vertices, dtype=np.float64)
     fc = np.asarray(base.base_faces, dtype=np.int64)
-    if (reference is not None and len(fq) <= FOLD_FREE_SLACK * target_faces
+    if (fold_free and reference is not None and len(fq) <= FOLD_FREE_SLACK * target_faces
             and fold_count(vc, fc, *reference) > 0):  # fmt: skip
         # the collapse folded against the input (psb 114: 26 of 4,000 faces, which then hold
         # 98% of the remesh's folded faces); the last verified mesh has none: keep it

@@ -284,18 +284,23 @@ def test_input_fold_share_of_several_parts_matches_a_per_part_reference():
     assert pipeline._input_fold_share(rep, att) == pytest.approx(folded / len(fine), abs=1e-9)
 
 
-def test_input_fold_retry_of_several_parts_retries_once(monkeypatch):
-    """Several parts share the base budget with per-part floors and caps: the base grows past
-    twice only for one part, however the input folds stand."""
-    a, _ = _bumpy_sphere(3)
+def test_input_fold_retry_leaves_several_parts_as_without_it(monkeypatch):
+    """Several parts share the base budget with per-part floors and caps: the input fold retry
+    applies to one kept part only, and a mesh of several remeshes exactly as without it."""
+    a, f1 = _bumpy_sphere(3)
     v = np.concatenate([a, a + (4.0, 0.0, 0.0)])
-    f1 = _bumpy_sphere(3)[1]
     f = np.concatenate([f1, f1 + len(a)])
     cfg = RemeshConfig(base_faces=48, depth=1)
     _scripted_input_folds(monkeypatch, {48: 0.05, 96: 0.05, 192: 0.05, 384: 0.05, 768: 0.05})
-    r = remesh_mesh(v, f, cfg)
-    assert r.report["n_parts"] == 2
-    assert [a["requested_base_faces"] for a in r.report["fold_retry"]["attempts"]] == [96]
+    from remesh import pipeline, simplify
+
+    monkeypatch.setattr(pipeline, "FOLD_RETRY_SHARE", -1.0)  # both retry, by the own check
+    monkeypatch.setattr(simplify, "FOLD_FREE_SLACK", 1e9)  # a fold-free working mesh would do
+    on = remesh_mesh(v, f, cfg)
+    off = remesh_mesh(v, f, dataclasses.replace(cfg, input_fold_retry=False))
+    assert on.report["n_parts"] == 2 and on.report["fold_retry"]["first_input_folded"] is None
+    assert on.report["fold_retry"] == off.report["fold_retry"]
+    assert np.array_equal(on.hierarchy.vertices, off.hierarchy.vertices)
 
 
 def test_input_fold_retry_stops_growing_before_the_deadline(monkeypatch):

@@ -175,16 +175,18 @@ def test_check_folds_keeps_the_verified_mesh_where_the_collapse_folds(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     """psb 114: the fallback's collapse folded against the input where QEM was refused; with
-    ``check_folds`` the last verified (fold-free) mesh is kept instead, if it is at most
-    ``FOLD_FREE_SLACK`` times the target; otherwise, and without the check, the collapse."""
+    ``fold_free`` the last verified (fold-free) mesh is kept instead, if it is at most
+    ``FOLD_FREE_SLACK`` times the target; otherwise, and without it, the collapse."""
     v, f = meshgen.torus(40, 20)  # 1600 faces
     monkeypatch.setattr(simplify_mod, "_qem", lambda vv, ff, t: (vv, ff[: t + 2].copy()))
     monkeypatch.setattr(simplify_mod, "fold_count", lambda *a: 1)  # every collapse folds
     assert simplify_mod.FOLD_FREE_SLACK * 400 >= len(f)
-    kept = simplify(v, f, target_faces=400, check_folds=True)
+    kept = simplify(v, f, target_faces=400, check_folds=True, fold_free=True)
     assert kept.method == "none" and kept.faces is f  # no QEM stage verified: the input
     assert simplify(v, f, target_faces=400).method == "collapse"
-    small = simplify(v, f, target_faces=300 // simplify_mod.FOLD_FREE_SLACK, check_folds=True)
+    assert simplify(v, f, target_faces=400, check_folds=True).method == "collapse"  # as before
+    small = simplify(v, f, target_faces=300 // simplify_mod.FOLD_FREE_SLACK, check_folds=True,
+                     fold_free=True)
     assert small.method == "collapse" and len(small.faces) < len(f)
 
 
@@ -198,6 +200,6 @@ def test_check_folds_keeps_a_verified_qem_stage(monkeypatch: pytest.MonkeyPatch)
     folds = simplify_mod.fold_count
     monkeypatch.setattr(simplify_mod, "fold_count",
                         lambda vv, ff, *ref: 1 if len(ff) <= target else folds(vv, ff, *ref))
-    r = simplify(v, f, target_faces=target, check_folds=True)
+    r = simplify(v, f, target_faces=target, check_folds=True, fold_free=True)
     assert r.method == "qem-staged" and 2 * target <= len(r.faces) <= 5 * target
     _assert_valid(r, 2)
