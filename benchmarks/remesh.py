@@ -35,7 +35,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from remesh.config import RemeshConfig  # noqa: E402
+from remesh.config import LATER_FEATURES, RemeshConfig  # noqa: E402
 from remesh.features import hierarchy_features  # noqa: E402
 from remesh.io import load  # noqa: E402
 from remesh.pipeline import STAGES, remesh_mesh  # noqa: E402
@@ -258,9 +258,7 @@ def main() -> None:
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, "
           f"{__import__('os').cpu_count()} cores, python {platform.python_version()}")
-    features = {"fold_retry": not args.no_fold_retry,
-                "tiny_edge_chart": not args.no_tiny_edge_chart,
-                "input_fold_retry": not args.no_input_fold_retry}  # fmt: skip
+    features = {k: not getattr(args, f"no_{k}") for k in LATER_FEATURES}
     if args.psb_folds:
         psb_folds_table(args.data, step=args.psb_step, **features)
         return

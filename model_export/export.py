@@ -253,7 +253,7 @@ def export_checkpoint(
     remesh_cfg.update(recorded_features(remesh_cfg))
     base = int(remesh_cfg.get("base_faces", RemeshConfig().base_faces))
     growth = float(remesh_cfg.get("max_base_growth", RemeshConfig().max_base_growth))
-    if remesh_cfg["fold_retry"]:  # the retry grows the base: doubled, or up to 8x by input folds
+    if remesh_cfg["fold_retry"]:  # the retry grows the base: doubled, or up to 16x by input folds
         growth *= FOLD_RETRY_GROWTHS[-1 if remesh_cfg["input_fold_retry"] else 0]
     manifest = Manifest(
         name=name or ckpt.get("name") or f"{net.task}-{net.architecture}",

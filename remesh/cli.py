@@ -23,7 +23,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from .config import RemeshConfig
+from .config import LATER_FEATURES, RemeshConfig
 from .io import SUPPORTED_FORMATS
 
 __all__ = ["register", "remesh_dataset", "expand_inputs", "remesh_one"]
@@ -223,9 +223,8 @@ def _main(args: argparse.Namespace) -> int:
         logging.getLogger("remesh").setLevel(logging.WARNING)
     config = RemeshConfig(
         base_faces=args.base, depth=args.depth, work_faces=max(args.work_faces, args.base),
-        timeout_s=args.timeout, fold_retry=not args.no_fold_retry,
-        tiny_edge_chart=not args.no_tiny_edge_chart,
-        input_fold_retry=not args.no_input_fold_retry,
+        timeout_s=args.timeout,
+        **{k: not getattr(args, f"no_{k}") for k in LATER_FEATURES},  # --no-fold-retry, ...
     )
     try:
         inputs = expand_inputs(args.inputs)

@@ -50,10 +50,11 @@ class RemeshConfig:
     #: near-degenerate faces leave the base mesh (``docs/remeshing.md``). Recorded settings that
     #: do not name it predate it: :func:`recorded_features`
     tiny_edge_chart: bool = True
-    #: the fold retry also counts folds against the repaired input on closed parts (the own
-    #: check compares with the simplified working surface, which may itself fold), and keeps
-    #: doubling the base (up to ``remesh.pipeline.FOLD_RETRY_GROWTHS``) while they exceed
-    #: ``remesh.pipeline.INPUT_FOLD_SHARE``; the attempt with the fewest such folds is kept
+    #: for a mesh of one kept part, closed, the fold retry also counts folds against the
+    #: repaired input (the own check compares with the simplified working surface, which may
+    #: itself fold), keeps growing the base (``remesh.pipeline.FOLD_RETRY_GROWTHS``) while they
+    #: exceed ``remesh.pipeline.INPUT_FOLD_SHARE``, simplifies its retries without folds
+    #: (``simplify(fold_free=True)``) and keeps the least folded attempt
     #: (``docs/remeshing.md``). Needs ``fold_retry``. Recorded settings that do not name it
     #: predate it: :func:`recorded_features`
     input_fold_retry: bool = True

@@ -29,8 +29,8 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class SimplifyResult:
     """``vertices: [V, 3] f64``, ``faces: [F, 3] i64``; ``method``: "none" (already small
-    enough, or kept whole by ``check_folds``: the input arrays), "qem" (fast-simplification,
-    verified), "collapse" (fallback) or "qem-staged" (``check_folds``: the fallback's verified
+    enough, or kept whole by ``fold_free``: the input arrays), "qem" (fast-simplification,
+    verified), "collapse" (fallback) or "qem-staged" (``fold_free``: the fallback's verified
     QEM stage, where its collapse folded)."""
 
     vertices: np.ndarray

@@ -88,7 +88,7 @@ def test_test_meshes_remesh(path):
     typed error here is a regression), to a base within the allowed growth: one part within
     ``max_base_growth``; several parts within the parts' budget (the parts of at least 1% of
     the area are always kept, so twice ``part_budget_growth`` bounds a runaway); that times
-    the retry's growth (up to 8x) where the fold retry's remesh was kept."""
+    the retry's growth (up to 16x) where the fold retry's remesh was kept."""
     cfg = RemeshConfig(base_faces=96, depth=3, timeout_s=60.0)
     v, f = load_path(path)
     r = remesh_mesh(v, f, cfg)
@@ -131,11 +131,15 @@ def _psb_quality() -> list:
     """Remesh quality of every 6th psb mesh (42 of 252), computed once per session."""
     if not _PSB_QUALITY:
         for path in _files("psb/meshes", "*.off")[::6]:
-            v, f = load_path(path)
-            h = remesh_mesh(v, f, PSB).hierarchy
-            q = remesh_quality(v, f, h.vertices, h.faces[-1], samples=10000)
-            _PSB_QUALITY[path.stem] = q
+            _PSB_QUALITY[path.stem] = _remesh_quality(path, PSB)
     return list(_PSB_QUALITY.items())
+
+
+def _remesh_quality(path: Path, cfg: RemeshConfig):
+    """Remesh ``path`` with ``cfg`` and measure it against its input (10,000 samples)."""
+    v, f = load_path(path)
+    h = remesh_mesh(v, f, cfg).hierarchy
+    return remesh_quality(v, f, h.vertices, h.faces[-1], samples=10000)
 
 
 @pytest.mark.slow
@@ -154,9 +158,7 @@ def test_psb_first_fold_retry_leaves_at_most_two_meshes_over_one_percent():
     cfg = dataclasses.replace(PSB, input_fold_retry=False)
     over = {}
     for path in _files("psb/meshes", "*.off")[::6]:
-        v, f = load_path(path)
-        h = remesh_mesh(v, f, cfg).hierarchy
-        q = remesh_quality(v, f, h.vertices, h.faces[-1], samples=10000)
+        q = _remesh_quality(path, cfg)
         if q.flipped_share > 0.01:
             over[path.stem] = round(q.flipped_share, 4)
     assert len(over) <= 2 and max(over.values(), default=0.0) <= 0.04, over
@@ -169,11 +171,7 @@ def test_psb_flipped_faces_every_mesh():
     of the 42 above). About 3 minutes."""
     worst = {}
     for path in _files("psb/meshes", "*.off"):
-        q = _PSB_QUALITY.get(path.stem)
-        if q is None:
-            v, f = load_path(path)
-            h = remesh_mesh(v, f, PSB).hierarchy
-            q = remesh_quality(v, f, h.vertices, h.faces[-1], samples=10000)
+        q = _PSB_QUALITY.get(path.stem) or _remesh_quality(path, PSB)
         if q.flipped_share > 0.01:
             worst[path.stem] = round(q.flipped_share, 4)
     assert not worst, worst
