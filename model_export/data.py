@@ -49,8 +49,12 @@ __all__ = [
     "augmented_features",
     "MeshDataset",
     "collate",
+    "size_groups",
     "balanced_batches",
 ]
+
+#: a batch is run in groups whose largest base is at most this many times their smallest
+GROUP_BASE_RATIO = 2.0
 
 log = logging.getLogger(__name__)
 
@@ -230,6 +234,24 @@ def collate(
         target = torch.tensor([int(it["target"]) for it in items], dtype=torch.long)
     meta = [{"shape": it["shape"], "seed": it["seed"], "h": it["h"]} for it in items]
     return args, target, meta
+
+
+def size_groups(bases: Sequence[int], ratio: float = GROUP_BASE_RATIO) -> list[list[int]]:
+    """Positions of a batch's items grouped by base size, smallest first, so that no group's
+    largest base exceeds ``ratio`` times its smallest.
+
+    ``model_inputs`` pads a batch to its largest base, so one remesh at base 768 among fifteen
+    at base 96 costs as much as sixteen at 768; run group by group (:func:`collate` each), the
+    batch costs about its unpadded size. Every position appears once; ties keep batch order.
+    """
+    if ratio < 1:
+        raise ValueError(f"ratio must be at least 1, got {ratio}")
+    groups: list[list[int]] = []
+    for i in np.argsort(np.asarray(bases), kind="stable").tolist():
+        if not groups or bases[i] > ratio * bases[groups[-1][0]]:
+            groups.append([])
+        groups[-1].append(int(i))
+    return groups
 
 
 def balanced_batches(

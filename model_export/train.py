@@ -40,6 +40,7 @@ from .data import (
     read_class_csv,
     read_split,
     resolve_label_names,
+    size_groups,
 )
 from .losses import supcon_loss, triplet_loss
 from .networks import MeshNetwork, build_network
@@ -113,12 +114,30 @@ def _model_kwargs(cfg: TrainConfig, info: dict[str, Any]) -> dict[str, Any]:
     return {"n_classes": len(info["labels"]), "depth": info["depth"]}
 
 
-def _loss(cfg: TrainConfig, out: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def _loss(cfg: TrainConfig, outs: list[torch.Tensor], targets: list[torch.Tensor]) -> torch.Tensor:
+    """The loss of one batch run in size groups (:func:`_run_groups`): the same value as the
+    batch run whole, since padded faces carry ``IGNORE`` and the mean runs over real ones."""
+    if cfg.task == "segment":  # [b, K, F_g] per group -> [sum of b * F_g, K]
+        outs = [o.transpose(1, 2).reshape(-1, o.shape[1]) for o in outs]
+        targets = [t.reshape(-1) for t in targets]
+    out, target = torch.cat(outs), torch.cat(targets)
     if cfg.task == "embed":
         if cfg.loss == "triplet":
             return triplet_loss(out, target, cfg.margin)
         return supcon_loss(out, target, cfg.temperature)
     return F.cross_entropy(out, target, ignore_index=IGNORE, label_smoothing=cfg.label_smoothing)
+
+
+def _run_groups(
+    net: MeshNetwork, items: list[dict], task: str
+) -> list[tuple[torch.Tensor, torch.Tensor, list[torch.Tensor], list[dict]]]:
+    """Run a batch group by group of similar base size (``data.size_groups``), each padded
+    only to its own largest base: ``[(out, target, args, meta)]`` per group."""
+    runs = []
+    for g in size_groups([it["h"].base_faces for it in items]):
+        args, target, meta = collate([items[k] for k in g], net.input_names, task)
+        runs.append((net(*args), target, args, meta))
+    return runs
 
 
 def learning_rate(cfg: TrainConfig, step: int, steps_per_epoch: int) -> float:
@@ -168,10 +187,13 @@ def validate(net: MeshNetwork, ds: MeshDataset, batch_size: int = 8) -> dict[str
     per_shape: dict[str, list[np.ndarray]] = {}  # shape -> per remeshing: probs [K] | emb [E]
     correct = total = 0
     raw_probs: dict[str, list[np.ndarray]] = {}  # shape -> per remeshing: [F_in, K]
-    for i in range(0, len(ds), batch_size):
-        items = [ds[j] for j in range(i, min(i + batch_size, len(ds)))]
-        args, target, meta = collate(items, net.input_names, ds.task)
-        out = net(*args)
+    runs = (
+        run
+        for i in range(0, len(ds), batch_size)
+        for run in _run_groups(
+            net, [ds[j] for j in range(i, min(i + batch_size, len(ds)))], ds.task)
+    )
+    for out, target, args, meta in runs:
         if ds.task == "segment":
             pred = out.argmax(1)
             ok = target != IGNORE
@@ -191,7 +213,7 @@ def validate(net: MeshNetwork, ds: MeshDataset, batch_size: int = 8) -> dict[str
                 softmax(o) if ds.task == "classify" else o)
         if ds.task == "classify":
             correct += int((out.argmax(1) == target).sum())
-            total += len(items)
+            total += len(meta)
     cls = {s.shape: s.target for s in ds.samples}
     if ds.task == "segment":
         res = {"val_acc": correct / max(total, 1)}
@@ -294,18 +316,18 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         for idx in bar:
             for group in opt.param_groups:
                 group["lr"] = learning_rate(cfg, step, len(batches))
-            args, target, _ = collate([tr[i] for i in idx], net.input_names, cfg.task)
-            outp = net(*args)
-            loss = _loss(cfg, outp, target)
+            runs = _run_groups(net, [tr[i] for i in idx], cfg.task)
+            loss = _loss(cfg, [r[0] for r in runs], [r[1] for r in runs])
             opt.zero_grad()
             loss.backward()
             opt.step()
             step += 1
             losses.append(float(loss.detach()))
             if cfg.task != "embed":
-                ok = target != IGNORE
-                hits += int((outp.argmax(1)[ok] == target[ok]).sum())
-                seen += int(ok.sum())
+                for outp, target, _, _ in runs:
+                    ok = target != IGNORE
+                    hits += int((outp.detach().argmax(1)[ok] == target[ok]).sum())
+                    seen += int(ok.sum())
             bar.set_postfix(loss=f"{np.mean(losses):.4f}")
             if cfg.max_steps and step >= cfg.max_steps:
                 break

@@ -18,6 +18,7 @@ from model_export.data import (
     parse_remeshed_name,
     remeshed_face_labels,
     resolve_label_names,
+    size_groups,
 )
 from model_export.synthetic import sphere_levels
 from remesh.features import hierarchy_features
@@ -197,6 +198,54 @@ def test_balanced_batches_have_positives() -> None:
     for batch in balanced_batches(classes, 6, np.random.default_rng(0)):
         got = [classes[i] for i in batch]
         assert len(batch) == 6 and all(got.count(c) >= 2 for c in set(got))
+
+
+def test_size_groups_golden_values() -> None:
+    assert size_groups([96, 768, 96, 192, 200, 1536, 96]) == [[0, 2, 6, 3], [4], [1, 5]]
+    assert size_groups([12]) == [[0]]
+    assert size_groups([50, 40, 30], ratio=1) == [[2], [1], [0]]
+    groups = size_groups(list(np.random.default_rng(0).integers(4, 2000, 64)))
+    assert sorted(i for g in groups for i in g) == list(range(64))
+    with pytest.raises(ValueError, match="at least 1"):
+        size_groups([4], ratio=0.5)
+
+
+def _mixed_items(task: str, depth: int = 3) -> list[dict]:
+    """Six items of bases 12, 160 and 40 (three size groups), classes 0/1, face labels by z."""
+    items = []
+    for k, n in enumerate([12, 160, 40, 12, 160, 40]):
+        v, levels = sphere_levels(n, depth)
+        v = v / np.linalg.norm(v, axis=1, keepdims=True) * (1.0 + 0.1 * k)
+        h = build_hierarchy(v, levels, v, levels[-1])
+        target = (v[h.faces[-1]].mean(1)[:, 2] > 0).astype(np.int64) if task == "segment" else k % 2
+        items.append({"h": h, "feats": hierarchy_features(h), "target": target,
+                      "shape": f"s{k}", "seed": 0})
+    return items
+
+
+@pytest.mark.parametrize("task", ["classify", "segment", "embed"])
+def test_batch_run_in_size_groups_gives_the_whole_batch_loss(task) -> None:
+    from model_export.data import collate
+    from model_export.networks import build_network
+    from model_export.train import TrainConfig, _loss, _model_kwargs, _run_groups
+
+    cfg = TrainConfig(task=task, label_smoothing=0.1)
+    torch.manual_seed(0)
+    net = build_network(cfg.arch, **_model_kwargs(cfg, {"depth": 3, "labels": ["a", "b"]}))
+    net.eval()  # running BN statistics: each item's output is independent of the batch
+    items = _mixed_items(task)
+    with torch.no_grad():
+        runs = _run_groups(net, items, task)
+        args, target, _ = collate(items, net.input_names, task)
+        whole = _loss(cfg, [net(*args)], [target])
+    assert [len(r[3]) for r in runs] == [2, 2, 2]  # bases 12, 40, 160
+    assert [r[2][1].shape[1] for r in runs] == [12, 40, 160]  # each padded to its own base
+    grouped = _loss(cfg, [r[0] for r in runs], [r[1] for r in runs])
+    assert float(grouped) == pytest.approx(float(whole), rel=1e-5)
+    net.train()
+    runs = _run_groups(net, items, task)
+    _loss(cfg, [r[0] for r in runs], [r[1] for r in runs]).backward()
+    assert all(p.grad is None or torch.isfinite(p.grad).all() for p in net.parameters())
 
 
 HUMAN_SEG = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "human_seg"
