@@ -114,13 +114,7 @@ def _model_kwargs(cfg: TrainConfig, info: dict[str, Any]) -> dict[str, Any]:
     return {"n_classes": len(info["labels"]), "depth": info["depth"]}
 
 
-def _loss(cfg: TrainConfig, outs: list[torch.Tensor], targets: list[torch.Tensor]) -> torch.Tensor:
-    """The loss of one batch run in size groups (:func:`_run_groups`): the same value as the
-    batch run whole, since padded faces carry ``IGNORE`` and the mean runs over real ones."""
-    if cfg.task == "segment":  # [b, K, F_g] per group -> [sum of b * F_g, K]
-        outs = [o.transpose(1, 2).reshape(-1, o.shape[1]) for o in outs]
-        targets = [t.reshape(-1) for t in targets]
-    out, target = torch.cat(outs), torch.cat(targets)
+def _loss(cfg: TrainConfig, out: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     if cfg.task == "embed":
         if cfg.loss == "triplet":
             return triplet_loss(out, target, cfg.margin)
@@ -132,7 +126,11 @@ def _run_groups(
     net: MeshNetwork, items: list[dict], task: str
 ) -> list[tuple[torch.Tensor, torch.Tensor, list[torch.Tensor], list[dict]]]:
     """Run a batch group by group of similar base size (``data.size_groups``), each padded
-    only to its own largest base: ``[(out, target, args, meta)]`` per group."""
+    only to its own largest base: ``[(out, target, args, meta)]`` per group.
+
+    For evaluation only: in eval mode an item's output does not depend on its batch, while in
+    training masked BatchNorm takes its statistics over the group, not the batch (a resumed
+    psb-embedder run in groups went from loss 0.013 to 0.30 in one epoch)."""
     runs = []
     for g in size_groups([it["h"].base_faces for it in items]):
         args, target, meta = collate([items[k] for k in g], net.input_names, task)
@@ -316,18 +314,18 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         for idx in bar:
             for group in opt.param_groups:
                 group["lr"] = learning_rate(cfg, step, len(batches))
-            runs = _run_groups(net, [tr[i] for i in idx], cfg.task)
-            loss = _loss(cfg, [r[0] for r in runs], [r[1] for r in runs])
+            args, target, _ = collate([tr[i] for i in idx], net.input_names, cfg.task)
+            outp = net(*args)
+            loss = _loss(cfg, outp, target)
             opt.zero_grad()
             loss.backward()
             opt.step()
             step += 1
             losses.append(float(loss.detach()))
             if cfg.task != "embed":
-                for outp, target, _, _ in runs:
-                    ok = target != IGNORE
-                    hits += int((outp.detach().argmax(1)[ok] == target[ok]).sum())
-                    seen += int(ok.sum())
+                ok = target != IGNORE
+                hits += int((outp.argmax(1)[ok] == target[ok]).sum())
+                seen += int(ok.sum())
             bar.set_postfix(loss=f"{np.mean(losses):.4f}")
             if cfg.max_steps and step >= cfg.max_steps:
                 break

@@ -224,28 +224,38 @@ def _mixed_items(task: str, depth: int = 3) -> list[dict]:
 
 
 @pytest.mark.parametrize("task", ["classify", "segment", "embed"])
-def test_batch_run_in_size_groups_gives_the_whole_batch_loss(task) -> None:
+def test_batch_run_in_size_groups_gives_each_item_its_whole_batch_output(task) -> None:
     from model_export.data import collate
     from model_export.networks import build_network
-    from model_export.train import TrainConfig, _loss, _model_kwargs, _run_groups
+    from model_export.train import TrainConfig, _model_kwargs, _run_groups
+    from remesh.batching import pad_face_ids
 
-    cfg = TrainConfig(task=task, label_smoothing=0.1)
+    cfg = TrainConfig(task=task)
     torch.manual_seed(0)
     net = build_network(cfg.arch, **_model_kwargs(cfg, {"depth": 3, "labels": ["a", "b"]}))
     net.eval()  # running BN statistics: each item's output is independent of the batch
     items = _mixed_items(task)
     with torch.no_grad():
         runs = _run_groups(net, items, task)
-        args, target, _ = collate(items, net.input_names, task)
-        whole = _loss(cfg, [net(*args)], [target])
+        args, _, meta = collate(items, net.input_names, task)
+        whole = net(*args).numpy()
     assert [len(r[3]) for r in runs] == [2, 2, 2]  # bases 12, 40, 160
     assert [r[2][1].shape[1] for r in runs] == [12, 40, 160]  # each padded to its own base
-    grouped = _loss(cfg, [r[0] for r in runs], [r[1] for r in runs])
-    assert float(grouped) == pytest.approx(float(whole), rel=1e-5)
-    net.train()
-    runs = _run_groups(net, items, task)
-    _loss(cfg, [r[0] for r in runs], [r[1] for r in runs]).backward()
-    assert all(p.grad is None or torch.isfinite(p.grad).all() for p in net.parameters())
+
+    def per_item(out, n_pad, hs):
+        if task != "segment":
+            return list(out)
+        return [out[b][:, pad_face_ids(np.arange(len(h.faces[-1])), h.base_faces, n_pad)]
+                for b, h in enumerate(hs)]
+
+    want = per_item(whole, 160, [m["h"] for m in meta])
+    got = {}
+    for out, _, a, m in runs:
+        for mm, o in zip(m, per_item(out.numpy(), a[1].shape[1], [x["h"] for x in m]),
+                         strict=True):
+            got[mm["shape"]] = o
+    for k, it in enumerate(items):
+        np.testing.assert_allclose(got[it["shape"]], want[k], rtol=1e-4, atol=1e-5)
 
 
 HUMAN_SEG = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "human_seg"
