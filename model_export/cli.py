@@ -21,6 +21,8 @@ _HELP = {
     "out": "output folder (best.pt, last.pt, log.csv, curves.png)",
     "arch": "vgg | unet | deeplabv3plus | vgg-embed (default per task)",
     "label_names": "comma-separated label names in output order (default: sorted)",
+    "padded": "pad each batch to its largest base instead of packing its meshes side by side "
+    "(the same outputs and gradients, slower where base sizes differ; remesh.batching)",
     "max_steps": "stop after this many optimiser steps (0: no limit)",
     "resume": "continue from this last.pt",
     "init": "start from the weights of this checkpoint that match by name and shape "

@@ -42,6 +42,7 @@ class TrainConfig:
     temperature: float = 0.1
     margin: float = 0.2
     embedding_dim: int = 128
+    padded: bool = False  # pad batches to their largest base (slower; packing gives the same)
     max_steps: int = 0  # stop after this many optimiser steps in all (0: no limit)
     resume: str = ""  # a last.pt to continue from
     init: str = ""  # a checkpoint whose matching weights (same name and shape) start this run

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from remesh.batching import model_inputs, pad_face_ids
+from remesh.batching import model_inputs, packed_offsets, pad_face_ids
 from remesh.errors import MeshError
 from remesh.features import hierarchy_features, random_rotation
 from remesh.hierarchy import MeshHierarchy, map_faces_to_surface
@@ -49,12 +49,9 @@ __all__ = [
     "augmented_features",
     "MeshDataset",
     "collate",
-    "size_groups",
     "balanced_batches",
 ]
 
-#: a batch is run in groups whose largest base is at most this many times their smallest
-GROUP_BASE_RATIO = 2.0
 
 log = logging.getLogger(__name__)
 
@@ -216,42 +213,34 @@ class MeshDataset(torch.utils.data.Dataset):
 
 
 def collate(
-    items: Sequence[dict], input_names: Sequence[str], task: str
+    items: Sequence[dict], input_names: Sequence[str], task: str, packed: bool = False
 ) -> tuple[list[torch.Tensor], torch.Tensor, list[dict]]:
-    """Batch items: network arguments in ``input_names`` order (``remesh.batching``, padded at
-    the base level), targets (``[B]`` or ``[B, N * 4**D]`` with ``IGNORE`` on padding), meta."""
+    """Batch items: network arguments in ``input_names`` order (``remesh.batching``: padded at
+    the base level, or with ``packed`` side by side in one row, so a batch costs its real faces
+    only and the outputs are the padded batch's), targets (``[B]``, or ``[rows, N * 4**D]``
+    face labels with ``IGNORE`` on padding) and meta: per item its ``shape``, ``seed``, ``h``
+    and where its faces are, ``row`` and ``offset`` in rows of ``n`` base faces
+    (``pad_face_ids(f, h.base_faces, n, offset)``)."""
     hs = [it["h"] for it in items]
-    inp = model_inputs(hs, [it["feats"] for it in items], list(input_names))
+    inp = model_inputs(hs, [it["feats"] for it in items], list(input_names), packed=packed)
     args = [torch.from_numpy(inp[n]) for n in input_names]
+    n_rows, n = inp["feats"].shape[0], inp["mask"].shape[1]
+    offsets = packed_offsets([h.base_faces for h in hs]) if packed else [0] * len(hs)
+    rows = [0] * len(hs) if packed else list(range(len(hs)))
+    meta = [
+        {"shape": it["shape"], "seed": it["seed"], "h": it["h"], "row": r, "offset": o, "n": n}
+        for it, r, o in zip(items, rows, offsets, strict=True)
+    ]
     if task == "segment":
-        n_pad, depth = inp["mask"].shape[1], hs[0].depth
-        t = np.full((len(items), n_pad * 4**depth), IGNORE, dtype=np.int64)
-        for b, (h, it) in enumerate(zip(hs, items, strict=True)):
+        depth = hs[0].depth
+        t = np.full((n_rows, n * 4**depth), IGNORE, dtype=np.int64)
+        for h, it, m in zip(hs, items, meta, strict=True):
             f = np.arange(len(h.faces[-1]))
-            t[b, pad_face_ids(f, h.base_faces, n_pad)] = it["target"]
+            t[m["row"], pad_face_ids(f, h.base_faces, n, m["offset"])] = it["target"]
         target = torch.from_numpy(t)
     else:
         target = torch.tensor([int(it["target"]) for it in items], dtype=torch.long)
-    meta = [{"shape": it["shape"], "seed": it["seed"], "h": it["h"]} for it in items]
     return args, target, meta
-
-
-def size_groups(bases: Sequence[int], ratio: float = GROUP_BASE_RATIO) -> list[list[int]]:
-    """Positions of a batch's items grouped by base size, smallest first, so that no group's
-    largest base exceeds ``ratio`` times its smallest.
-
-    ``model_inputs`` pads a batch to its largest base, so one remesh at base 768 among fifteen
-    at base 96 costs as much as sixteen at 768; run group by group (:func:`collate` each), the
-    batch costs about its unpadded size. Every position appears once; ties keep batch order.
-    """
-    if ratio < 1:
-        raise ValueError(f"ratio must be at least 1, got {ratio}")
-    groups: list[list[int]] = []
-    for i in np.argsort(np.asarray(bases), kind="stable").tolist():
-        if not groups or bases[i] > ratio * bases[groups[-1][0]]:
-            groups.append([])
-        groups[-1].append(int(i))
-    return groups
 
 
 def balanced_batches(

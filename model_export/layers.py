@@ -34,6 +34,7 @@ __all__ = [
     "BilinearUpsample",
     "FeaturePropagation",
     "masked_global_pool",
+    "spread_to_faces",
 ]
 
 
@@ -176,6 +177,8 @@ class MaskedBatchNorm(nn.Module):
             mean = rows.mean(dim=0)
             var = ((rows - mean) ** 2).mean(dim=0)
         else:
+            if mask.shape[0] != x.shape[0]:  # a packed row: one mask row per mesh
+                mask = mask.sum(dim=0, keepdim=True)
             m = mask.reshape(-1, 1).to(x.dtype)
             n = m.sum()
             mean = (rows * m).sum(dim=0) / n
@@ -240,7 +243,8 @@ class FeaturePropagation(nn.Module):
 
 
 def masked_global_pool(x: Tensor, mask: Tensor | None, mode: str = "mean") -> Tensor:
-    """Global pooling over real faces: ``x: [B, F, C]``, ``mask: [B, F]`` -> ``[B, C]``."""
+    """Global pooling over real faces: ``x: [B, F, C]``, ``mask: [B, F]`` -> ``[B, C]``; a
+    packed row (``x: [1, F, C]``, ``mask: [M, F]``, ``remesh.batching``) -> ``[M, C]``."""
     if mode not in ("max", "mean"):
         raise ValueError(f"mode must be 'max' or 'mean', got {mode!r}")
     if mask is None:
@@ -249,3 +253,12 @@ def masked_global_pool(x: Tensor, mask: Tensor | None, mode: str = "mean") -> Te
     if mode == "max":
         return (x + (m - 1.0) * 1e30).amax(dim=1)
     return (x * m).sum(dim=1) / m.sum(dim=1).clamp(min=1.0)
+
+
+def spread_to_faces(g: Tensor, mask: Tensor, x: Tensor) -> Tensor:
+    """Per-mesh vectors ``g: [M, C]`` (a global pool's) on the faces of ``x: [B, F, *]``:
+    ``[B, F, C]``, each face its mesh's row. Padded layout (``B == M``): a broadcast; a packed
+    row (``B == 1``, ``mask: [M, F]``, ``remesh.batching``): each face takes its mesh's row."""
+    if x.shape[0] == mask.shape[0]:
+        return g.unsqueeze(1).expand(-1, x.shape[1], -1)
+    return (mask.transpose(0, 1).to(g.dtype) @ g).unsqueeze(0)

@@ -23,6 +23,7 @@ from .layers import (
     MeshUnpool,
     level_mask,
     masked_global_pool,
+    spread_to_faces,
 )
 
 __all__ = [
@@ -368,7 +369,7 @@ class DeepLabV3Plus(MeshNetwork):
         for conv, r in zip(self.aspp[1:], self.dilations, strict=True):
             branches.append(conv(x, inp[f"dil{r}_{d - 3}"], m3))
         g = self.aspp_pool(masked_global_pool(x, m3, "mean"), None, None)  # [B, A]
-        branches.append(g.unsqueeze(1).expand(-1, x.shape[1], -1))
+        branches.append(spread_to_faces(g, m3, x))
         y = self.drop(self.aspp_proj(torch.cat(branches, dim=-1), None, m3))
         y = self.bil(self.bil(y, n3), n2)  # level D-1
         y = torch.cat([y, self.low(low, None, masks[d - 1])], dim=-1)

@@ -40,7 +40,6 @@ from .data import (
     read_class_csv,
     read_split,
     resolve_label_names,
-    size_groups,
 )
 from .losses import supcon_loss, triplet_loss
 from .networks import MeshNetwork, build_network
@@ -122,22 +121,6 @@ def _loss(cfg: TrainConfig, out: torch.Tensor, target: torch.Tensor) -> torch.Te
     return F.cross_entropy(out, target, ignore_index=IGNORE, label_smoothing=cfg.label_smoothing)
 
 
-def _run_groups(
-    net: MeshNetwork, items: list[dict], task: str
-) -> list[tuple[torch.Tensor, torch.Tensor, list[torch.Tensor], list[dict]]]:
-    """Run a batch group by group of similar base size (``data.size_groups``), each padded
-    only to its own largest base: ``[(out, target, args, meta)]`` per group.
-
-    For evaluation only: in eval mode an item's output does not depend on its batch, while in
-    training masked BatchNorm takes its statistics over the group, not the batch (a resumed
-    psb-embedder run in groups went from loss 0.013 to 0.30 in one epoch)."""
-    runs = []
-    for g in size_groups([it["h"].base_faces for it in items]):
-        args, target, meta = collate([items[k] for k in g], net.input_names, task)
-        runs.append((net(*args), target, args, meta))
-    return runs
-
-
 def learning_rate(cfg: TrainConfig, step: int, steps_per_epoch: int) -> float:
     """Learning rate for optimiser step ``step`` (0-based): linear warm-up over
     ``warmup_epochs``, then constant or a cosine decay reaching 0 after ``epochs`` epochs.
@@ -185,25 +168,21 @@ def validate(net: MeshNetwork, ds: MeshDataset, batch_size: int = 8) -> dict[str
     per_shape: dict[str, list[np.ndarray]] = {}  # shape -> per remeshing: probs [K] | emb [E]
     correct = total = 0
     raw_probs: dict[str, list[np.ndarray]] = {}  # shape -> per remeshing: [F_in, K]
-    runs = (
-        run
-        for i in range(0, len(ds), batch_size)
-        for run in _run_groups(
-            net, [ds[j] for j in range(i, min(i + batch_size, len(ds)))], ds.task)
-    )
-    for out, target, args, meta in runs:
+    for i in range(0, len(ds), batch_size):
+        items = [ds[j] for j in range(i, min(i + batch_size, len(ds)))]
+        args, target, meta = collate(items, net.input_names, ds.task, packed=True)
+        out = net(*args)
         if ds.task == "segment":
             pred = out.argmax(1)
             ok = target != IGNORE
             correct += int((pred[ok] == target[ok]).sum())
             total += int(ok.sum())
-            n_pad = args[1].shape[1]
-            probs = softmax(out.numpy(), axis=1)  # [B, K, N * 4**D]
-            for b, m in enumerate(meta):
+            probs = softmax(out.numpy(), axis=1)  # [rows, K, N * 4**D]
+            for m in meta:
                 h = m["h"]
-                if h.input_to_remeshed is not None:
-                    f = pad_face_ids(h.input_to_remeshed, h.base_faces, n_pad)  # [F_in]
-                    raw_probs.setdefault(m["shape"], []).append(probs[b][:, f].T)
+                if h.input_to_remeshed is not None:  # [F_in]
+                    f = pad_face_ids(h.input_to_remeshed, h.base_faces, m["n"], m["offset"])
+                    raw_probs.setdefault(m["shape"], []).append(probs[m["row"]][:, f].T)
             continue
         for b, m in enumerate(meta):
             o = out[b].numpy()
@@ -211,7 +190,7 @@ def validate(net: MeshNetwork, ds: MeshDataset, batch_size: int = 8) -> dict[str
                 softmax(o) if ds.task == "classify" else o)
         if ds.task == "classify":
             correct += int((out.argmax(1) == target).sum())
-            total += len(meta)
+            total += len(items)
     cls = {s.shape: s.target for s in ds.samples}
     if ds.task == "segment":
         res = {"val_acc": correct / max(total, 1)}
@@ -314,7 +293,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         for idx in bar:
             for group in opt.param_groups:
                 group["lr"] = learning_rate(cfg, step, len(batches))
-            args, target, _ = collate([tr[i] for i in idx], net.input_names, cfg.task)
+            args, target, _ = collate(
+                [tr[i] for i in idx], net.input_names, cfg.task, packed=not cfg.padded)
             outp = net(*args)
             loss = _loss(cfg, outp, target)
             opt.zero_grad()

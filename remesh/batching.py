@@ -15,6 +15,17 @@ which is again block layout for base size ``N`` (the children of ``f'`` are the 
 children of ``f``). Padded faces are those with ``f' % N >= n``: a padded base face ``i`` and all
 its descendants ``p * N + i``. They point to themselves in every index input, have zero features
 and ``mask[b, i] = 0``.
+
+Training can also *pack* a batch (``model_inputs(..., packed=True)``): the meshes are laid side
+by side in one batch row of ``N = sum n_b`` base faces, mesh ``b`` at base offset ``o_b``::
+
+    f' = (f // n) * N + o_b + (f % n)    # pad_face_ids(f, n, N, o_b)
+
+again block layout (the disjoint union is a mesh of base size ``N``), with no padded face, so a
+batch costs its real faces only. ``mask`` is then ``[B, N]`` with row ``b`` marking mesh ``b``'s
+base faces: masked BatchNorm takes its statistics over the same faces as in the padded layout and
+global pooling gives one row per mesh, so a network's outputs are those of the padded batch.
+This layout is not an ONNX input (its ``mask`` has more rows than ``feats``); serving pads.
 """
 
 from __future__ import annotations
@@ -27,16 +38,17 @@ from .errors import IndexRangeError, ModelInputError
 from .hierarchy import MeshHierarchy
 from .manifest import IndexSpec, TensorSpec, parse_index_name
 
-__all__ = ["pad_face_ids", "model_inputs", "validate_inputs", "unpad_faces"]
+__all__ = ["pad_face_ids", "packed_offsets", "model_inputs", "validate_inputs", "unpad_faces"]
 
 N_FEATS = 13
 
 
-def pad_face_ids(f: np.ndarray, base: int, padded_base: int) -> np.ndarray:
+def pad_face_ids(f: np.ndarray, base: int, padded_base: int, offset: int = 0) -> np.ndarray:
     """Face ids of a mesh with ``base`` base faces in the layout padded to ``padded_base``
-    (any level; see the module docstring): ``(f // base) * padded_base + f % base``."""
+    (any level; see the module docstring): ``(f // base) * padded_base + offset + f % base``;
+    ``offset`` places the mesh in a packed row."""
     f = np.asarray(f, dtype=np.int64)
-    return (f // base) * padded_base + f % base
+    return (f // base) * padded_base + offset + f % base
 
 
 def _index_array(h: MeshHierarchy, spec: IndexSpec) -> np.ndarray:
@@ -53,6 +65,7 @@ def model_inputs(
     input_names: Sequence[str],
     *,
     pad_to: int | None = None,
+    packed: bool = False,
 ) -> dict[str, np.ndarray]:
     """Batch ``hierarchies`` (all of one depth ``D``) into the inputs named ``input_names``.
 
@@ -60,6 +73,9 @@ def model_inputs(
     ``feats [B, 13, N * 4**D] float32``, ``mask [B, N] float32`` and for each index input
     ``nbr{d} [B, N * 4**d, 3]``, ``ring{d} [B, N * 4**d, 9]``, ``dil{r}_{d} [B, N * 4**d, 3]``
     int64 local face ids, with ``N = pad_to`` or the largest base size in the batch.
+    ``packed``: one row (``feats [1, 13, N * 4**D]``, index inputs ``[1, ...]``) holding every
+    mesh at the offsets of :func:`packed_offsets`, ``N`` the sum of the base sizes; ``mask``
+    keeps one row per mesh (module docstring). Training only.
     Raises ``ValueError`` on inconsistent arguments (depths, feature shapes, unknown names).
     """
     if len(hierarchies) == 0 or len(hierarchies) != len(feats):
@@ -70,26 +86,34 @@ def model_inputs(
             f"all hierarchies must have depth {depth}: {[h.depth for h in hierarchies]}"
         )
     bases = [h.base_faces for h in hierarchies]
-    n_pad = max(bases) if pad_to is None else int(pad_to)
-    if n_pad < max(bases):
-        raise ValueError(f"pad_to={n_pad} is smaller than the largest base size {max(bases)}")
     n_b = len(hierarchies)
+    if packed:
+        if pad_to is not None:
+            raise ValueError("pad_to does not apply to a packed batch")
+        offsets, n_pad, rows_of = packed_offsets(bases), sum(bases), [0] * n_b
+    else:
+        n_pad = max(bases) if pad_to is None else int(pad_to)
+        if n_pad < max(bases):
+            raise ValueError(f"pad_to={n_pad} is smaller than the largest base size {max(bases)}")
+        offsets, rows_of = [0] * n_b, list(range(n_b))
+    n_rows = 1 if packed else n_b
     out: dict[str, np.ndarray] = {}
     for name in input_names:
         if name == "feats":
-            x = np.zeros((n_b, N_FEATS, n_pad * 4**depth), dtype=np.float32)
+            x = np.zeros((n_rows, N_FEATS, n_pad * 4**depth), dtype=np.float32)
             for b, (h, fb) in enumerate(zip(hierarchies, feats, strict=True)):
                 fb = np.asarray(fb)
                 if fb.shape != (N_FEATS, len(h.faces[depth])):
                     raise ValueError(
                         f"feats[{b}] must be [13, {len(h.faces[depth])}], got {fb.shape}"
                     )
-                x[b][:, pad_face_ids(np.arange(fb.shape[1]), h.base_faces, n_pad)] = fb
+                f = pad_face_ids(np.arange(fb.shape[1]), h.base_faces, n_pad, offsets[b])
+                x[rows_of[b]][:, f] = fb
             out[name] = x
         elif name == "mask":
             m = np.zeros((n_b, n_pad), dtype=np.float32)
-            for b, n in enumerate(bases):
-                m[b, :n] = 1.0
+            for b, (n, o) in enumerate(zip(bases, offsets, strict=True)):
+                m[b, o : o + n] = 1.0
             out[name] = m
         else:
             spec = parse_index_name(name)
@@ -99,15 +123,20 @@ def model_inputs(
                 raise ValueError(f"input {name!r} needs level {spec.level} > depth {depth}")
             n_f = n_pad * 4**spec.level
             idx = np.broadcast_to(
-                np.arange(n_f, dtype=np.int64)[None, :, None], (n_b, n_f, spec.width)
+                np.arange(n_f, dtype=np.int64)[None, :, None], (n_rows, n_f, spec.width)
             )
             idx = np.ascontiguousarray(idx)  # padded faces point to themselves
             for b, h in enumerate(hierarchies):
                 a = _index_array(h, spec)  # [F_d, width] local ids
-                rows = pad_face_ids(np.arange(len(a)), h.base_faces, n_pad)
-                idx[b, rows] = pad_face_ids(a, h.base_faces, n_pad)
+                rows = pad_face_ids(np.arange(len(a)), h.base_faces, n_pad, offsets[b])
+                idx[rows_of[b], rows] = pad_face_ids(a, h.base_faces, n_pad, offsets[b])
             out[name] = idx
     return out
+
+
+def packed_offsets(bases: Sequence[int]) -> list[int]:
+    """Base offset of each mesh in a packed row: the running sum of the base sizes before it."""
+    return np.concatenate([[0], np.cumsum(bases)[:-1]]).astype(int).tolist()
 
 
 def _expected(name: str) -> tuple[str, int | None, int | None]:

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 from meshes import subdivide_levels, subdivided_icosahedron, subdivided_octahedron, torus
 
-from remesh.batching import model_inputs, pad_face_ids, unpad_faces, validate_inputs
+from remesh.batching import (
+    model_inputs,
+    packed_offsets,
+    pad_face_ids,
+    unpad_faces,
+    validate_inputs,
+)
 from remesh.errors import IndexRangeError, MeshError, ModelInputError
 from remesh.features import hierarchy_features
 from remesh.hierarchy import MeshHierarchy, build_hierarchy
@@ -86,6 +92,39 @@ def test_mixed_batch_layout(batch: list[MeshHierarchy]) -> None:
             assert np.all(idx[rest] == rest[:, None])  # padded faces point to themselves
             assert np.all(idx[rows] % n_pad < n)  # real faces never see padding
     validate_inputs(out)
+
+
+def test_packed_batch_layout(batch: list[MeshHierarchy]) -> None:
+    """The meshes side by side in one row of 20 + 8 + 32 base faces, none padded; each sees
+    only its own faces; gathering and pooling there equal each mesh alone."""
+    rng = np.random.default_rng(0)
+    feats = [rng.normal(size=(13, len(h.faces[DEPTH]))).astype(np.float32) for h in batch]
+    out = model_inputs(batch, feats, NAMES, packed=True)
+    assert packed_offsets([20, 8, 32]) == [0, 20, 28]
+    n = 60
+    assert out["feats"].shape == (1, 13, n * 16)
+    assert out["mask"].tolist() == [[1.0] * 20 + [0.0] * 40, [0.0] * 20 + [1.0] * 8 + [0.0] * 32,
+                                    [0.0] * 28 + [1.0] * 32]
+    x = out["feats"][0]
+    pooled = x.reshape(13, 4, -1).max(axis=1)  # [13, F_1]
+    seen = []
+    for b, (h, o) in enumerate(zip(batch, [0, 20, 28], strict=True)):
+        nb = h.base_faces
+        real = pad_face_ids(np.arange(nb * 16), nb, n, o)
+        seen.append(real)
+        assert np.array_equal(x[:, real], feats[b])
+        assert np.array_equal(x[:, out["ring2"][0][real]], feats[b][:, h.rings[DEPTH]])
+        f1 = pad_face_ids(np.arange(nb * 4), nb, n, o)
+        own_pool = feats[b].reshape(13, 4, -1).max(axis=1)
+        assert np.array_equal(pooled[:, f1], own_pool)
+        for name in NAMES[2:]:
+            spec = parse_index_name(name)
+            rows = pad_face_ids(np.arange(nb * 4**spec.level), nb, n, o)
+            assert np.array_equal(out[name][0][rows], pad_face_ids(_array(h, name), nb, n, o))
+            assert np.all(np.isin(out[name][0][rows] % n, np.arange(o, o + nb)))  # its own
+    assert np.array_equal(np.sort(np.concatenate(seen)), np.arange(n * 16))  # no padding
+    with pytest.raises(ValueError, match="packed"):
+        model_inputs(batch, feats, NAMES, packed=True, pad_to=64)
 
 
 def test_gather_and_pool_commute_with_padding(batch: list[MeshHierarchy]) -> None:

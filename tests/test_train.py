@@ -18,9 +18,9 @@ from model_export.data import (
     parse_remeshed_name,
     remeshed_face_labels,
     resolve_label_names,
-    size_groups,
 )
 from model_export.synthetic import sphere_levels
+from remesh.batching import pad_face_ids
 from remesh.features import hierarchy_features
 from remesh.hierarchy import MeshHierarchy, build_hierarchy
 from remesh.io import save_obj
@@ -200,16 +200,6 @@ def test_balanced_batches_have_positives() -> None:
         assert len(batch) == 6 and all(got.count(c) >= 2 for c in set(got))
 
 
-def test_size_groups_golden_values() -> None:
-    assert size_groups([96, 768, 96, 192, 200, 1536, 96]) == [[0, 2, 6, 3], [4], [1, 5]]
-    assert size_groups([12]) == [[0]]
-    assert size_groups([50, 40, 30], ratio=1) == [[2], [1], [0]]
-    groups = size_groups(list(np.random.default_rng(0).integers(4, 2000, 64)))
-    assert sorted(i for g in groups for i in g) == list(range(64))
-    with pytest.raises(ValueError, match="at least 1"):
-        size_groups([4], ratio=0.5)
-
-
 def _mixed_items(task: str, depth: int = 3) -> list[dict]:
     """Six items of bases 12, 160 and 40 (three size groups), classes 0/1, face labels by z."""
     items = []
@@ -223,39 +213,54 @@ def _mixed_items(task: str, depth: int = 3) -> list[dict]:
     return items
 
 
-@pytest.mark.parametrize("task", ["classify", "segment", "embed"])
-def test_batch_run_in_size_groups_gives_each_item_its_whole_batch_output(task) -> None:
+def _per_item(out: np.ndarray, meta: list[dict], task: str) -> list[np.ndarray]:
+    """Each item's output: its row (classify / embed) or its own faces (segment)."""
+    if task != "segment":
+        return list(out)
+    return [out[m["row"]][:, pad_face_ids(np.arange(len(m["h"].faces[-1])), m["h"].base_faces,
+                                          m["n"], m["offset"])] for m in meta]
+
+
+@pytest.mark.parametrize("arch", ["vgg", "vgg-embed", "unet", "deeplabv3plus"])
+@pytest.mark.parametrize("mode", ["eval", "train"])
+def test_packed_batch_gives_the_padded_outputs_and_gradients(arch, mode) -> None:
     from model_export.data import collate
     from model_export.networks import build_network
-    from model_export.train import TrainConfig, _model_kwargs, _run_groups
-    from remesh.batching import pad_face_ids
 
-    cfg = TrainConfig(task=task)
-    torch.manual_seed(0)
-    net = build_network(cfg.arch, **_model_kwargs(cfg, {"depth": 3, "labels": ["a", "b"]}))
-    net.eval()  # running BN statistics: each item's output is independent of the batch
+    task = {"vgg": "classify", "vgg-embed": "embed"}.get(arch, "segment")
+    kw = {"embedding_dim": 16} if task == "embed" else {"n_classes": 2}
     items = _mixed_items(task)
-    with torch.no_grad():
-        runs = _run_groups(net, items, task)
-        args, _, meta = collate(items, net.input_names, task)
-        whole = net(*args).numpy()
-    assert [len(r[3]) for r in runs] == [2, 2, 2]  # bases 12, 40, 160
-    assert [r[2][1].shape[1] for r in runs] == [12, 40, 160]  # each padded to its own base
+    res = {}
+    for packed in (False, True):
+        torch.manual_seed(0)
+        net = build_network(arch, depth=3, **kw).double()  # float64: exact up to sum order
+        net.train(mode == "train")  # train: masked BN statistics over the batch's real faces
+        if hasattr(net, "drop"):
+            net.drop.p = 0.0  # dropout draws differ between layouts
+        args, _, meta = collate(items, net.input_names, task, packed=packed)
+        args[0] = args[0].double()
+        out = net(*args)
+        # the same loss in both layouts: fixed random weights on each item's outputs
+        per = _per_item_t(out, meta) if task == "segment" else list(out)
+        gen = torch.Generator().manual_seed(1)
+        loss = sum((o * torch.randn(o.shape, generator=gen, dtype=o.dtype)).sum() for o in per)
+        loss.backward()
+        grads = {k: p.grad.clone() for k, p in net.named_parameters() if p.grad is not None}
+        res[packed] = (_per_item(out.detach().numpy(), meta, task), grads, args)
+    (want, g_want, a_pad), (got, g_got, a_pack) = res[False], res[True]
+    assert a_pack[0].shape[0] == 1 and a_pack[1].shape == (6, 12 + 160 + 40 + 12 + 160 + 40)
+    assert a_pad[1].shape == (6, 160)  # padded to the largest base
+    for w, g in zip(want, got, strict=True):
+        np.testing.assert_allclose(g, w, rtol=1e-9, atol=1e-10)
+    assert g_want.keys() == g_got.keys() and g_want
+    for k in g_want:
+        torch.testing.assert_close(g_got[k], g_want[k], rtol=1e-7, atol=1e-9)
 
-    def per_item(out, n_pad, hs):
-        if task != "segment":
-            return list(out)
-        return [out[b][:, pad_face_ids(np.arange(len(h.faces[-1])), h.base_faces, n_pad)]
-                for b, h in enumerate(hs)]
 
-    want = per_item(whole, 160, [m["h"] for m in meta])
-    got = {}
-    for out, _, a, m in runs:
-        for mm, o in zip(m, per_item(out.numpy(), a[1].shape[1], [x["h"] for x in m]),
-                         strict=True):
-            got[mm["shape"]] = o
-    for k, it in enumerate(items):
-        np.testing.assert_allclose(got[it["shape"]], want[k], rtol=1e-4, atol=1e-5)
+def _per_item_t(out: torch.Tensor, meta: list[dict]) -> list[torch.Tensor]:
+    return [out[m["row"]][:, torch.from_numpy(pad_face_ids(
+        np.arange(len(m["h"].faces[-1])), m["h"].base_faces, m["n"], m["offset"]))]
+        for m in meta]
 
 
 HUMAN_SEG = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "human_seg"
