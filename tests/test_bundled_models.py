@@ -67,20 +67,25 @@ def test_answers_through_the_service_pipeline(registry, name) -> None:
         assert emb.shape == (m.embedding_dim,) and abs(np.linalg.norm(emb) - 1.0) < 1e-5
 
 
-#: models trained on remeshes made with the fold retry (``RemeshConfig.fold_retry``); the
-#: others predate it and are served without it
-FOLD_RETRY = {"shapedb-classifier", "psb-classifier", "human-seg"}
+#: the later remesher features (``remesh.config.LATER_FEATURES``) each shipped model is served
+#: with: those of the remesher its weights last trained on
+SERVED_WITH = {
+    "shapedb-classifier": {"fold_retry"},
+    "psb-classifier": {"fold_retry"},
+    "human-seg": {"fold_retry"},
+    "psb-embedder": set(),
+}
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_served_with_the_remesher_it_was_trained_on(registry, name) -> None:
+    from remesh.config import LATER_FEATURES
     from service.remeshing import remesh_config
 
     m = registry.resolve(SHIPPED[name], name).manifest
-    assert remesh_config(m).fold_retry is (name in FOLD_RETRY)
-    assert remesh_config(m).tiny_edge_chart is False  # all trained before the tiny-edge chart
-    assert remesh_config(m).input_fold_retry is False  # and before the input fold retry
-    if name not in FOLD_RETRY:
+    served = remesh_config(m)
+    assert {f for f in LATER_FEATURES if getattr(served, f)} == SERVED_WITH[name]
+    if "fold_retry" not in SERVED_WITH[name]:
         card = (MODELS / name / "README.md").read_text()
         assert "without the fold retry" in card
 
