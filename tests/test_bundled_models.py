@@ -73,7 +73,7 @@ SERVED_WITH = {
     "shapedb-classifier": {"fold_retry"},
     "psb-classifier": {"fold_retry"},
     "human-seg": {"fold_retry"},
-    "psb-embedder": set(),
+    "psb-embedder": {"fold_retry", "tiny_edge_chart", "input_fold_retry"},
 }
 
 
