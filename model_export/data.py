@@ -52,7 +52,6 @@ __all__ = [
     "balanced_batches",
 ]
 
-
 log = logging.getLogger(__name__)
 
 #: target value of faces without a label (padding); ignored by the loss and the metrics
