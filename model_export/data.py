@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from remesh.batching import model_inputs, packed_offsets, pad_face_ids
+from remesh.batching import batch_layout, model_inputs, pad_face_ids
 from remesh.errors import MeshError
 from remesh.features import hierarchy_features, random_rotation
 from remesh.hierarchy import MeshHierarchy, map_faces_to_surface
@@ -223,9 +223,8 @@ def collate(
     hs = [it["h"] for it in items]
     inp = model_inputs(hs, [it["feats"] for it in items], list(input_names), packed=packed)
     args = [torch.from_numpy(inp[n]) for n in input_names]
-    n_rows, n = inp["feats"].shape[0], inp["mask"].shape[1]
-    offsets = packed_offsets([h.base_faces for h in hs]) if packed else [0] * len(hs)
-    rows = [0] * len(hs) if packed else list(range(len(hs)))
+    n_rows = inp["feats"].shape[0]
+    rows, offsets, n = batch_layout([h.base_faces for h in hs], packed=packed)
     meta = [
         {"shape": it["shape"], "seed": it["seed"], "h": it["h"], "row": r, "offset": o, "n": n}
         for it, r, o in zip(items, rows, offsets, strict=True)

@@ -38,7 +38,7 @@ from .errors import IndexRangeError, ModelInputError
 from .hierarchy import MeshHierarchy
 from .manifest import IndexSpec, TensorSpec, parse_index_name
 
-__all__ = ["pad_face_ids", "packed_offsets", "model_inputs", "validate_inputs", "unpad_faces"]
+__all__ = ["pad_face_ids", "batch_layout", "model_inputs", "validate_inputs", "unpad_faces"]
 
 N_FEATS = 13
 
@@ -74,7 +74,7 @@ def model_inputs(
     ``nbr{d} [B, N * 4**d, 3]``, ``ring{d} [B, N * 4**d, 9]``, ``dil{r}_{d} [B, N * 4**d, 3]``
     int64 local face ids, with ``N = pad_to`` or the largest base size in the batch.
     ``packed``: one row (``feats [1, 13, N * 4**D]``, index inputs ``[1, ...]``) holding every
-    mesh at the offsets of :func:`packed_offsets`, ``N`` the sum of the base sizes; ``mask``
+    mesh at the offsets of :func:`batch_layout`, ``N`` the sum of the base sizes; ``mask``
     keeps one row per mesh (module docstring). Training only.
     Raises ``ValueError`` on inconsistent arguments (depths, feature shapes, unknown names).
     """
@@ -87,15 +87,7 @@ def model_inputs(
         )
     bases = [h.base_faces for h in hierarchies]
     n_b = len(hierarchies)
-    if packed:
-        if pad_to is not None:
-            raise ValueError("pad_to does not apply to a packed batch")
-        offsets, n_pad, rows_of = packed_offsets(bases), sum(bases), [0] * n_b
-    else:
-        n_pad = max(bases) if pad_to is None else int(pad_to)
-        if n_pad < max(bases):
-            raise ValueError(f"pad_to={n_pad} is smaller than the largest base size {max(bases)}")
-        offsets, rows_of = [0] * n_b, list(range(n_b))
+    rows_of, offsets, n_pad = batch_layout(bases, pad_to=pad_to, packed=packed)
     n_rows = 1 if packed else n_b
     out: dict[str, np.ndarray] = {}
     for name in input_names:
@@ -134,9 +126,24 @@ def model_inputs(
     return out
 
 
-def packed_offsets(bases: Sequence[int]) -> list[int]:
-    """Base offset of each mesh in a packed row: the running sum of the base sizes before it."""
-    return np.concatenate([[0], np.cumsum(bases)[:-1]]).astype(int).tolist()
+def batch_layout(
+    bases: Sequence[int], *, pad_to: int | None = None, packed: bool = False
+) -> tuple[list[int], list[int], int]:
+    """Where each mesh of a batch sits (module docstring): ``(rows, offsets, n)``, mesh ``b``'s
+    faces at ``pad_face_ids(f, bases[b], n, offsets[b])`` of batch row ``rows[b]``. Padded:
+    row ``b``, offset 0, ``n = pad_to`` or the largest base; packed: row 0, the running sum of
+    the bases before it, ``n = sum(bases)``. Raises ``ValueError`` on a ``pad_to`` below the
+    largest base or given with ``packed``."""
+    n_b = len(bases)
+    if packed:
+        if pad_to is not None:
+            raise ValueError("pad_to does not apply to a packed batch")
+        offsets = np.concatenate([[0], np.cumsum(bases)[:-1]]).astype(int).tolist()
+        return [0] * n_b, offsets, int(sum(bases))
+    n_pad = max(bases) if pad_to is None else int(pad_to)
+    if n_pad < max(bases):
+        raise ValueError(f"pad_to={n_pad} is smaller than the largest base size {max(bases)}")
+    return list(range(n_b)), [0] * n_b, n_pad
 
 
 def _expected(name: str) -> tuple[str, int | None, int | None]:

@@ -7,8 +7,8 @@ import pytest
 from meshes import subdivide_levels, subdivided_icosahedron, subdivided_octahedron, torus
 
 from remesh.batching import (
+    batch_layout,
     model_inputs,
-    packed_offsets,
     pad_face_ids,
     unpad_faces,
     validate_inputs,
@@ -100,7 +100,8 @@ def test_packed_batch_layout(batch: list[MeshHierarchy]) -> None:
     rng = np.random.default_rng(0)
     feats = [rng.normal(size=(13, len(h.faces[DEPTH]))).astype(np.float32) for h in batch]
     out = model_inputs(batch, feats, NAMES, packed=True)
-    assert packed_offsets([20, 8, 32]) == [0, 20, 28]
+    assert batch_layout([20, 8, 32], packed=True) == ([0, 0, 0], [0, 20, 28], 60)
+    assert batch_layout([20, 8, 32]) == ([0, 1, 2], [0, 0, 0], 32)
     n = 60
     assert out["feats"].shape == (1, 13, n * 16)
     assert out["mask"].tolist() == [[1.0] * 20 + [0.0] * 40, [0.0] * 20 + [1.0] * 8 + [0.0] * 32,

@@ -201,7 +201,7 @@ def test_balanced_batches_have_positives() -> None:
 
 
 def _mixed_items(task: str, depth: int = 3) -> list[dict]:
-    """Six items of bases 12, 160 and 40 (three size groups), classes 0/1, face labels by z."""
+    """Six items of bases 12, 160 and 40, two of each, classes 0/1, face labels by z."""
     items = []
     for k, n in enumerate([12, 160, 40, 12, 160, 40]):
         v, levels = sphere_levels(n, depth)
@@ -213,12 +213,13 @@ def _mixed_items(task: str, depth: int = 3) -> list[dict]:
     return items
 
 
-def _per_item(out: np.ndarray, meta: list[dict], task: str) -> list[np.ndarray]:
+def _per_item(out: torch.Tensor, meta: list[dict], task: str) -> list[torch.Tensor]:
     """Each item's output: its row (classify / embed) or its own faces (segment)."""
     if task != "segment":
         return list(out)
-    return [out[m["row"]][:, pad_face_ids(np.arange(len(m["h"].faces[-1])), m["h"].base_faces,
-                                          m["n"], m["offset"])] for m in meta]
+    return [out[m["row"]][:, torch.from_numpy(pad_face_ids(
+        np.arange(len(m["h"].faces[-1])), m["h"].base_faces, m["n"], m["offset"]))]
+        for m in meta]
 
 
 @pytest.mark.parametrize("arch", ["vgg", "vgg-embed", "unet", "deeplabv3plus"])
@@ -241,12 +242,12 @@ def test_packed_batch_gives_the_padded_outputs_and_gradients(arch, mode) -> None
         args[0] = args[0].double()
         out = net(*args)
         # the same loss in both layouts: fixed random weights on each item's outputs
-        per = _per_item_t(out, meta) if task == "segment" else list(out)
+        per = _per_item(out, meta, task)
         gen = torch.Generator().manual_seed(1)
         loss = sum((o * torch.randn(o.shape, generator=gen, dtype=o.dtype)).sum() for o in per)
         loss.backward()
         grads = {k: p.grad.clone() for k, p in net.named_parameters() if p.grad is not None}
-        res[packed] = (_per_item(out.detach().numpy(), meta, task), grads, args)
+        res[packed] = ([o.detach().numpy() for o in per], grads, args)
     (want, g_want, a_pad), (got, g_got, a_pack) = res[False], res[True]
     assert a_pack[0].shape[0] == 1 and a_pack[1].shape == (6, 12 + 160 + 40 + 12 + 160 + 40)
     assert a_pad[1].shape == (6, 160)  # padded to the largest base
@@ -255,12 +256,6 @@ def test_packed_batch_gives_the_padded_outputs_and_gradients(arch, mode) -> None
     assert g_want.keys() == g_got.keys() and g_want
     for k in g_want:
         torch.testing.assert_close(g_got[k], g_want[k], rtol=1e-7, atol=1e-9)
-
-
-def _per_item_t(out: torch.Tensor, meta: list[dict]) -> list[torch.Tensor]:
-    return [out[m["row"]][:, torch.from_numpy(pad_face_ids(
-        np.arange(len(m["h"].faces[-1])), m["h"].base_faces, m["n"], m["offset"]))]
-        for m in meta]
 
 
 HUMAN_SEG = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "human_seg"
