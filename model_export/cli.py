@@ -40,6 +40,10 @@ _HELP = {
     "label_smoothing": "classify / segment: cross-entropy label smoothing",
     "seed": "seed of the split, the augmentation and the initial weights",
     "scale_std": "augment with random anisotropic scaling, N(1, this) per axis",
+    "part_scale_std": "multi-part remeshes: augment by scaling each part about its centre, "
+    "N(1, this) per axis (0: off)",
+    "part_shift_std": "multi-part remeshes: augment by shifting each part, N(0, this) "
+    "bounding-box diagonals per axis (0: off)",
     "loss": "embed: supcon (supervised contrastive) | triplet",
     "temperature": "embed, supcon: softmax temperature",
     "margin": "embed, triplet: margin",

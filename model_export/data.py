@@ -12,7 +12,9 @@ Files are ``DIR/<stem>_s<seed>.npz`` (one per remeshing; several seeds per shape
   label ``label_ids[k]`` (the label ids sorted numerically).
 
 Augmentation (paper Sec. 4): random rotation by multiples of pi/2 about each axis (optional),
-unit-cube normalisation, then random anisotropic scaling ``N(1, scale_std)`` per axis.
+unit-cube normalisation, then random anisotropic scaling ``N(1, scale_std)`` per axis. For
+multi-part remeshes (a disjoint union of closed parts), optionally first a part-preserving
+jitter (:func:`jitter_parts`): each part scaled about its centre and shifted on its own.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import logging
 import re
 from collections import defaultdict
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +36,7 @@ from remesh.errors import MeshError
 from remesh.features import hierarchy_features, random_rotation
 from remesh.hierarchy import MeshHierarchy, map_faces_to_surface
 from remesh.io import SUPPORTED_FORMATS
+from remesh.topology import face_components
 
 __all__ = [
     "IGNORE",
@@ -46,6 +49,7 @@ __all__ = [
     "resolve_label_names",
     "remeshed_face_labels",
     "find_raw_mesh",
+    "jitter_parts",
     "augmented_features",
     "MeshDataset",
     "collate",
@@ -76,6 +80,10 @@ class Augment:
     rotate: bool = False
     #: ``axis`` or ``so3`` (:func:`remesh.features.random_rotation`)
     rotate_mode: str = "axis"
+    #: multi-part remeshes: each part scaled by ``N(1, this)`` per axis about its centre
+    part_scale_std: float = 0.0
+    #: multi-part remeshes: each part shifted by ``N(0, this)`` per axis, in bounding-box diagonals
+    part_shift_std: float = 0.0
 
 
 def parse_remeshed_name(path: str | Path) -> tuple[str, int]:
@@ -150,14 +158,46 @@ def find_raw_mesh(raw_dir: str | Path, stem: str) -> Path:
     raise FileNotFoundError(f"no raw mesh {stem}.* ({', '.join(_MESH_SUFFIXES)}) in {raw_dir}")
 
 
+def jitter_parts(
+    h: MeshHierarchy, rng: np.random.Generator, scale_std: float, shift_std: float
+) -> np.ndarray:
+    """``[V_D, 3] float64``: the finest vertices of ``h`` with each part (connected component of
+    the finest level: the parts of a multi-part remesh are disjoint closed surfaces) scaled by
+    ``N(1, scale_std)`` per axis about its area-weighted centre and shifted by ``N(0, shift_std)``
+    bounding-box diagonals per axis. A one-part remesh comes back unchanged: the global
+    scaling of the augmentation covers it, and no part moves against another."""
+    v = np.asarray(h.vertices, dtype=np.float64)
+    faces = h.faces[-1]
+    part = face_components(faces)
+    n_parts = int(part.max()) + 1
+    if n_parts < 2:
+        return v
+    tri = v[faces]  # [F, 3, 3]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    w = np.bincount(part, area, n_parts)
+    centre = np.stack([np.bincount(part, area * tri.mean(1)[:, k], n_parts) for k in range(3)], 1)
+    centre /= np.maximum(w, 1e-300)[:, None]
+    diag = float(np.linalg.norm(v.max(0) - v.min(0)))
+    scale = rng.normal(1.0, scale_std, (n_parts, 3)) if scale_std > 0 else np.ones((n_parts, 3))
+    shift = rng.normal(0.0, shift_std * diag, (n_parts, 3)) if shift_std > 0 else 0.0
+    vpart = np.zeros(len(v), dtype=np.int64)
+    vpart[faces.reshape(-1)] = np.repeat(part, 3)
+    c = centre[vpart]
+    return c + (v - c) * scale[vpart] + (shift[vpart] if shift_std > 0 else 0.0)
+
+
 def augmented_features(
     h: MeshHierarchy, rng: np.random.Generator | None, aug: Augment | None, frame: str = "input"
 ) -> np.ndarray:
     """``[13, F_D] float32``: features in ``frame`` after the optional augmentation (none when
-    ``aug`` or ``rng`` is None): rotation, then unit cube, then scale (``hierarchy_features``)."""
+    ``aug`` or ``rng`` is None): part jitter (:func:`jitter_parts`, multi-part remeshes), then
+    rotation, then unit cube, then scale (``hierarchy_features``)."""
     on = aug is not None and rng is not None
     rotation = random_rotation(rng, aug.rotate_mode) if on and aug.rotate else None  # first
     scale = rng.normal(1.0, aug.scale_std, size=3) if on and aug.scale_std > 0 else None
+    if on and (aug.part_scale_std > 0 or aug.part_shift_std > 0):  # drawn last: runs without
+        # it draw the same turns and scales as before it existed
+        h = replace(h, vertices=jitter_parts(h, rng, aug.part_scale_std, aug.part_shift_std))
     return hierarchy_features(h, scale=scale, rotation=rotation, frame=frame)
 
 

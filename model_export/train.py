@@ -90,7 +90,8 @@ def _build_datasets(cfg: TrainConfig) -> tuple[MeshDataset, MeshDataset, dict[st
     def samples(stems: list[str]) -> list[Sample]:
         return [Sample(s, seed, p, cls_of.get(s, -1)) for s in stems for seed, p in files[s]]
 
-    aug = Augment(cfg.scale_std, cfg.rotate, cfg.rotate_mode)
+    aug = Augment(cfg.scale_std, cfg.rotate, cfg.rotate_mode, cfg.part_scale_std,
+                  cfg.part_shift_std)
     tr = MeshDataset(samples(train_stems), cfg.task, aug, cfg.seed, raw, info["label_ids"],
                      cfg.frame)
     va = MeshDataset(samples(val_stems), cfg.task, None, cfg.seed, raw, info["label_ids"],

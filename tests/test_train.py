@@ -15,6 +15,7 @@ from model_export.data import (
     Augment,
     augmented_features,
     balanced_batches,
+    jitter_parts,
     parse_remeshed_name,
     remeshed_face_labels,
     resolve_label_names,
@@ -181,6 +182,63 @@ def test_augmentation(ds2) -> None:
         np.sort(b[1:4], 0), np.sort(hierarchy_features(h)[1:4], 0), atol=1e-5
     )
     assert not np.allclose(a[0], hierarchy_features(h)[0])
+
+
+def _two_spheres(depth: int = 2) -> MeshHierarchy:
+    """Two disjoint spheres, the second 3 to the right and half the size, as a remesh of a
+    two-part upload: each level's faces in block child order over both bases."""
+    v, levels = sphere_levels(20, depth)
+    n0 = len(levels[0])
+    both = [
+        np.concatenate(
+            [f.reshape(4**d, n0, 3), f.reshape(4**d, n0, 3) + len(v)], axis=1
+        ).reshape(-1, 3)
+        for d, f in enumerate(levels)
+    ]
+    return build_hierarchy(np.concatenate([v, 0.5 * v + [3.0, 0.0, 0.0]]), both)
+
+
+def test_part_jitter_moves_each_part_rigidly_on_its_own() -> None:
+    one = build_hierarchy(*sphere_levels(20, 2))
+    np.testing.assert_array_equal(jitter_parts(one, np.random.default_rng(0), 0.2, 0.1),
+                                  one.vertices)
+    h = _two_spheres()
+    half = len(h.vertices) // 2
+    parts = [slice(0, half), slice(half, None)]
+    diag = np.linalg.norm(h.vertices.max(0) - h.vertices.min(0))
+    # shift only: every vertex of a part moves by the same vector, the parts by different ones
+    moved = jitter_parts(h, np.random.default_rng(1), 0.0, 0.05) - h.vertices
+    shifts = [moved[p].mean(0) for p in parts]
+    for p, t in zip(parts, shifts, strict=True):
+        np.testing.assert_allclose(moved[p], np.broadcast_to(t, moved[p].shape), atol=1e-12)
+    assert np.linalg.norm(shifts[0] - shifts[1]) > 1e-3 * diag
+    assert max(np.abs(t).max() for t in shifts) < 0.05 * 5 * diag
+    # scale only: per part and axis an affine map x -> a x + b, with a different a per part
+    v = jitter_parts(h, np.random.default_rng(2), 0.2, 0.0)
+    gains = []
+    for p in parts:
+        for k in range(3):
+            a, b = np.polyfit(h.vertices[p, k], v[p, k], 1)
+            np.testing.assert_allclose(a * h.vertices[p, k] + b, v[p, k], atol=1e-9)
+            gains.append(a)
+    assert np.ptp(gains[:3]) > 1e-3 and not np.allclose(gains[:3], gains[3:])
+
+
+def test_part_jitter_in_the_augmentation_is_drawn_last() -> None:
+    """With part jitter on, a one-part remesh gets exactly the augmentation it got without;
+    a two-part one gets other features, finite, of the same shape."""
+    jit = Augment(0.1, rotate=True, part_scale_std=0.1, part_shift_std=0.02)
+    plain = Augment(0.1, rotate=True)
+    one = build_hierarchy(*sphere_levels(20, 2))
+    np.testing.assert_array_equal(
+        augmented_features(one, np.random.default_rng(3), jit),
+        augmented_features(one, np.random.default_rng(3), plain),
+    )
+    two = _two_spheres()
+    a = augmented_features(two, np.random.default_rng(3), jit)
+    b = augmented_features(two, np.random.default_rng(3), plain)
+    assert a.shape == b.shape == (13, len(two.faces[-1])) and np.isfinite(a).all()
+    assert not np.allclose(a, b)
 
 
 def test_label_order_and_names() -> None:
