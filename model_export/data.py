@@ -33,7 +33,7 @@ import torch
 
 from remesh.batching import batch_layout, model_inputs, pad_face_ids
 from remesh.errors import MeshError
-from remesh.features import hierarchy_features, random_rotation
+from remesh.features import hierarchy_features, random_rotation, triangle_areas
 from remesh.hierarchy import MeshHierarchy, map_faces_to_surface
 from remesh.io import SUPPORTED_FORMATS
 from remesh.topology import face_components
@@ -173,17 +173,18 @@ def jitter_parts(
     if n_parts < 2:
         return v
     tri = v[faces]  # [F, 3, 3]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    area = triangle_areas(tri)
     w = np.bincount(part, area, n_parts)
     centre = np.stack([np.bincount(part, area * tri.mean(1)[:, k], n_parts) for k in range(3)], 1)
     centre /= np.maximum(w, 1e-300)[:, None]
     diag = float(np.linalg.norm(v.max(0) - v.min(0)))
-    scale = rng.normal(1.0, scale_std, (n_parts, 3)) if scale_std > 0 else np.ones((n_parts, 3))
-    shift = rng.normal(0.0, shift_std * diag, (n_parts, 3)) if shift_std > 0 else 0.0
+    size = (n_parts, 3)
+    scale = rng.normal(1.0, scale_std, size) if scale_std > 0 else np.ones(size)
+    shift = rng.normal(0.0, shift_std * diag, size) if shift_std > 0 else np.zeros(size)
     vpart = np.zeros(len(v), dtype=np.int64)
     vpart[faces.reshape(-1)] = np.repeat(part, 3)
     c = centre[vpart]
-    return c + (v - c) * scale[vpart] + (shift[vpart] if shift_std > 0 else 0.0)
+    return c + (v - c) * scale[vpart] + shift[vpart]
 
 
 def augmented_features(

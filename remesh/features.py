@@ -34,6 +34,7 @@ __all__ = [
     "random_rotation",
     "FRAMES",
     "canonical_rotation",
+    "triangle_areas",
     "frame_rotation",
 ]
 
@@ -114,7 +115,7 @@ def canonical_rotation(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """
     v = np.asarray(vertices, dtype=np.float64)
     tri = v[np.asarray(faces, dtype=np.int64)]  # [F, 3, 3]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    area = triangle_areas(tri)
     total = float(area.sum())
     if total <= tol.zero:
         return np.eye(3)
@@ -145,6 +146,11 @@ def frame_rotation(h: MeshHierarchy, frame: str) -> np.ndarray | None:
     if frame not in FRAMES:
         raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
     return canonical_rotation(h.vertices, h.faces[-1]) if frame == "pca" else None
+
+
+def triangle_areas(tri: np.ndarray) -> np.ndarray:
+    """``[F]`` areas of the triangles ``tri [F, 3, 3]`` (corners, e.g. ``vertices[faces]``)."""
+    return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
 
 
 def normalize_unit_cube(vertices: np.ndarray) -> np.ndarray:

@@ -46,6 +46,7 @@ from .errors import (
     RemeshFailedError,
     RemeshTimeoutError,
 )
+from .features import triangle_areas
 from .tolerances import tol
 from .topology import is_closed_manifold
 
@@ -205,8 +206,7 @@ def _init_state(V: np.ndarray, F: np.ndarray, target_faces: int, seed: int, reco
     st = np.zeros(20, dtype=np.int64)
     st[1], st[3] = n_f, 1
     tri = V[F]
-    area = 0.5 * float(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]),
-                                      axis=1).sum())  # fmt: skip
+    area = float(triangle_areas(tri).sum())
     fp = np.array([_LENGTH_WEIGHT, _ORDER_NOISE, tol.quality, tol.quality_rel, tol.normal_dot,
                    tol.zero, _STRETCH, _STRETCH_REL, tiny_edge, area])  # fmt: skip
     ip = np.array([target_faces, _VALENCE_CAP, int(record), _MAX_ROUNDS, int(_FALLBACK),

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 import point_cloud_utils as pcu
 
+from .features import triangle_areas
+
 __all__ = ["RemeshQuality", "remesh_quality", "face_normals", "min_angles"]
 
 
@@ -50,7 +52,7 @@ def min_angles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def _sample(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     tri = vertices[faces]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    area = triangle_areas(tri)
     fid = rng.choice(len(faces), size=n, p=area / area.sum())
     r1, r2 = rng.random(n), rng.random(n)
     s = np.sqrt(r1)

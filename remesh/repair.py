@@ -32,6 +32,7 @@ from scipy.spatial import cKDTree
 
 from .config import RemeshConfig
 from .errors import EmptyMeshError, MeshParseError, NonManifoldError, TooManyFacesError
+from .features import triangle_areas
 from .parts import (
     KEEP_AREA,
     MIN_AREA,
@@ -105,10 +106,6 @@ def _merge_close(v: np.ndarray, f: np.ndarray, diag: float, steps: list[str]) ->
     return f
 
 
-def _areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    return 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
-
-
 def _repeated(f: np.ndarray) -> np.ndarray:
     return (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
 
@@ -119,7 +116,7 @@ def _fix_degenerate(
     """Collapse zero-area faces; returns the faces left and their rows in ``f``."""
     n_collapsed = 0
     for _ in range(4):
-        zero = (_areas(v, f) < tol.area * diag * diag) & ~_repeated(f)
+        zero = (triangle_areas(v[f]) < tol.area * diag * diag) & ~_repeated(f)
         if not zero.any():
             break
         d = f[zero]
@@ -306,7 +303,7 @@ def _fill_small_holes(
     n_loops, lab = connected_components(g, directed=False)
     loop = lab[ia]
     perimeter = np.bincount(loop, np.linalg.norm(v[bnd[:, 1]] - v[bnd[:, 0]], axis=1), n_loops)
-    frac = perimeter**2 / (4 * np.pi) / _areas(v, f).sum()
+    frac = perimeter**2 / (4 * np.pi) / triangle_areas(v[f]).sum()
     small = frac <= HOLE_AREA_FRACTION
     if not small.any():
         return None
@@ -390,7 +387,7 @@ def _build_parts(
     numbered from ``first_group``; ``strategy`` overrides the strategy name)."""
     e = _edges(f, len(v)) if e is None else e
     n_c, lab = component_labels(e.h1, e.h2, len(f))
-    area = np.bincount(lab, weights=_areas(v, f), minlength=n_c)
+    area = np.bincount(lab, weights=triangle_areas(v[f]), minlength=n_c)
     total = float(area.sum())
     keep, drop = select_components(area, max_parts(config.base_faces, config.part_budget_growth))
     out = _Parts([], [], np.full(len(f), -1, dtype=np.int64), np.zeros(len(f), bool), 0.0, [])
@@ -523,7 +520,7 @@ def repair(
     vw, fw = _reconstruct(v, f[rows], config, steps, reason)
     group = len(parts.meshes)
     rec = _build_parts(vw, fw, None, config, steps, "reconstructed", first_group=group)
-    share = float(_areas(v, f[rows]).sum() / _areas(v, f).sum())
+    share = float(triangle_areas(v[f[rows]]).sum() / triangle_areas(v[f]).sum())
     kept_info = [i for i in parts.info if i.kept]
     rest = [i for i in parts.info if not i.kept]
     for mesh, info in zip(rec.meshes, rec.info, strict=False):

@@ -13,6 +13,7 @@ from remesh.features import (
     face_features,
     hierarchy_features,
     normalize_unit_cube,
+    triangle_areas,
 )
 from remesh.hierarchy import build_hierarchy
 
@@ -219,3 +220,13 @@ def test_the_first_four_cube_rotations_are_the_sign_flips_of_a_frame() -> None:
     assert keys == {(1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)}
     assert {tuple(np.diag(a @ b)) for a in flips for b in flips} == keys
     assert len({m.tobytes() for m in CUBE_ROTATIONS}) == 24
+
+
+def test_triangle_areas_golden() -> None:
+    """A unit right triangle, the same scaled by 3 in one axis, and a degenerate one."""
+    tri = np.array([
+        [[0, 0, 0], [1, 0, 0], [0, 1, 0]],
+        [[0, 0, 0], [3, 0, 0], [0, 0, 1]],
+        [[0, 0, 0], [1, 1, 1], [2, 2, 2]],
+    ], dtype=np.float64)
+    np.testing.assert_allclose(triangle_areas(tri), [0.5, 1.5, 0.0], atol=1e-15)
