@@ -27,7 +27,7 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-from model_export.data import list_remeshed
+from model_export.data import list_remeshed, read_class_csv
 
 HERE = Path(__file__).resolve().parent
 SEED = 0
@@ -44,11 +44,6 @@ PSB_TO_SHAPEDB = {
     "Ant": "Insect",
 }
 HUMAN_SEG_CLASS = "Humanoid"
-
-
-def _classes(labels_csv: Path) -> dict[str, str]:
-    with open(labels_csv, newline="") as f:
-        return {row["id"]: row["class"] for row in csv.DictReader(f)}
 
 
 def human_seg_subset(names: list[str], n: int, seed: int = SEED) -> list[str]:
@@ -77,27 +72,27 @@ def build(shapedb: Path, psb: Path, human_seg: Path, out: Path, data: Path,
     for cache, cfg in configs.items():
         if cfg != first:
             raise SystemExit(f"{cache}: remesh settings {cfg} differ from {shapedb}'s {first}")
-    shape_cls = _classes(data / "shapedb" / "labels.csv")
-    psb_cls = _classes(data / "psb" / "labels.csv")
+    shape_cls = read_class_csv(data / "shapedb" / "labels.csv")
+    psb_cls = read_class_csv(data / "psb" / "labels.csv")
     split = json.loads(split_path.read_text())
     out.mkdir(parents=True, exist_ok=True)
     labels: dict[str, str] = {}
     extra: list[str] = []
-    for cache, kind in ((shapedb, "shapedb"), (psb, "psb"), (human_seg, "human_seg")):
-        for stem, p in ((s, p) for s, seeds in list_remeshed(cache).items() for _, p in seeds):
-            if kind == "shapedb":
-                labels[stem] = shape_cls[stem]
-            elif kind == "psb":
-                c = psb_cls[stem]
-                labels[stem] = PSB_TO_SHAPEDB.get(c, f"psb:{c}")
-            else:
-                labels[stem] = HUMAN_SEG_CLASS
-            if kind != "shapedb":
+    class_of = (  # cache -> the union class of one of its stems
+        (shapedb, shape_cls.__getitem__),
+        (psb, lambda stem: PSB_TO_SHAPEDB.get(psb_cls[stem], f"psb:{psb_cls[stem]}")),
+        (human_seg, lambda stem: HUMAN_SEG_CLASS),
+    )
+    for cache, name in class_of:
+        for stem, seeds in list_remeshed(cache).items():
+            labels[stem] = name(stem)
+            if cache is not shapedb:
                 extra.append(stem)
-            link = out / p.name
-            if link.is_symlink() or link.exists():
-                link.unlink()
-            link.symlink_to(p.resolve())
+            for _, p in seeds:
+                link = out / p.name
+                if link.is_symlink() or link.exists():
+                    link.unlink()
+                link.symlink_to(p.resolve())
     (out / "remesh_config.json").write_text(json.dumps(first, indent=1))
     with open(out / "labels.csv", "w", newline="") as f:
         w = csv.writer(f)
