@@ -1,11 +1,12 @@
 """Batch throughput: ``subdivnet gallery add`` on the local process pool vs on Ray.
 
 Fills a fresh gallery from a folder (default: the 252 meshes of ``../shared/data/psb/meshes``)
-with the bundled ``psb-embedder``, through :func:`service.cli.index_folder`: the local pool
-with 2 processes, Ray with 2 actors and with 1 actor (a private local cluster of 2 CPUs,
-started once and not timed: a cluster is long-lived; each run's worker set-up is timed, for
-both). Runs alternate (local, ray 2, local, ray 2, ..., then ray 1) so a changing machine load
-hits both alike; the 1-minute load average is printed beside each run. The embeddings of the
+with a bundled embedder (``--model``, default ``psb-embedder``), through
+:func:`service.cli.index_folder`: the local pool with 2 processes, Ray with 2 actors and with
+1 actor (a private local cluster of 2 CPUs, started once and not timed: a cluster is
+long-lived; each run's worker set-up is timed, for both). Runs alternate (local, ray 2, local,
+ray 2, ..., then ray 1) so a changing machine load hits both alike; the 1-minute load average
+is printed beside each run. The embeddings of the
 Ray runs are checked to equal the local run's.
 
 Then the overhead Ray adds per mesh, measured, not guessed: the same job arguments (model
@@ -49,12 +50,13 @@ def _folder(src: Path, limit: int | None, tmp: Path) -> Path:
     return dst
 
 
-def _run(folder: Path, gallery: str, workers: int, ray: str | None) -> tuple[float, dict, float]:
+def _run(folder: Path, gallery: str, workers: int, ray: str | None,
+         model: str) -> tuple[float, dict, float]:
     from service.cli import index_folder
 
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
-    counts = index_folder(str(folder) if ray else folder, gallery, workers=workers, ray=ray)
+    counts = index_folder(str(folder) if ray else folder, gallery, model, workers=workers, ray=ray)
     return time.perf_counter() - t0, counts, load
 
 
@@ -69,14 +71,14 @@ def _embeddings(gallery: str, ids: list[str]) -> dict[str, list[float]]:
         store.close()
 
 
-def _overhead(n: int) -> tuple[float, float]:
+def _overhead(n: int, model: str) -> tuple[float, float]:
     """(seconds per no-op job through 1 actor, no-op jobs per second through 2 actors)."""
     from batch.ray_runner import RayPool
     from service.config import Settings
     from service.registry import ModelRegistry
 
     settings = Settings()
-    entry = ModelRegistry.load(settings.models_dir).resolve("embed")
+    entry = ModelRegistry.load(settings.models_dir).resolve("embed", model)
     jobs = [(i, (entry, f"/data/meshes/{i}.off", settings)) for i in range(n)]
     out = []
     for workers in (1, 2):
@@ -94,6 +96,8 @@ def main() -> int:
     ap.add_argument("--limit", type=int, default=None, help="first N meshes only")
     ap.add_argument("--rounds", type=int, default=2, help="local / ray-2 pairs")
     ap.add_argument("--noop-jobs", type=int, default=300)
+    ap.add_argument("--model", default="psb-embedder",
+                    help="embedding model of the galleries (docs/deploy.md: psb-embedder)")
     args = ap.parse_args()
 
     from batch.ray_runner import connect
@@ -108,16 +112,16 @@ def main() -> int:
     plan = [("local pool", 2, None), ("ray", 2, "auto")] * args.rounds + [("ray", 1, "auto")]
     rows = []
     for i, (name, workers, ray) in enumerate(plan):
-        secs, counts, load = _run(folder, f"g{i}", workers, ray)
+        secs, counts, load = _run(folder, f"g{i}", workers, ray, args.model)
         rows.append((name, workers, secs, counts, load, f"g{i}"))
         print(f"  {name} x{workers}: {secs:.1f} s {counts} load {load:.1f}", flush=True)
 
     ids = sorted(p.stem for p in folder.iterdir() if p.is_file())
     ref = _embeddings("g0", ids)
     same = all(_embeddings(g, ids) == ref for *_, g in rows[1:])
-    per_job, ceiling = _overhead(args.noop_jobs)
+    per_job, ceiling = _overhead(args.noop_jobs, args.model)
 
-    print(f"\nbatch throughput: gallery add of {n} meshes ({folder}), psb-embedder, "
+    print(f"\nbatch throughput: gallery add of {n} meshes ({folder}), {args.model}, "
           f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
     print(f"{'run':<14}{'workers':>8}{'seconds':>9}{'meshes/s':>10}{'added':>7}{'failed':>7}"
           f"{'load':>6}")
