@@ -23,9 +23,9 @@ from service.registry import ModelRegistry
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "models"
 SHIPPED = {"psb-classifier": "classify", "human-seg": "segment", "psb-embedder": "embed",
-           "shapedb-classifier": "classify"}
+           "shapedb-classifier": "classify", "shapedb-embedder": "embed"}
 #: what a request without ``?model=`` gets (``service.registry.PREFERRED_DEFAULTS``)
-DEFAULTS = {"classify": "shapedb-classifier", "segment": "human-seg", "embed": "psb-embedder"}
+DEFAULTS = {"classify": "shapedb-classifier", "segment": "human-seg", "embed": "shapedb-embedder"}
 N_CLASSES = {"psb-classifier": 18, "shapedb-classifier": 69}
 DATA = ROOT.parent / "shared" / "data"
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"{DATA} (shared data) is absent")
@@ -74,6 +74,7 @@ SERVED_WITH = {
     "psb-classifier": {"fold_retry"},
     "human-seg": {"fold_retry"},
     "psb-embedder": {"fold_retry", "tiny_edge_chart", "input_fold_retry"},
+    "shapedb-embedder": {"fold_retry", "tiny_edge_chart", "input_fold_retry"},
 }
 
 
@@ -174,22 +175,33 @@ def test_shapedb_classifier_known_answers_in_any_orientation(registry) -> None:
             assert ans.confidence > 0.5 and ans.in_distribution, (sid, seed)
 
 
-#: pairs of psb validation shapes of one class: each is the other's nearest neighbour among
-#: all twelve (cosine 0.84-0.98 within a pair, at most 0.43 to any other, as uploaded)
-PSB_PAIRS = [("52", "47"), ("239", "232"), ("211", "204"), ("100", "95"), ("389", "397"),
-             ("187", "190")]
+#: pairs of validation shapes of one class: each is the other's nearest neighbour among all
+#: twelve, as uploaded and when the queries are turned. psb: cosine 0.84-0.98 within a pair, at
+#: most 0.43 to any other, as uploaded; shapedb: 0.90-0.96 within a pair, at most 0.69 to any
+#: other (Chess and HumanHead), as uploaded and turned, when written
+KNOWN_PAIRS = {
+    "psb-embedder": [("52", "47"), ("239", "232"), ("211", "204"), ("100", "95"), ("389", "397"),
+                     ("187", "190")],
+    "shapedb-embedder": [("Glasses__D00050", "Glasses__D00507"), ("Chess__D01138", "Chess__m1614"),
+                         ("HumanHead__D00106", "HumanHead__m370"),
+                         ("Humanoid__m242", "Humanoid__m244"), ("Drum__D00308", "Drum__D00596"),
+                         ("Fish__D00251", "Fish__D00535")],
+}
+MESH_PATH = {"psb-embedder": "psb/meshes/{}.off", "shapedb-embedder": "shapedb/meshes/{}.ply"}
 
 
 @needs_data
+@pytest.mark.parametrize("name", sorted(KNOWN_PAIRS))
 @pytest.mark.parametrize("seed", [None, 7])
-def test_embedder_known_neighbours(registry, seed) -> None:
+def test_embedder_known_neighbours(registry, name, seed) -> None:
     """Each of six same-class pairs finds its partner first among the twelve, also when every
     query is turned by a random SO(3) rotation (the gallery as uploaded)."""
-    e = registry.resolve("embed", "psb-embedder")
+    e = registry.resolve("embed", name)
     assert e.manifest.frame == "pca" and e.manifest.rotations == 4  # the sign flips of the frame
-    ids = [i for pair in PSB_PAIRS for i in pair]
-    paths = [DATA / "psb" / "meshes" / f"{i}.off" for i in ids]
-    gallery = np.stack([_answer(registry, "psb-embedder", p).embedding for p in paths])  # [12, E]
+    pairs = KNOWN_PAIRS[name]
+    ids = [i for pair in pairs for i in pair]
+    paths = [DATA / MESH_PATH[name].format(i) for i in ids]
+    gallery = np.stack([_answer(registry, name, p).embedding for p in paths])  # [12, E]
     if seed is None:
         queries = gallery
     else:
@@ -198,7 +210,7 @@ def test_embedder_known_neighbours(registry, seed) -> None:
     sims = queries @ gallery.T
     np.fill_diagonal(sims, -np.inf)  # a shape is not its own neighbour
     nearest = {ids[k]: ids[int(sims[k].argmax())] for k in range(len(ids))}
-    partner = {a: b for a, b in PSB_PAIRS} | {b: a for a, b in PSB_PAIRS}
+    partner = {a: b for a, b in pairs} | {b: a for a, b in pairs}
     assert nearest == partner
 
 

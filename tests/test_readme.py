@@ -4,6 +4,7 @@ serves (``evaluation``, from each model's ``evaluation.json``)."""
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -66,6 +67,12 @@ def test_model_figures_match_what_the_service_serves():
     one, two = emb["single"], emb["voted"]
     assert f"NN {one['nn']:.2f}, mAP {one['map']:.2f} with one remeshing" in rows["psb-embedder"]
     assert f"NN {two['nn']:.2f}, mAP {two['map']:.2f} with two" in rows["psb-embedder"]
+    one = reg.entries["shapedb-embedder"].evaluation()["single"]
+    turned = json.loads((ROOT / "models" / "shapedb-embedder" / "evaluation_so3.json")
+                        .read_text())["single"]
+    row = rows["shapedb-embedder"]
+    assert f"NN {one['nn']:.2f}, mAP {one['map']:.2f} with one remeshing" in row
+    assert f"under random SO(3) turns NN {turned['nn']:.2f}, mAP {turned['map']:.2f}" in row
 
 
 def test_calibration_figures_match_the_manifests():
