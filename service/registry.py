@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from remesh.manifest import Manifest, ManifestError, sha256_file
+from remesh.manifest import TASKS, Manifest, ManifestError, sha256_file
 
 from .errors import BadParameterError, ModelNotFoundError
 from .inference import open_session
@@ -200,6 +200,17 @@ class ModelRegistry:
         if not candidates:
             raise ModelNotFoundError(f"no {task} model is loaded")
         return sorted(candidates, key=lambda e: e.name)[0]
+
+    def defaults(self) -> dict[str, str]:
+        """The model each task gets without ``?model=`` (:meth:`resolve`), for every task that
+        some loaded model serves."""
+        out = {}
+        for task in TASKS:
+            try:
+                out[task] = self.resolve(task).name
+            except ModelNotFoundError:
+                pass
+        return out
 
     @staticmethod
     def _serves(entry: ModelEntry, task: str) -> bool:

@@ -138,6 +138,9 @@ class SearchResponse(BaseModel):
 
 class ModelsResponse(BaseModel):
     models: list[dict[str, Any]]
+    defaults: dict[str, str] = Field(
+        default_factory=dict,
+        description="task -> the model a request without ?model= gets (classify, segment, embed)")
 
 
 class Problem(BaseModel):

@@ -40,6 +40,7 @@ def test_the_everyday_object_models_are_served_by_default(registry) -> None:
     for task, name in DEFAULTS.items():
         entry = registry.resolve(task)
         assert entry.name == name and entry.task == task
+    assert registry.defaults() == DEFAULTS  # what GET /v1/models says under `defaults`
     for name, task in SHIPPED.items():  # every other one by ?model=
         assert registry.resolve(task, name).name == name
 

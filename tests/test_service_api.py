@@ -93,7 +93,11 @@ def test_readyz_reports_not_ready(strict):
 
 
 def test_models(client):
-    models = {m["name"]: m for m in client.get("/v1/models").json()["models"]}
+    body = client.get("/v1/models").json()
+    models = {m["name"]: m for m in body["models"]}
+    # what a request without ?model= gets, task by task (the tiny models are the only ones)
+    assert body["defaults"] == {"classify": "tiny_classify", "segment": "tiny_segment",
+                                "embed": "tiny_embed"}
     assert models["tiny_segment"]["task"] == "segment"
     assert models["tiny_segment"]["labels"] == PARTS
     assert models["tiny_segment"]["label_ids"] == PART_IDS

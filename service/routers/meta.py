@@ -17,9 +17,11 @@ router = APIRouter(tags=["meta"])
 
 @router.get("/v1/models", response_model=ModelsResponse)
 async def models(request: Request) -> dict:
-    """Every loaded model's manifest: task, labels, label ids, depth, metrics."""
+    """Every loaded model's manifest: task, labels, label ids, depth, metrics; and
+    ``defaults``, the model each task gets without ``?model=``."""
     reg = runtime(request).registry
-    return {"models": [reg.entries[n].describe() for n in reg.names()]}
+    return {"models": [reg.entries[n].describe() for n in reg.names()],
+            "defaults": reg.defaults()}
 
 
 @router.get("/healthz")
