@@ -86,6 +86,9 @@ def test_registry_defaults(service_models_dir):
         ModelRegistry.load(service_models_dir, {"classify": "missing"})
     reg = ModelRegistry.load(service_models_dir, {"embed": "tiny_embed"})
     assert reg.resolve("embed").name == "tiny_embed"
+    # GET /v1/models `defaults`: resolve's answer per task, and no entry for a task none serves
+    assert reg.defaults() == {t: reg.resolve(t).name for t in ("classify", "segment", "embed")}
+    assert ModelRegistry([reg.entries["tiny_segment"]]).defaults() == {"segment": "tiny_segment"}
 
 
 def _edit_manifest(d, **changes):
