@@ -6,8 +6,8 @@ with a bundled embedder (``--model``, default ``psb-embedder``), through
 1 actor (a private local cluster of 2 CPUs, started once and not timed: a cluster is
 long-lived; each run's worker set-up is timed, for both). Runs alternate (local, ray 2, local,
 ray 2, ..., then ray 1) so a changing machine load hits both alike; the 1-minute load average
-is printed beside each run. The embeddings of the
-Ray runs are checked to equal the local run's.
+is printed beside each run. The embeddings of the Ray runs are checked to equal the local
+run's.
 
 Then the overhead Ray adds per mesh, measured, not guessed: the same job arguments (model
 entry, location, settings) and a 128-float answer sent through a 1-actor pool to a job that does
