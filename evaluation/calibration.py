@@ -53,16 +53,19 @@ from remesh.metrics import (
     TEMPERATURE_SCORES,
     energy,
     expected_calibration_error,
+    fit_match,
     fit_temperature,
     gaussian_fit,
     load_stats,
     mahalanobis,
+    match_probability,
     save_stats,
     softmax,
     vote,
 )
 
-__all__ = ["FALSE_ALARM", "fit_calibration", "calibrated_eces", "turned_upload"]
+__all__ = ["FALSE_ALARM", "MATCH_TOP", "fit_calibration", "fit_embed_calibration",
+           "calibrated_eces", "turned_upload"]
 
 #: share of validation answers the out-of-distribution threshold flags
 FALSE_ALARM = 0.05
@@ -70,6 +73,8 @@ FALSE_ALARM = 0.05
 _FACES_PER_MESH = 2000
 #: label draws of the noise floor
 _FLOOR_DRAWS = 100
+#: the hits of a search whose match probabilities the embedder's ECE is reported on
+MATCH_TOP = 10
 
 
 def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarray],
@@ -170,25 +175,19 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
                 "ece_voted_after": _ece(voted), **floors("ece_voted_", voted)}
     extra: dict[str, Any] = {"ood_score": "energy"}
     if features and train_features and all(f is not None for f in features):
-        mean, precision = gaussian_fit(np.concatenate(train_features))
-        stats = Path(model_dir) / "ood.npz"
-        save_stats(stats, mean, precision)
-        mean, precision = load_stats(str(stats))  # as the service will read them (float32)
-        scores = np.concatenate([
-            mahalanobis(f, mean, precision).reshape(-1, rotations).mean(axis=1) for f in features
-        ])
-        extra = {"ood_score": "mahalanobis", "ood_stats": stats.name,
-                 "ood_stats_sha256": sha256_file(stats),
-                 "train_shapes": len(train_features)}  # fmt: skip
+        # one score per answer: its rows (the rotations of one remeshing) averaged
+        per_answer = [a for f in features for a in f.reshape(-1, rotations, f.shape[-1])]
+        extra, scores = _ood_stats(model_dir, np.concatenate(train_features), per_answer)
+        extra["train_shapes"] = len(train_features)
     else:
         scores = np.array([float(np.mean(energy(a, t))) for z in answers for a in z])
     extra["temperature_by_votes"] = {str(v): round(tv, 6) for v, tv in by_votes.items()}
-    threshold = float(np.quantile(scores, 1.0 - FALSE_ALARM, method="higher"))
+    thr = _threshold(scores)
     return {
         "temperature": round(t, 6),
-        "ood_threshold": round(threshold, 6),
+        "ood_threshold": thr["ood_threshold"],
         **extra,
-        "false_alarm_rate": float(np.mean(scores > threshold)),
+        "false_alarm_rate": thr["false_alarm_rate"],
         **{k: round(v, 6) for k, v in ece.items()},
         "ece_after_cross_fitted_by_score": {k: round(v, 6) for k, v in by_score.items()},
         "temperature_score": score,
@@ -196,6 +195,109 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
         "votes_voted": most,
         "shapes": len(names),
         "answers": int(sum(len(z) for z in answers)),
+    }
+
+
+def _ood_stats(model_dir: Any, train: np.ndarray, answers: list[np.ndarray]
+               ) -> tuple[dict[str, Any], np.ndarray]:  # fmt: skip
+    """Fit the Gaussian of the training features ``train [N, C]``, save it as
+    ``model_dir/ood.npz`` and score each validation answer's features ``answers[i] [n_i, C]``
+    (mean over its rows) as the service will, from the saved float32 statistics."""
+    mean, precision = gaussian_fit(train)
+    stats = Path(model_dir) / "ood.npz"
+    save_stats(stats, mean, precision)
+    mean, precision = load_stats(str(stats))
+    scores = np.array([float(np.mean(mahalanobis(f, mean, precision))) for f in answers])
+    return {"ood_score": "mahalanobis", "ood_stats": stats.name,
+            "ood_stats_sha256": sha256_file(stats)}, scores  # fmt: skip
+
+
+def _threshold(scores: np.ndarray) -> dict[str, float]:
+    """The out-of-distribution threshold flagging at most ``FALSE_ALARM`` of ``scores``."""
+    threshold = float(np.quantile(scores, 1.0 - FALSE_ALARM, method="higher"))
+    return {"ood_threshold": round(threshold, 6),
+            "false_alarm_rate": float(np.mean(scores > threshold))}  # fmt: skip
+
+
+def fit_embed_calibration(queries: np.ndarray, query_labels: Sequence[Any],
+                          query_rows: Sequence[int], groups: Sequence[str],
+                          database: np.ndarray, database_labels: Sequence[Any],
+                          train_rows: Sequence[int], model_dir: Any) -> dict:
+    """The calibration of an embedder, fitted on its validation answers.
+
+    ``queries [M, E]``: the service's answers (one remeshing each, L2-normalised) of the
+    validation shapes, as uploaded and turned; ``query_labels[i]`` the class, ``groups[i]`` the
+    shape (its answers stay in one half of the cross-fitting) and ``query_rows[i]`` its own row
+    of ``database [N, E]``: every shape of the folder as a gallery stores it (as uploaded, one
+    remeshing), ``database_labels [N]`` their classes, ``train_rows`` the training shapes' rows.
+
+    * Out of distribution: the squared Mahalanobis distance of an answer to a Gaussian of the
+      training shapes' embeddings (saved as ``model_dir/ood.npz``); the threshold flags at most
+      ``FALSE_ALARM`` of the validation answers.
+    * ``match``: Platt scaling of the cosine of every (answer, other shape) pair to "same
+      class" (:func:`remesh.metrics.fit_match`), so it carries this folder's class prior. The
+      ECE is cross-fitted (each half of the shapes scored by the fit of the other half), over
+      all pairs and over each answer's top ``MATCH_TOP`` hits (what a search shows), that one
+      with its noise floor (a hit shown again under another turn shares its draw)."""
+    q = np.asarray(queries, dtype=np.float64)
+    db = np.asarray(database, dtype=np.float64)
+    rows = np.asarray(query_rows, dtype=np.int64)
+    db_y = np.asarray(database_labels)
+    if not (len(q) == len(query_labels) == len(rows) == len(groups)) or len(q) == 0:
+        raise ValueError("queries, their labels, rows and groups must have one entry each")
+    if len(train_rows) < 2:
+        raise ValueError(f"the database holds {len(train_rows)} training shapes: the "
+                         "out-of-distribution statistics need at least 2")
+    rng = np.random.default_rng(0)
+    extra, scores = _ood_stats(model_dir, db[np.asarray(train_rows, dtype=np.int64)],
+                               [a[None] for a in q])  # fmt: skip
+    sims = q @ db.T  # [M, N]
+    sims[np.arange(len(q)), rows] = np.nan  # a shape is not its own hit
+    same = np.asarray(query_labels)[:, None] == db_y[None, :]
+    names = sorted(set(groups))
+    half = dict(zip(names, rng.permutation(len(names)) % 2, strict=True))
+    fold = np.array([half[g] for g in groups])
+    top = np.argsort(-np.nan_to_num(sims, nan=-np.inf), axis=1)[:, :MATCH_TOP]  # [M, top]
+
+    def pairs(which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        keep = which[:, None] & ~np.isnan(sims)
+        return sims[keep], same[keep]
+
+    slope, intercept = fit_match(*pairs(np.ones(len(q), dtype=bool)))
+    crossed = np.full(sims.shape, np.nan)  # each answer's pairs scored by the other half's fit
+    for k in (0, 1):
+        if np.any(fold == k) and np.any(fold != k):
+            w = fit_match(*pairs(fold != k))
+            crossed[fold == k] = match_probability(sims[fold == k], *w)
+    pick = np.take_along_axis
+    p_top, y_top = pick(crossed, top, 1).reshape(-1), pick(same, top, 1).reshape(-1)
+    keep = ~np.isnan(crossed)
+
+    def two(p: np.ndarray) -> np.ndarray:
+        return np.stack([1.0 - p, p], axis=1)
+
+    shape_of = np.array([names.index(g) for g in groups])
+    questions = (shape_of[:, None] * len(db) + top).reshape(-1)  # (shape, hit)
+    floor = calibrated_eces(two(p_top), rng, questions)
+    ece_top = expected_calibration_error(two(p_top), y_top.astype(np.int64))
+    return {
+        **extra,
+        **_threshold(scores),
+        "train_shapes": len(train_rows),
+        "match": {"slope": round(slope, 6), "intercept": round(intercept, 6)},
+        "match_pairs": int(keep.sum()),
+        "match_same_class_rate": round(float(same[keep].mean()), 6),
+        "match_ece_cross_fitted": round(expected_calibration_error(
+            two(crossed[keep]), same[keep].astype(np.int64)), 6),
+        f"match_ece_top{MATCH_TOP}_cross_fitted": round(ece_top, 6),
+        f"match_ece_top{MATCH_TOP}_noise_floor_by_shape": round(float(floor.mean()), 6),
+        f"match_ece_top{MATCH_TOP}_p_value_by_shape": float(np.mean(floor >= ece_top)),
+        "match_top1_mean_probability": round(float(crossed[np.arange(len(q)), top[:, 0]].mean()),
+                                             6),  # fmt: skip
+        "match_top1_right": round(float(same[np.arange(len(q)), top[:, 0]].mean()), 6),
+        "fitted_on": "single answers (votes=1)",
+        "shapes": len(names),
+        "answers": len(q),
     }
 
 

@@ -20,6 +20,9 @@ validation subset) fits the temperature and the out-of-distribution threshold
 (:mod:`evaluation.calibration`) on the answers as uploaded and under SO(3) turns
 (``CALIBRATION_TURNS``, the run's own turn reused) and writes them into the model's
 ``manifest.json``; the result reports the expected calibration error (ECE) before and after.
+For an embedder (the whole folder as the database) it fits the out-of-distribution threshold
+of its embeddings and the match calibration of search scores
+(:func:`evaluation.calibration.fit_embed_calibration`).
 ``--save-answers A.npz`` keeps the answers it fitted on; ``subdivnet replay-calibration A.npz``
 fits again from them without running the model (``--temperature-score``, ``--write MODEL``).
 """
@@ -74,7 +77,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--turn", default="none", choices=("none", "axis", "so3"),
                    help="turn each input by a random rotation (seeded by its id) before upload")
     p.add_argument("--calibrate", action="store_true",
-                   help="fit temperature + OOD threshold on these shapes, write the manifest")
+                   help="fit temperature (embed: match calibration) + OOD threshold on "
+                   "these shapes, write the manifest")
     p.add_argument("--temperature-score", default=TEMPERATURE_SCORES[0], choices=TEMPERATURE_SCORES,
                    help="what --calibrate fits the temperatures by (NLL or Brier score)")
     p.add_argument("--save-answers", type=Path, default=None, metavar="NPZ",
@@ -280,6 +284,11 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
         raise ValueError(f"a segmentation model needs a human_seg-style folder, {data_dir} is not")
     if task in ("classify", "embed") and kind != "classes":
         raise ValueError(f"a {task} model needs a psb-style folder, {data_dir} is not")
+    if calibrate and not train_ids:
+        raise ValueError("--calibrate needs the split's training shapes (--split)")
+    if save_answers is not None and task == "embed":
+        raise ValueError("--save-answers keeps a classifier's or segmenter's answers; an "
+                         "embedder's calibration is fitted without it")
     queries = [s for s in samples if subset_ids is None or s.id in subset_ids][:limit]
     # retrieval: the database is the whole folder; classify / segment: only the queries
     todo = samples if task == "embed" and limit is None else queries
@@ -294,13 +303,15 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
         out.update(_segmentation(queries, results))
     else:
         out.update(_retrieval(todo, results, {s.id for s in queries}))
+        if calibrate:
+            out["calibration"] = _calibrate_embedder(model_dir, run_entry, samples, queries,
+                                                     results, votes, turn, train_ids, workers,
+                                                     progress, ray)  # fmt: skip
     if task != "embed":
         flags = [f for s in queries for f in results.get(s.id, {}).get("in_distribution", [])]
         if flags and flags[0] is not None:  # the manifest's threshold, as served
             out["flagged_out_of_distribution"] = float(np.mean([not f for f in flags]))
         if calibrate:
-            if not train_ids:
-                raise ValueError("--calibrate needs the split's training shapes (--split)")
             train = [s for s in samples if s.id in train_ids]
             fit = _run(run_entry, train, 1, "none", workers, progress, ray)
             by_turn = {turn: results}
@@ -389,6 +400,45 @@ def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], by_turn: dict
     return cal
 
 
+def _calibrate_embedder(model_dir: Path, entry: Any, samples: list[Sample],
+                        queries: list[Sample], results: dict, votes: int, turn: str,
+                        train_ids: set[str] | None, workers: int, progress: bool,
+                        ray: str | None) -> dict:
+    """Fit an embedder's calibration (:func:`evaluation.calibration.fit_embed_calibration`):
+    the database is every shape of the folder as uploaded (this run's results when it did
+    not turn them), the answers are the queries' remeshings under every turn of
+    ``CALIBRATION_TURNS``; write it into the manifest and ``ood.npz``."""
+    from .calibration import fit_embed_calibration
+
+    by_turn = {turn: results}
+    if "none" not in by_turn:
+        by_turn["none"] = _run(entry, samples, 1, "none", workers, progress, ray)
+    for other in CALIBRATION_TURNS:
+        if other not in by_turn:
+            by_turn[other] = _run(entry, queries, votes, other, workers, progress, ray)
+    stored = [s for s in samples if "outputs" in by_turn["none"].get(s.id, {})]
+    row = {s.id: i for i, s in enumerate(stored)}
+    database = np.stack([by_turn["none"][s.id]["outputs"][0] for s in stored])
+    answers, labels, rows, groups = [], [], [], []
+    for s in queries:
+        if s.id not in row:
+            continue
+        for t in sorted(by_turn):
+            if t not in CALIBRATION_TURNS:
+                continue
+            for emb in by_turn[t].get(s.id, {}).get("outputs", []):
+                answers.append(emb)
+                labels.append(s.label)
+                rows.append(row[s.id])
+                groups.append(s.id)
+    cal = fit_embed_calibration(np.stack(answers), labels, rows, groups, database,
+                                [s.label for s in stored],
+                                [row[s.id] for s in stored if s.id in train_ids], model_dir)
+    cal["turns"] = sorted(t for t in by_turn if t in CALIBRATION_TURNS)
+    _write_calibration(model_dir, cal)
+    return cal
+
+
 def _write_calibration(model_dir: Path, cal: dict) -> None:
     import dataclasses
 
@@ -460,7 +510,7 @@ def _main(args: argparse.Namespace) -> int:
                        rotations=args.rotations, turn=args.turn, calibrate=args.calibrate,
                        train_ids=train_ids, ray=args.ray,
                        temperature_score=args.temperature_score, save_answers=args.save_answers)
-    except BatchSetupError as e:  # --ray: no cluster there, a worker that cannot start
+    except (BatchSetupError, ValueError) as e:  # --ray: no cluster there; bad options
         log.error("%s", e)
         return 2
     summary = {k: v for k, v in res.items()

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -33,6 +34,7 @@ __all__ = [
     "TASKS",
     "FRAMES",
     "calibration_temperatures",
+    "calibration_match",
     "TensorSpec",
     "Manifest",
     "IndexSpec",
@@ -70,6 +72,20 @@ def calibration_temperatures(calibration: dict[str, Any]
     if not all(str(v).isdigit() and int(v) >= 2 for v in by_votes):
         raise ManifestError(f"temperature_by_votes keys must be vote counts >= 2: {list(by_votes)}")
     return float(t), tuple(sorted((int(v), float(tv)) for v, tv in by_votes.items()))
+
+
+def calibration_match(calibration: dict[str, Any]) -> tuple[float, float] | None:
+    """``(slope, intercept)`` of an embedder's ``calibration["match"]`` (search scores ->
+    probability of the query's class: ``remesh.metrics.fit_match``), None when absent; the
+    slope is a positive number (a closer hit is likelier a match), the intercept a number."""
+    match = calibration.get("match")
+    if match is None:
+        return None
+    values = [match.get(k) for k in ("slope", "intercept")] if isinstance(match, dict) else []
+    if len(values) != 2 or not all(isinstance(v, int | float) and not isinstance(v, bool)
+                                   and math.isfinite(v) for v in values) or not values[0] > 0:
+        raise ManifestError(f"calibration match must be {{slope > 0, intercept}}, got {match!r}")
+    return float(values[0]), float(values[1])
 
 
 @dataclass(frozen=True)
@@ -162,6 +178,7 @@ class Manifest:
         if not isinstance(self.calibration, dict):
             raise ManifestError(f"calibration must be an object, got {self.calibration!r}")
         calibration_temperatures(self.calibration)
+        calibration_match(self.calibration)
 
     @property
     def output_version(self) -> str:

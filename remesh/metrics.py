@@ -24,6 +24,8 @@ __all__ = [
     "energy",
     "mahalanobis",
     "gaussian_fit",
+    "fit_match",
+    "match_probability",
     "Calibration",
     "load_stats",
     "save_stats",
@@ -162,6 +164,42 @@ def gaussian_fit(features: np.ndarray, shrinkage: float = 0.01) -> tuple[np.ndar
     return mean, np.linalg.inv(cov)
 
 
+def match_probability(similarities: Any, slope: float, intercept: float) -> np.ndarray:
+    """``sigmoid(slope * s + intercept)``: the probability that two shapes of cosine similarity
+    ``s`` are of one class (:func:`fit_match`)."""
+    from scipy.special import expit
+
+    return expit(slope * np.asarray(similarities, dtype=np.float64) + intercept)
+
+
+def fit_match(similarities: np.ndarray, same: np.ndarray) -> tuple[float, float]:
+    """Platt scaling (Platt 1999) of retrieval scores: ``(slope, intercept)`` of the logistic
+    regression of ``same [N]`` (the two shapes are of one class) on their cosine
+    ``similarities [N]``, by maximum likelihood (``scipy.optimize.minimize``, L-BFGS, exact
+    gradient). The probability it gives carries the class prior of the pairs it is fitted on."""
+    from scipy.optimize import minimize
+    from scipy.special import expit, log_expit
+
+    s = np.asarray(similarities, dtype=np.float64).reshape(-1)
+    y = np.asarray(same, dtype=np.float64).reshape(-1)
+    if len(s) != len(y) or len(s) == 0 or not (0 < y.sum() < len(y)):
+        raise ValueError(f"need similarities and labels of one length with both outcomes, got "
+                         f"{len(s)} similarities, {len(y)} labels, {int(y.sum())} same")
+
+    def loss(w: np.ndarray) -> tuple[float, np.ndarray]:
+        z = w[0] * s + w[1]
+        nll = -np.mean(y * log_expit(z) + (1 - y) * log_expit(-z))
+        g = expit(z) - y  # d nll / d z, per pair
+        return float(nll), np.array([np.mean(g * s), np.mean(g)])
+
+    prior = float(np.clip(y.mean(), 1e-6, 1 - 1e-6))
+    res = minimize(loss, np.array([1.0, np.log(prior / (1 - prior))]), jac=True,
+                   method="L-BFGS-B")  # fmt: skip
+    if not res.success:
+        raise ValueError(f"the match calibration did not converge: {res.message}")
+    return float(res.x[0]), float(res.x[1])
+
+
 _STATS: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
 
@@ -175,7 +213,10 @@ class Calibration:
     (set on validation so that ``false_alarm_rate`` of it is flagged). The score
     (``ood_score``) is ``mahalanobis``, the mean over the model inputs of the squared
     Mahalanobis distance of their penultimate features to the training features (statistics in
-    the model folder's ``ood_stats`` file), or ``energy``, the mean energy of the logits."""
+    the model folder's ``ood_stats`` file), or ``energy``, the mean energy of the logits. An
+    embedder's score is the Mahalanobis distance of its answer (the embedding) to the training
+    shapes' embeddings, and ``match`` (``{"slope", "intercept"}``: :func:`fit_match`) turns a
+    search hit's cosine into the probability that it is of the query's class."""
 
     temperature: float = 1.0
     ood_threshold: float | None = None
@@ -184,11 +225,13 @@ class Calibration:
     stats: tuple[np.ndarray, np.ndarray] | None = None
     #: ``((votes, T), ...)`` ascending, for answers voted over at least ``votes`` remeshings
     by_votes: tuple[tuple[int, float], ...] = ()
+    #: embed: ``(slope, intercept)`` of :func:`match_probability`
+    match: tuple[float, float] | None = None
 
     @classmethod
     def from_manifest(cls, calibration: dict[str, Any] | None, model_dir: Any = None
                       ) -> Calibration:  # fmt: skip
-        from .manifest import calibration_temperatures
+        from .manifest import calibration_match, calibration_temperatures
 
         c = calibration or {}
         t, by_votes = calibration_temperatures(c)  # ManifestError (a ValueError) when bad
@@ -201,7 +244,8 @@ class Calibration:
             stats = load_stats(f"{model_dir}/{c['ood_stats']}")
         elif score not in ("energy", "mahalanobis"):
             raise ValueError(f"unknown ood_score {score!r}")
-        return cls(t, None if thr is None else float(thr), score, stats, by_votes)
+        match = calibration_match(c)  # ManifestError when bad
+        return cls(t, None if thr is None else float(thr), score, stats, by_votes, match)
 
     def temperature_for(self, votes: int = 1) -> float:
         """``T`` of an answer voted over ``votes`` remeshings."""
@@ -221,7 +265,14 @@ class Calibration:
             return float(np.mean(mahalanobis(features, *self.stats)))
         return float(np.mean(energy(logits, self.temperature)))
 
-    def in_distribution(self, logits: np.ndarray, features: np.ndarray | None = None
+    def match_probabilities(self, similarities: Sequence[float]) -> list[float] | None:
+        """Search hits' cosines -> the probability of each that it is of the query's class;
+        None for a model without a match calibration."""
+        if self.match is None:
+            return None
+        return [float(p) for p in match_probability(list(similarities), *self.match)]
+
+    def in_distribution(self, logits: np.ndarray | None, features: np.ndarray | None = None
                         ) -> bool | None:  # fmt: skip
         """None without a threshold; else whether the score is at most the threshold."""
         if self.ood_threshold is None:

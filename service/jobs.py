@@ -174,7 +174,8 @@ def _run_job(job: Job) -> JobResult:
                                  features=feats_out, model_dir=model_dir)
         timings["export"] = time.perf_counter() - t3
     else:
-        answer = answers.embed(out.outputs[job.embedding_output or m.outputs[0].name])
+        answer = answers.embed(out.outputs[job.embedding_output or m.outputs[0].name], m,
+                               model_dir)
     report = JobReport(
         input_faces=int(len(faces)),
         input_vertices=int(len(vertices)),

@@ -12,6 +12,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from typing import Any
 
+from remesh.metrics import Calibration
+
 from .config import Settings
 from .errors import BadParameterError
 from .gallery import GalleryStore
@@ -173,8 +175,11 @@ class Runtime:
         await self._store("add", gallery, shape_id, res.answer.embedding, metadata or {})
         if res.preview is not None:
             self.previews.put(gallery, shape_id, res.preview)
-        return {"id": shape_id, "gallery": gallery, "model": entry.name,
-                "metadata": metadata or {}}
+        out = {"id": shape_id, "gallery": gallery, "model": entry.name,
+               "metadata": metadata or {}}
+        if res.answer.in_distribution is not None:
+            out["in_distribution"] = res.answer.in_distribution
+        return out
 
     async def get_preview(self, gallery: str, shape_id: str) -> bytes:
         """A stored shape's preview mesh (``upload.pack_geometry`` bytes); 404 without one."""
@@ -198,9 +203,13 @@ class Runtime:
         of the hits unless ``include_query``."""
         k = max(0, min(k, self.settings.max_top_k))
         query: list[float] | None = None
+        extra: dict[str, Any] = {}
         if data is not None and file_type is not None:
             info = await self._store("get_gallery", gallery)
-            query = (await self.embed(data, file_type, self._gallery_model(info)))["embedding"]
+            answer = await self.embed(data, file_type, self._gallery_model(info))
+            query = answer["embedding"]
+            if answer.get("in_distribution") is not None:
+                extra["query_in_distribution"] = answer["in_distribution"]
         elif not shape_id:
             raise BadParameterError("search needs an uploaded `file` or a stored shape `id`")
 
@@ -218,5 +227,17 @@ class Runtime:
         loop = asyncio.get_running_loop()
         info, hits, dt = await loop.run_in_executor(self._store_threads, one_call)
         self.metrics.search.observe(dt)
-        return {"hits": [asdict(h) for h in hits], "model": info.model,
-                "search_ms": 1000.0 * dt}
+        out = [asdict(h) for h in hits]
+        probs = self._match_calibration(info).match_probabilities([h.score for h in hits])
+        for hit, p in zip(out, probs or [], strict=False):
+            hit["match_probability"] = p
+        return {"hits": out, "model": info.model, "search_ms": 1000.0 * dt, **extra}
+
+    def _match_calibration(self, info: Any) -> Calibration:
+        """The calibration of the model that filled the gallery ``info``, when that model and
+        version are loaded (else none: a cosine of another model's space means nothing to it)."""
+        entry = self.registry.entries.get(info.model)
+        if entry is None or (info.model_version
+                             and info.model_version != entry.manifest.output_version):
+            return Calibration()
+        return Calibration.from_manifest(entry.manifest.calibration, entry.path.parent)

@@ -71,8 +71,9 @@ class ClassifyResponse(_Answer):
     votes: dict[str, int] = Field(default_factory=dict, description="argmax count per class")
     confidence: float = Field(description="calibrated top probability (temperature-scaled)")
     in_distribution: bool | None = Field(
-        default=None, description="false: the upload looks unlike the training data (energy "
-        "above the threshold set on validation); absent for a model without a threshold",
+        default=None, description="false: the upload looks unlike the training data (its "
+        "features' distance to the training shapes' above the threshold set on validation); "
+        "absent for a model without a threshold",
     )
 
 
@@ -89,8 +90,15 @@ class SegmentResponse(_Answer):
     )
 
 
+#: the out-of-distribution flag of an embedder's answer
+_EMBED_OOD = ("false: the upload looks unlike the shapes the embedder was trained on (its "
+              "embedding's distance to theirs above the threshold set on validation); null or "
+              "left out for a model without a threshold")
+
+
 class EmbedResponse(_Answer):
     embedding: list[float] = Field(description="L2-normalised retrieval embedding")
+    in_distribution: bool | None = Field(default=None, description=_EMBED_OOD)
 
 
 class GalleryCreate(BaseModel):
@@ -116,6 +124,7 @@ class ShapeAdded(BaseModel):
     gallery: str
     model: str
     metadata: dict[str, Any]
+    in_distribution: bool | None = Field(default=None, description=_EMBED_OOD)
 
 
 class ShapeOut(BaseModel):
@@ -127,6 +136,10 @@ class ShapeOut(BaseModel):
 class HitOut(BaseModel):
     id: str
     score: float = Field(description="cosine similarity")
+    match_probability: float | None = Field(
+        default=None, description="calibrated probability that the hit is of the query's "
+        "class (the cosine through the model's match calibration, fitted on its validation "
+        "split: a gallery like its training data); null for a model without one")
     metadata: dict[str, Any]
 
 
@@ -134,6 +147,9 @@ class SearchResponse(BaseModel):
     hits: list[HitOut]
     model: str
     search_ms: float = Field(description="time of the search alone")
+    query_in_distribution: bool | None = Field(
+        default=None, description="search by upload: the upload's `in_distribution` (as for "
+        "/v1/embed); null for a search by id or a model without a threshold")
 
 
 class ModelsResponse(BaseModel):

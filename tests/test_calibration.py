@@ -206,3 +206,43 @@ def test_a_manifest_with_bad_temperatures_is_refused_when_loaded(bad, tmp_path) 
     (tmp_path / "manifest.json").write_text(json.dumps(raw))
     with pytest.raises(ManifestError, match="temperature"):
         Manifest.load(tmp_path / "manifest.json")
+
+
+def _clusters(classes: int, per: int, spread: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``classes`` clusters of ``per`` unit vectors in 16-d around random centres."""
+    rng = np.random.default_rng(seed)
+    centres = rng.normal(size=(classes, 16))
+    x = np.repeat(centres, per, axis=0) + spread * rng.normal(size=(classes * per, 16))
+    return x / np.linalg.norm(x, axis=1, keepdims=True), np.repeat(np.arange(classes), per)
+
+
+def test_embedder_calibration_predicts_how_often_a_hit_is_of_the_query_class(tmp_path) -> None:
+    """On a gallery of overlapping clusters the match probability of the top hit is, on
+    average, how often the top hit is of the query's class (scored cross-fitted), and the
+    out-of-distribution statistics flag a vector unlike every cluster but at most 5% of the
+    validation answers."""
+    from evaluation.calibration import fit_embed_calibration
+    from remesh.metrics import Calibration
+
+    db, y = _clusters(20, 15, 0.9, 0)
+    val = np.arange(len(db)) % 3 == 0  # a third of each class queries, as a validation split
+    rng = np.random.default_rng(1)
+    q_rows = np.flatnonzero(val)
+    turned = db[q_rows] + 0.2 * rng.normal(size=(len(q_rows), 16))  # a second, noisier answer
+    queries = np.concatenate([db[q_rows], turned / np.linalg.norm(turned, axis=1, keepdims=True)])
+    rows = np.concatenate([q_rows, q_rows])
+    cal = fit_embed_calibration(queries, y[rows], rows, [str(r) for r in rows], db, y,
+                                np.flatnonzero(~val), tmp_path)
+    assert 0.2 < cal["match_top1_right"] < 0.95  # neither trivial nor hopeless
+    assert cal["match_top1_mean_probability"] == pytest.approx(cal["match_top1_right"], abs=0.08)
+    assert cal["match_ece_cross_fitted"] < 0.02 and cal["match_ece_top10_cross_fitted"] < 0.1
+    assert cal["match"]["slope"] > 0 and cal["match_pairs"] == len(rows) * (len(db) - 1)
+    assert cal["match_same_class_rate"] == pytest.approx(14 / 299, abs=1e-6)
+    assert cal["false_alarm_rate"] <= 0.05 and cal["train_shapes"] == int((~val).sum())
+    served = Calibration.from_manifest(cal, tmp_path)  # as the service reads it
+    assert served.in_distribution(None, db[:1]) is True
+    _, vecs = np.linalg.eigh(np.cov(db[~val], rowvar=False))
+    assert served.in_distribution(None, vecs[:, :1].T) is False  # where no training shape lies
+    with pytest.raises(ValueError, match="training shapes"):
+        fit_embed_calibration(queries, y[rows], rows, [str(r) for r in rows], db, y, [0],
+                              tmp_path)

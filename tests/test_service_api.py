@@ -415,3 +415,77 @@ def test_metrics_after_requests(client):
     for stage in ("load", "repair", "remesh", "inference"):
         assert f'subdivnet_stage_seconds_count{{stage="{stage}"}}' in text
     assert "subdivnet_queue_depth" in text and "subdivnet_in_flight" in text
+
+
+@pytest.fixture(scope="module")
+def calibrated_embed(service_models_dir, tmp_path_factory):
+    """The tiny embedder with a calibration as ``subdivnet evaluate --calibrate`` writes one:
+    a match calibration and out-of-distribution statistics (centre on the first axis)."""
+    import dataclasses
+    import shutil
+
+    from remesh.manifest import Manifest, sha256_file
+    from remesh.metrics import save_stats
+
+    root = tmp_path_factory.mktemp("cal_models")
+    d = root / "tiny_embed"
+    shutil.copytree(service_models_dir / "tiny_embed", d)
+    mean = np.zeros(EMBED_DIM)
+    mean[0] = 1.0
+    save_stats(d / "ood.npz", mean, 4.0 * np.eye(EMBED_DIM))
+    cal = {"ood_score": "mahalanobis", "ood_stats": "ood.npz",
+           "ood_stats_sha256": sha256_file(d / "ood.npz"), "ood_threshold": 4.0,
+           "match": {"slope": 8.0, "intercept": -5.0}}
+    m = Manifest.load(d / "manifest.json")
+    dataclasses.replace(m, calibration=cal).save(d / "manifest.json")
+    settings = Settings(models_dir=root, gallery_dir=tmp_path_factory.mktemp("cal_g"),
+                        workers=1, max_queue=4, request_timeout_s=60)
+    with TestClient(create_app(settings)) as c:
+        _wait_ready(c)
+        yield c, mean
+
+
+def test_search_hits_carry_the_calibrated_match_probability(calibrated_embed) -> None:
+    """An embedder's answers say whether the upload is like its training shapes, and each hit
+    the probability (``sigmoid(slope * cosine + intercept)``) that it is of the query's class."""
+    from scipy.special import expit
+
+    client, mean = calibrated_embed
+
+    def expected_flag(embedding: list[float]) -> bool:
+        d = np.asarray(embedding) - mean
+        return bool(4.0 * d @ d <= 4.0)
+
+    r = client.post("/v1/embed", files=_up(mesh_bytes("obj", "torus"), "t.obj"))
+    assert r.status_code == 200, r.text
+    assert r.json()["in_distribution"] is expected_flag(r.json()["embedding"])
+    assert client.post("/v1/galleries", json={"name": "cal"}).status_code == 201
+    for sid, kind in (("ball", "sphere"), ("ring", "torus"), ("egg", "ellipsoid")):
+        r = client.post("/v1/galleries/cal/shapes", files=_up(mesh_bytes("ply", kind), "s.ply"),
+                        data={"id": sid})
+        assert r.status_code == 201, r.text
+        assert isinstance(r.json()["in_distribution"], bool)
+    r = client.post("/v1/galleries/cal/search?k=3", files=_up(mesh_bytes("obj", "torus"), "q.obj"))
+    assert r.status_code == 200, r.text
+    body = r.json()
+    query = client.post("/v1/embed", files=_up(mesh_bytes("obj", "torus"), "q.obj")).json()
+    assert body["query_in_distribution"] is expected_flag(query["embedding"])
+    by_id = client.post("/v1/galleries/cal/search?id=ring&k=2").json()
+    assert by_id["query_in_distribution"] is None  # a stored shape: no upload to judge
+    for hits in (body["hits"], by_id["hits"]):
+        assert len(hits) >= 2
+        for h in hits:
+            assert h["match_probability"] == pytest.approx(expit(8.0 * h["score"] - 5.0))
+        probs = [h["match_probability"] for h in hits]
+        assert probs == sorted(probs, reverse=True)
+
+
+def test_a_model_without_a_match_calibration_leaves_it_out(client) -> None:
+    assert client.post("/v1/galleries", json={"name": "plain"}).status_code == 201
+    r = client.post("/v1/galleries/plain/shapes", files=_up(mesh_bytes("ply"), "s.ply"),
+                    data={"id": "ball"})
+    assert r.status_code == 201 and r.json()["in_distribution"] is None
+    hits = client.post("/v1/galleries/plain/search?id=ball&k=1&include_query=true").json()["hits"]
+    assert hits[0]["id"] == "ball" and hits[0]["match_probability"] is None
+    r = client.post("/v1/embed", files=_up(mesh_bytes("obj"), "t.obj"))
+    assert "in_distribution" not in r.json()

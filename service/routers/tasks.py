@@ -78,7 +78,7 @@ async def mesh(request: Request, file: UploadFile = _UPLOAD,
     return Response(await runtime(request).mesh(data, ft), media_type="application/octet-stream")
 
 
-@router.post("/embed", response_model=EmbedResponse)
+@router.post("/embed", response_model=EmbedResponse, response_model_exclude_none=True)
 async def embed(
     request: Request,
     file: UploadFile = _UPLOAD,
