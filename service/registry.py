@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from remesh.manifest import TASKS, Manifest, ManifestError, sha256_file
+from remesh.metrics import Calibration
 
 from .errors import BadParameterError, ModelNotFoundError
 from .inference import open_session
@@ -177,6 +178,16 @@ class ModelRegistry:
 
     def names(self) -> list[str]:
         return sorted(self.entries)
+
+    def gallery_calibration(self, info: Any) -> Calibration:
+        """The calibration of the model that filled the gallery ``info`` (``GalleryInfo``),
+        when that model and version are loaded; else none (``Calibration()``: a cosine in
+        another model's space means nothing to this one's match calibration)."""
+        entry = self.entries.get(info.model)
+        if entry is None or (info.model_version
+                             and info.model_version != entry.manifest.output_version):
+            return Calibration()
+        return Calibration.from_manifest(entry.manifest.calibration, entry.path.parent)
 
     def resolve(self, task: str, name: str | None = None) -> ModelEntry:
         """The model called ``name`` (checked to serve ``task``), or the task's default model.

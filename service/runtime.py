@@ -12,11 +12,10 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from typing import Any
 
-from remesh.metrics import Calibration
-
 from .config import Settings
 from .errors import BadParameterError
 from .gallery import GalleryStore
+from .gallery.base import hit_dicts
 from .gallery.previews import PREVIEW_FACES, PreviewStore
 from .jobs import JobResult, make_job, run_job
 from .legend import face_shares, glb_with_extras, legend
@@ -227,17 +226,5 @@ class Runtime:
         loop = asyncio.get_running_loop()
         info, hits, dt = await loop.run_in_executor(self._store_threads, one_call)
         self.metrics.search.observe(dt)
-        out = [asdict(h) for h in hits]
-        probs = self._match_calibration(info).match_probabilities([h.score for h in hits])
-        for hit, p in zip(out, probs or [], strict=False):
-            hit["match_probability"] = p
+        out = hit_dicts(hits, self.registry.gallery_calibration(info))
         return {"hits": out, "model": info.model, "search_ms": 1000.0 * dt, **extra}
-
-    def _match_calibration(self, info: Any) -> Calibration:
-        """The calibration of the model that filled the gallery ``info``, when that model and
-        version are loaded (else none: a cosine of another model's space means nothing to it)."""
-        entry = self.registry.entries.get(info.model)
-        if entry is None or (info.model_version
-                             and info.model_version != entry.manifest.output_version):
-            return Calibration()
-        return Calibration.from_manifest(entry.manifest.calibration, entry.path.parent)

@@ -26,6 +26,7 @@ __all__ = [
     "GalleryInfo",
     "Shape",
     "Hit",
+    "hit_dicts",
     "GalleryStore",
     "check_name",
     "check_model",
@@ -94,6 +95,15 @@ class GalleryStore(Protocol):
                filter: dict[str, Any] | None = None) -> list[Hit]: ...
 
     def close(self) -> None: ...
+
+
+def hit_dicts(hits: Sequence[Hit], calibration: Any) -> list[dict[str, Any]]:
+    """Search hits as answered (HTTP and ``subdivnet gallery search``): ``id``, ``score``,
+    ``metadata`` and ``match_probability``, the probability that the hit is of the query's class
+    by the gallery model's ``calibration`` (``remesh.metrics.Calibration``; None without one)."""
+    probs = calibration.match_probabilities([h.score for h in hits]) or [None] * len(hits)
+    return [{"id": h.id, "score": h.score, "metadata": h.metadata, "match_probability": p}
+            for h, p in zip(hits, probs, strict=True)]
 
 
 def check_name(name: str) -> str:

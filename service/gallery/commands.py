@@ -160,6 +160,7 @@ def gallery_delete(args: argparse.Namespace) -> int:
 @_guarded
 def gallery_search(args: argparse.Namespace) -> int:
     from ..jobs import make_job, run_job
+    from .base import hit_dicts
 
     settings, registry, store, _ = open_all()
     try:
@@ -173,7 +174,8 @@ def gallery_search(args: argparse.Namespace) -> int:
             job = make_job(entry, "embed", args.file.read_bytes(),
                            args.file.suffix.lower().lstrip("."))
             hits = store.search(args.gallery, run_job(job).answer.embedding, k)
+        calibration = registry.gallery_calibration(store.get_gallery(args.gallery))
     finally:
         store.close()
-    _out([dataclasses.asdict(h) for h in hits])
+    _out(hit_dicts(hits, calibration))
     return 0

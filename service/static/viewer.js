@@ -267,9 +267,12 @@ function presentClassify(out) {
 function presentSearch(out) {
   const items = out.hits.map((h, i) => `<li class="hit" data-id="${esc(h.id)}">` +
     `<div class="noprev" id="prev-${i}">no preview</div><div><b>${esc(h.id)}</b>` +
-    ` <span class="num">${h.score.toFixed(3)}</span><div class="meta">` +
+    ` <span class="num">${h.score.toFixed(3)}</span>` +
+    (typeof h.match_probability === "number" ? ` <span class="badge match" title="calibrated ` +
+      `probability that this shape is of the upload's class">match ${pct(h.match_probability)}</span>` : "") +
+    `<div class="meta">` +
     `${esc(Object.entries(h.metadata || {}).map(([k, v]) => `${k}: ${v}`).join(", "))}</div></div></li>`).join("");
-  $("result").innerHTML = `<h2>Similar in ${esc(out.gallery)}</h2>` +
+  $("result").innerHTML = `<h2>Similar in ${esc(out.gallery)}${badges({ in_distribution: out.query_in_distribution })}</h2>` +
     (out.hits.length ? `<ol class="hits" id="hits">${items}</ol>` : "<p>The gallery is empty.</p>");
   out.hits.forEach((h, i) => preview(out.gallery, h.id, $(`prev-${i}`)));
 }
