@@ -246,3 +246,33 @@ def test_embedder_calibration_predicts_how_often_a_hit_is_of_the_query_class(tmp
     with pytest.raises(ValueError, match="training shapes"):
         fit_embed_calibration(queries, y[rows], rows, [str(r) for r in rows], db, y, [0],
                               tmp_path)
+
+
+def test_an_embed_answer_is_judged_by_its_own_model_calibration_only(tmp_path) -> None:
+    """``answers.embed``: the mean of the inputs' embeddings, re-normalised, flagged by an embed
+    model's threshold; the embedding output of a classify model (whose calibration is about
+    its logits) and a model without a threshold leave ``in_distribution`` None."""
+    import dataclasses
+    from pathlib import Path
+
+    from remesh.manifest import Manifest, sha256_file
+    from remesh.metrics import save_stats
+    from service.answers import embed
+
+    models = Path(__file__).parents[1] / "models"
+    m = Manifest.load(models / "shapedb-embedder" / "manifest.json")
+    save_stats(tmp_path / "ood.npz", np.array([1.0, 0.0]), np.eye(2))
+    cal = {"ood_score": "mahalanobis", "ood_stats": "ood.npz", "ood_threshold": 0.5,
+           "ood_stats_sha256": sha256_file(tmp_path / "ood.npz")}
+    m = dataclasses.replace(m, calibration=cal)
+    near = embed(np.array([[3.0, 0.4], [1.0, 0.1]]), m, tmp_path)
+    np.testing.assert_allclose(near.embedding, np.array([4.0, 0.5]) / np.hypot(4.0, 0.5),
+                               rtol=1e-6)
+    assert near.in_distribution is True  # |(0.99, 0.12) - (1, 0)|^2 = 0.016
+    assert embed(np.array([[0.0, 1.0]]), m, tmp_path).in_distribution is False  # distance 2
+    assert embed(np.array([[0.0, 1.0]])).in_distribution is None
+    clf = Manifest.load(models / "shapedb-classifier" / "manifest.json")
+    assert embed(np.array([[0.0, 1.0]]), clf, models / "shapedb-classifier"
+                 ).in_distribution is None  # fmt: skip
+    plain = dataclasses.replace(m, calibration={})
+    assert embed(np.array([[0.0, 1.0]]), plain, tmp_path).in_distribution is None
