@@ -222,18 +222,23 @@ def _threshold(scores: np.ndarray) -> dict[str, float]:
 def fit_embed_calibration(queries: np.ndarray, query_labels: Sequence[Any],
                           query_rows: Sequence[int], groups: Sequence[str],
                           database: np.ndarray, database_labels: Sequence[Any],
-                          train_rows: Sequence[int], model_dir: Any) -> dict:
+                          features: Sequence[np.ndarray], train_features: Sequence[np.ndarray],
+                          model_dir: Any) -> dict:
     """The calibration of an embedder, fitted on its validation answers.
 
     ``queries [M, E]``: the service's answers (one remeshing each, L2-normalised) of the
     validation shapes, as uploaded and turned; ``query_labels[i]`` the class, ``groups[i]`` the
-    shape (its answers stay in one half of the cross-fitting) and ``query_rows[i]`` its own row
-    of ``database [N, E]``: every shape of the folder as a gallery stores it (as uploaded, one
-    remeshing), ``database_labels [N]`` their classes, ``train_rows`` the training shapes' rows.
+    shape (its answers stay in one half of the cross-fitting), ``query_rows[i]`` its own row
+    of ``database [N, E]`` (every shape of the folder as a gallery stores it: as uploaded, one
+    remeshing; ``database_labels [N]`` their classes) and ``features[i] [r, C]`` the hidden
+    features of its model inputs (its rotations); ``train_features`` those of the training
+    shapes.
 
-    * Out of distribution: the squared Mahalanobis distance of an answer to a Gaussian of the
-      training shapes' embeddings (saved as ``model_dir/ood.npz``); the threshold flags at most
-      ``FALSE_ALARM`` of the validation answers.
+    * Out of distribution: the squared Mahalanobis distance of an answer's hidden features to
+      a Gaussian of the training shapes' (saved as ``model_dir/ood.npz``; the mean over the
+      answer's inputs, as the service scores it); the threshold flags at most ``FALSE_ALARM``
+      of the validation answers. The embedding itself cannot tell (module
+      ``model_export.features_output``).
     * ``match``: Platt scaling of the cosine of every (answer, other shape) pair to "same
       class" (:func:`remesh.metrics.fit_match`), so it carries this folder's class prior. The
       ECE is cross-fitted (each half of the shapes scored by the fit of the other half), over
@@ -243,14 +248,15 @@ def fit_embed_calibration(queries: np.ndarray, query_labels: Sequence[Any],
     db = np.asarray(database, dtype=np.float64)
     rows = np.asarray(query_rows, dtype=np.int64)
     db_y = np.asarray(database_labels)
-    if not (len(q) == len(query_labels) == len(rows) == len(groups)) or len(q) == 0:
-        raise ValueError("queries, their labels, rows and groups must have one entry each")
-    if len(train_rows) < 2:
-        raise ValueError(f"the database holds {len(train_rows)} training shapes: the "
-                         "out-of-distribution statistics need at least 2")
+    if not (len(q) == len(query_labels) == len(rows) == len(groups) == len(features)
+            ) or len(q) == 0:  # fmt: skip
+        raise ValueError("queries, their labels, rows, groups and features must have one entry "
+                         "each")
+    if len(train_features) < 2:
+        raise ValueError(f"{len(train_features)} training shapes: the out-of-distribution "
+                         "statistics need at least 2")
     rng = np.random.default_rng(0)
-    extra, scores = _ood_stats(model_dir, db[np.asarray(train_rows, dtype=np.int64)],
-                               [a[None] for a in q])  # fmt: skip
+    extra, scores = _ood_stats(model_dir, np.concatenate(train_features), features)
     sims = q @ db.T  # [M, N]
     sims[np.arange(len(q)), rows] = np.nan  # a shape is not its own hit
     same = np.asarray(query_labels)[:, None] == db_y[None, :]
@@ -283,7 +289,7 @@ def fit_embed_calibration(queries: np.ndarray, query_labels: Sequence[Any],
     return {
         **extra,
         **_threshold(scores),
-        "train_shapes": len(train_rows),
+        "train_shapes": len(train_features),
         "match": {"slope": round(slope, 6), "intercept": round(intercept, 6)},
         "match_pairs": int(keep.sum()),
         "match_same_class_rate": round(float(same[keep].mean()), 6),

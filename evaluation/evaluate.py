@@ -133,7 +133,7 @@ def _predict(entry: Any, sample: Sample, votes: int, turn: str = "none") -> dict
         data, ext = turned_upload(sample.path, turn, sample.id)
         for seed in range(votes):
             job = make_job(entry, task, data, ext, seeds=(seed,), top_k=len(m.labels) or 1,
-                           probabilities=task == "segment", raw=task != "embed")
+                           probabilities=task == "segment", raw=True)
             ans = run_job(job).answer
             if task == "classify":
                 scores = {s["label"]: s["score"] for s in ans.scores}
@@ -144,16 +144,16 @@ def _predict(entry: Any, sample: Sample, votes: int, turn: str = "none") -> dict
                 per_seed.append(np.asarray(ans.embedding, dtype=np.float32))
             if task != "embed":
                 logits.append(ans.logits)
-                ood.append(ans.in_distribution)
-                feats.append(ans.features)
+            ood.append(ans.in_distribution)
+            feats.append(ans.features)
     except MeshError as e:
         return {"id": sample.id, "error": f"{type(e).__name__}: {e}"}
-    out = {"id": sample.id, "outputs": per_seed, "seconds": time.monotonic() - t0}
+    out = {"id": sample.id, "outputs": per_seed, "seconds": time.monotonic() - t0,
+           "in_distribution": ood}
     if logits:
         out["logits"] = np.concatenate(logits)  # [votes * R, K] or [votes * R, F_in, K]
-        out["in_distribution"] = ood
-        if feats and all(f is not None for f in feats):
-            out["features"] = np.concatenate(feats)  # [votes * R, C]
+    if feats and all(f is not None for f in feats):
+        out["features"] = np.concatenate(feats)  # [votes * R, C]
     return out
 
 
@@ -286,6 +286,9 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
         raise ValueError(f"a {task} model needs a psb-style folder, {data_dir} is not")
     if calibrate and not train_ids:
         raise ValueError("--calibrate needs the split's training shapes (--split)")
+    if calibrate and task == "embed" and "features" not in {o.name for o in manifest.outputs}:
+        raise ValueError(f"{entry.name} has no features output (the out-of-distribution "
+                         f"score's): run `subdivnet add-features {model_dir}` first")
     if save_answers is not None and task == "embed":
         raise ValueError("--save-answers keeps a classifier's or segmenter's answers; an "
                          "embedder's calibration is fitted without it")
@@ -307,10 +310,10 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
             out["calibration"] = _calibrate_embedder(model_dir, run_entry, samples, queries,
                                                      results, votes, turn, train_ids, workers,
                                                      progress, ray)  # fmt: skip
+    flags = [f for s in queries for f in results.get(s.id, {}).get("in_distribution", [])]
+    if flags and flags[0] is not None:  # the manifest's threshold, as served
+        out["flagged_out_of_distribution"] = float(np.mean([not f for f in flags]))
     if task != "embed":
-        flags = [f for s in queries for f in results.get(s.id, {}).get("in_distribution", [])]
-        if flags and flags[0] is not None:  # the manifest's threshold, as served
-            out["flagged_out_of_distribution"] = float(np.mean([not f for f in flags]))
         if calibrate:
             train = [s for s in samples if s.id in train_ids]
             fit = _run(run_entry, train, 1, "none", workers, progress, ray)
@@ -419,21 +422,24 @@ def _calibrate_embedder(model_dir: Path, entry: Any, samples: list[Sample],
     stored = [s for s in samples if "outputs" in by_turn["none"].get(s.id, {})]
     row = {s.id: i for i, s in enumerate(stored)}
     database = np.stack([by_turn["none"][s.id]["outputs"][0] for s in stored])
-    answers, labels, rows, groups = [], [], [], []
+    r = max(1, int(entry.manifest.rotations))
+    answers, labels, rows, groups, features = [], [], [], [], []
     for s in queries:
         if s.id not in row:
             continue
         for t in sorted(by_turn):
             if t not in CALIBRATION_TURNS:
                 continue
-            for emb in by_turn[t].get(s.id, {}).get("outputs", []):
+            res = by_turn[t].get(s.id, {})
+            for k, emb in enumerate(res.get("outputs", [])):  # one remeshing: r model inputs
                 answers.append(emb)
+                features.append(res["features"][k * r:(k + 1) * r])
                 labels.append(s.label)
                 rows.append(row[s.id])
                 groups.append(s.id)
+    train = [by_turn["none"][s.id]["features"] for s in stored if s.id in (train_ids or ())]
     cal = fit_embed_calibration(np.stack(answers), labels, rows, groups, database,
-                                [s.label for s in stored],
-                                [row[s.id] for s in stored if s.id in train_ids], model_dir)
+                                [s.label for s in stored], features, train, model_dir)
     cal["turns"] = sorted(t for t in by_turn if t in CALIBRATION_TURNS)
     _write_calibration(model_dir, cal)
     return cal

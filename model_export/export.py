@@ -245,10 +245,9 @@ def export_checkpoint(
     labels = list(ckpt["labels"])
     n_out = getattr(net, "embedding_dim", 0) if net.task == "embed" else len(labels)
     ins, outs = tensor_specs(net, n_out)
-    if net.task != "embed":  # the out-of-distribution score of classify / segment answers
-        from .features_output import FEATURES, add_features_output
+    from .features_output import FEATURES, add_features_output  # every answer's OOD score
 
-        outs.append(TensorSpec(FEATURES, "float32", add_features_output(onnx_path, net.task)))
+    outs.append(TensorSpec(FEATURES, "float32", add_features_output(onnx_path, net.task)))
     remesh_cfg = dict(ckpt.get("remesh") or {})
     remesh_cfg.update(recorded_features(remesh_cfg))
     base = int(remesh_cfg.get("base_faces", RemeshConfig().base_faces))

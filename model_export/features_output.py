@@ -1,18 +1,22 @@
 """The penultimate features of an exported model as a second ONNX output, ``features``.
 
 The service scores how far an upload is from the training data by the Mahalanobis distance of
-these features (Lee et al. 2018), so every classifier and segmenter exports them:
+these features (Lee et al. 2018), so every model exports them:
 
-* classify: the input of the final ``Gemm`` / ``MatMul`` that makes the output, ``[B, C]``
-  (the MLP's hidden layer after its ReLU); an embedder needs none (its output is a descriptor,
-  and its file's sha256 names the galleries it filled, so it is left unchanged);
+* classify, embed: the input of the final ``Gemm`` / ``MatMul`` that makes the output, ``[B, C]``
+  (the MLP's hidden layer after its ReLU). An embedder's own output cannot tell: measured on
+  shapedb-embedder, a lone triangle, a sphere, a box and a noise blob all lie inside the bulk of
+  the validation embeddings (Mahalanobis, and the cosine to the nearest training shapes), while
+  its hidden features put them at 2 to 10 times the validation threshold;
 * segment: the input of the last ``Gemm`` / ``MatMul`` of the graph (the decoder's per-face
   features before the classifier, on a level ``l`` of the hierarchy), ``[B, F_l, C]``; the
   service averages it over each input's real faces.
 
 A graph edit on the exported file (an ``Identity`` node from that tensor to a new graph output),
 so it also applies to a model whose training checkpoint is gone; the weights and the first
-output are untouched, which ``add_features_output`` checks by running both graphs.
+output are untouched, which ``add_features_output`` checks by running both graphs. An embedder's
+file sha256 names the galleries it filled (``Manifest.output_version``), so ``expose_features``
+records the sha256 of the file before the edit as ``output_sha256``: those galleries stay valid.
 """
 
 from __future__ import annotations
@@ -115,7 +119,9 @@ def expose_features(model_dir: str | Path) -> list[str | int]:
     shape = add_features_output(model_dir / "model.onnx", manifest.task)
     outs = [o for o in manifest.outputs if o.name != FEATURES]
     outs.append(TensorSpec(FEATURES, "float32", shape))
-    dataclasses.replace(
-        manifest, outputs=outs, sha256=sha256_file(model_dir / "model.onnx")
-    ).save(model_dir / "manifest.json")
+    digest = sha256_file(model_dir / "model.onnx")
+    # the first output is unchanged (checked above): answers stay comparable with the old file's
+    same = manifest.output_sha256 or (manifest.sha256 if digest != manifest.sha256 else "")
+    dataclasses.replace(manifest, outputs=outs, sha256=digest,
+                        output_sha256=same).save(model_dir / "manifest.json")
     return shape

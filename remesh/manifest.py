@@ -156,6 +156,10 @@ class Manifest:
     #: ``temperature``, ``ood_threshold`` (energy), and the figures measured while fitting
     calibration: dict[str, Any] = field(default_factory=dict)
     schema_version: int = MANIFEST_SCHEMA_VERSION
+    #: sha256 of the ONNX file whose first output this one reproduces bit for bit, where the
+    #: file was edited after it filled galleries (``subdivnet add-features`` on an embedder:
+    #: an output added, the embedding checked unchanged); empty: the file's own ``sha256``
+    output_sha256: str = ""
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
@@ -183,11 +187,12 @@ class Manifest:
     @property
     def output_version(self) -> str:
         """What makes two answers of this model comparable (a gallery's ``model_version``): the
-        ONNX file's sha256, plus the feature frame and test-time rotations where they are not
+        ONNX file's sha256 (``output_sha256`` where the file was edited without changing its
+        first output), plus the feature frame and test-time rotations where they are not
         the defaults (the same file in another frame embeds differently)."""
         extra = [] if self.frame == "input" else [f"frame={self.frame}"]
         extra += [] if int(self.rotations) == 1 else [f"rotations={int(self.rotations)}"]
-        return "+".join([self.sha256, *extra])
+        return "+".join([self.output_sha256 or self.sha256, *extra])
 
     @property
     def index_inputs(self) -> list[IndexSpec]:

@@ -14,9 +14,9 @@ validation split by ``subdivnet evaluate --calibrate``): ``softmax(logits / T)``
 is the voted top probability (segment: its mean over the uploaded faces); ``in_distribution``
 says whether the out-of-distribution score (``remesh.metrics.Calibration``: the Mahalanobis
 distance of the penultimate features to the training features) is at most the threshold set on
-validation (None when the model has no threshold). An embedder's score is the Mahalanobis
-distance of the embedding itself to the training shapes' embeddings, and a search hit's cosine
-becomes ``match_probability`` (``Calibration.match_probabilities``, used by the service's search).
+validation (None when the model has no threshold). An embedder's score is that of its hidden
+features too (its embedding cannot tell: ``model_export.features_output``), and a search hit's
+cosine becomes ``match_probability`` (``Calibration.match_probabilities``, the service's search).
 """
 
 from __future__ import annotations
@@ -89,9 +89,11 @@ class SegmentAnswer:
 class EmbedAnswer:
     #: ``[E]`` L2-normalised
     embedding: list[float]
-    #: see :class:`ClassifyAnswer`: the embedding's distance to the training shapes'
-    #: embeddings against the threshold set on validation; None for a model without one
+    #: see :class:`ClassifyAnswer` (the embedder's hidden features); None for a model without
+    #: a threshold
     in_distribution: bool | None = None
+    #: offline tools only (``Job.raw``): the hidden features ``[B*R, C]``
+    features: np.ndarray | None = None
 
 
 Answer = ClassifyAnswer | SegmentAnswer | EmbedAnswer
@@ -169,10 +171,11 @@ def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchie
     )
 
 
-def embed(emb: np.ndarray, manifest: Manifest | None = None,
-          model_dir: Any = None) -> EmbedAnswer:
+def embed(emb: np.ndarray, manifest: Manifest | None = None, model_dir: Any = None,
+          features: np.ndarray | None = None, raw: bool = False) -> EmbedAnswer:
     """``[B*R, E]`` -> the mean over the inputs, L2-normalised; ``in_distribution`` by the
-    calibration of an embed ``manifest`` (a classify model's embedding output has none)."""
+    calibration of an embed ``manifest`` from the inputs' hidden ``features [B*R, C]`` (the
+    embedding output of a classify model is not judged: its calibration is its logits')."""
     v = np.asarray(emb, dtype=np.float64).reshape(len(emb), -1).mean(axis=0)
     n = float(np.linalg.norm(v))
     if n > 0:
@@ -180,8 +183,9 @@ def embed(emb: np.ndarray, manifest: Manifest | None = None,
     flag = None
     if manifest is not None and manifest.task == "embed":
         cal = Calibration.from_manifest(manifest.calibration, model_dir)
-        flag = cal.in_distribution(None, v[None])
-    return EmbedAnswer(v.astype(np.float32).tolist(), flag)
+        flag = cal.in_distribution(None, features)
+    keep = None if features is None or not raw else np.asarray(features, np.float32)
+    return EmbedAnswer(v.astype(np.float32).tolist(), flag, keep)
 
 
 _TAB10 = (

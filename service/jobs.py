@@ -175,7 +175,7 @@ def _run_job(job: Job) -> JobResult:
         timings["export"] = time.perf_counter() - t3
     else:
         answer = answers.embed(out.outputs[job.embedding_output or m.outputs[0].name], m,
-                               model_dir)
+                               model_dir, features=feats_out, raw=job.raw)
     report = JobReport(
         input_faces=int(len(faces)),
         input_vertices=int(len(vertices)),

@@ -47,10 +47,11 @@ def _extra_spec(name: str, depth: int) -> list[str | int]:
 
 
 def build_model(task: str, path: Path, n_out: int, depth: int = DEPTH, seed: int = 0,
-                extra_inputs: tuple[str, ...] = ()) -> None:
+                extra_inputs: tuple[str, ...] = (), features: bool = False) -> None:
     """Write ``path`` (model.onnx) for ``task`` with ``n_out`` classes / embedding size.
     ``extra_inputs`` (``mask``, ``ring1``, ``dil2_0`` ...) are declared graph inputs the graph
-    does not read: they exercise the batching of every input kind."""
+    does not read: they exercise the batching of every input kind. ``features`` (classify,
+    embed): also the pooled ``features [B, 13]`` output (the out-of-distribution score's)."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
@@ -88,6 +89,10 @@ def build_model(task: str, path: Path, n_out: int, depth: int = DEPTH, seed: int
            for n in extra_inputs],
         [out], initializer=[w, two],
     )
+    if features and task != "segment":
+        graph.node.append(helper.make_node("Identity", ["p"], ["features"]))
+        graph.output.append(helper.make_tensor_value_info("features", TensorProto.FLOAT,
+                                                          ["B", 13]))
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
     onnx.checker.check_model(model)

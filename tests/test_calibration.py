@@ -231,8 +231,9 @@ def test_embedder_calibration_predicts_how_often_a_hit_is_of_the_query_class(tmp
     turned = db[q_rows] + 0.2 * rng.normal(size=(len(q_rows), 16))  # a second, noisier answer
     queries = np.concatenate([db[q_rows], turned / np.linalg.norm(turned, axis=1, keepdims=True)])
     rows = np.concatenate([q_rows, q_rows])
+    # the hidden features: here the embeddings themselves, one model input an answer
     cal = fit_embed_calibration(queries, y[rows], rows, [str(r) for r in rows], db, y,
-                                np.flatnonzero(~val), tmp_path)
+                                list(queries[:, None]), list(db[~val][:, None]), tmp_path)
     assert 0.2 < cal["match_top1_right"] < 0.95  # neither trivial nor hopeless
     assert cal["match_top1_mean_probability"] == pytest.approx(cal["match_top1_right"], abs=0.08)
     assert cal["match_ece_cross_fitted"] < 0.02 and cal["match_ece_top10_cross_fitted"] < 0.1
@@ -244,8 +245,8 @@ def test_embedder_calibration_predicts_how_often_a_hit_is_of_the_query_class(tmp
     _, vecs = np.linalg.eigh(np.cov(db[~val], rowvar=False))
     assert served.in_distribution(None, vecs[:, :1].T) is False  # where no training shape lies
     with pytest.raises(ValueError, match="training shapes"):
-        fit_embed_calibration(queries, y[rows], rows, [str(r) for r in rows], db, y, [0],
-                              tmp_path)
+        fit_embed_calibration(queries, y[rows], rows, [str(r) for r in rows], db, y,
+                              list(queries[:, None]), [db[:1]], tmp_path)
 
 
 def test_an_embed_answer_is_judged_by_its_own_model_calibration_only(tmp_path) -> None:
@@ -265,14 +266,17 @@ def test_an_embed_answer_is_judged_by_its_own_model_calibration_only(tmp_path) -
     cal = {"ood_score": "mahalanobis", "ood_stats": "ood.npz", "ood_threshold": 0.5,
            "ood_stats_sha256": sha256_file(tmp_path / "ood.npz")}
     m = dataclasses.replace(m, calibration=cal)
-    near = embed(np.array([[3.0, 0.4], [1.0, 0.1]]), m, tmp_path)
+    e = np.array([[3.0, 0.4], [1.0, 0.1]])  # two model inputs' embeddings
+    near = embed(e, m, tmp_path, features=np.array([[1.2, 0.1], [0.9, -0.1]]), raw=True)
     np.testing.assert_allclose(near.embedding, np.array([4.0, 0.5]) / np.hypot(4.0, 0.5),
                                rtol=1e-6)
-    assert near.in_distribution is True  # |(0.99, 0.12) - (1, 0)|^2 = 0.016
-    assert embed(np.array([[0.0, 1.0]]), m, tmp_path).in_distribution is False  # distance 2
-    assert embed(np.array([[0.0, 1.0]])).in_distribution is None
+    assert near.in_distribution is True  # mean of 0.05 and 0.02 per input
+    assert near.features.shape == (2, 2)
+    far = np.array([[0.0, 1.0], [1.0, 0.0]])  # distances 2 and 0: mean 1
+    assert embed(e, m, tmp_path, features=far).in_distribution is False
+    assert embed(e, m, tmp_path, features=far).features is None  # served answers keep none
+    assert embed(e).in_distribution is None
     clf = Manifest.load(models / "shapedb-classifier" / "manifest.json")
-    assert embed(np.array([[0.0, 1.0]]), clf, models / "shapedb-classifier"
-                 ).in_distribution is None  # fmt: skip
+    assert embed(e, clf, models / "shapedb-classifier", features=far).in_distribution is None
     plain = dataclasses.replace(m, calibration={})
-    assert embed(np.array([[0.0, 1.0]]), plain, tmp_path).in_distribution is None
+    assert embed(e, plain, tmp_path, features=far).in_distribution is None

@@ -145,3 +145,30 @@ def test_features_output_is_the_input_of_the_last_linear(arch, vgg, deeplab, tmp
     assert shape[0] == "B" and feats.shape[0] == 2 and shape[-1] == feats.shape[-1]
     if task == "segment":
         assert shape[1].startswith("F_") and feats.shape[1] == 20 * 4 ** int(shape[1][2:])
+
+
+def test_adding_features_to_an_embedder_keeps_its_galleries_valid(service_models_dir,
+                                                                   tmp_path) -> None:
+    """``subdivnet add-features`` on an embedder changes its file but not its embedding (checked
+    by running both graphs): the manifest keeps the old file's sha256 as ``output_sha256``, so
+    ``output_version``, which names the galleries it filled, stays the same."""
+    import shutil
+
+    from model_export.features_output import expose_features
+    from remesh.manifest import Manifest
+    from service.gallery.base import GalleryInfo, check_model
+    from service.registry import ModelRegistry
+
+    d = tmp_path / "tiny_embed"
+    shutil.copytree(service_models_dir / "tiny_embed", d)
+    before = Manifest.load(d / "manifest.json")
+    assert expose_features(d) == ["B", 13]
+    after = Manifest.load(d / "manifest.json")
+    assert after.sha256 != before.sha256 and after.output_sha256 == before.sha256
+    assert after.output_version == before.output_version
+    assert [o.name for o in after.outputs] == ["embedding", "features"]
+    entry = ModelRegistry.load(tmp_path).entries["tiny_embed"]  # the new file validates
+    old = GalleryInfo("g", 8, "tiny_embed", model_version=before.output_version)
+    check_model(old, entry.name, entry.manifest.output_version)  # a gallery it filled: fine
+    expose_features(d)  # again: nothing changes
+    assert Manifest.load(d / "manifest.json") == after

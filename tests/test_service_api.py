@@ -419,57 +419,62 @@ def test_metrics_after_requests(client):
 
 @pytest.fixture(scope="module")
 def calibrated_embed(service_models_dir, tmp_path_factory):
-    """The tiny embedder with a calibration as ``subdivnet evaluate --calibrate`` writes one:
-    a match calibration and out-of-distribution statistics (centre on the first axis)."""
+    """The tiny embedder with its hidden ``features`` output and a calibration as ``subdivnet
+    evaluate --calibrate`` writes one: a match calibration and out-of-distribution statistics
+    centred on a torus's features (a torus is in distribution, a sphere is not)."""
     import dataclasses
     import shutil
 
-    from remesh.manifest import Manifest, sha256_file
+    from service_fixtures import build_model
+
+    from remesh.manifest import Manifest, TensorSpec, sha256_file
     from remesh.metrics import save_stats
+    from service.jobs import make_job, run_job
+    from service.registry import ModelRegistry
 
     root = tmp_path_factory.mktemp("cal_models")
     d = root / "tiny_embed"
     shutil.copytree(service_models_dir / "tiny_embed", d)
-    mean = np.zeros(EMBED_DIM)
-    mean[0] = 1.0
-    save_stats(d / "ood.npz", mean, 4.0 * np.eye(EMBED_DIM))
-    cal = {"ood_score": "mahalanobis", "ood_stats": "ood.npz",
-           "ood_stats_sha256": sha256_file(d / "ood.npz"), "ood_threshold": 4.0,
-           "match": {"slope": 8.0, "intercept": -5.0}}
+    build_model("embed", d / "model.onnx", EMBED_DIM, features=True)
     m = Manifest.load(d / "manifest.json")
+    m = dataclasses.replace(m, outputs=[*m.outputs, TensorSpec("features", "float32", ["B", 13])],
+                            sha256=sha256_file(d / "model.onnx"))
+    m.save(d / "manifest.json")
+    entry = ModelRegistry.load(root).entries["tiny_embed"]
+    torus = run_job(make_job(entry, "embed", mesh_bytes("obj", "torus"), "obj", raw=True))
+    save_stats(d / "ood.npz", torus.answer.features.mean(axis=0), np.eye(13))
+    cal = {"ood_score": "mahalanobis", "ood_stats": "ood.npz",
+           "ood_stats_sha256": sha256_file(d / "ood.npz"), "ood_threshold": 1e-6,
+           "match": {"slope": 8.0, "intercept": -5.0}}
     dataclasses.replace(m, calibration=cal).save(d / "manifest.json")
     settings = Settings(models_dir=root, gallery_dir=tmp_path_factory.mktemp("cal_g"),
                         workers=1, max_queue=4, request_timeout_s=60)
     with TestClient(create_app(settings)) as c:
         _wait_ready(c)
-        yield c, mean
+        yield c
 
 
 def test_search_hits_carry_the_calibrated_match_probability(calibrated_embed) -> None:
-    """An embedder's answers say whether the upload is like its training shapes, and each hit
-    the probability (``sigmoid(slope * cosine + intercept)``) that it is of the query's class."""
+    """An embedder's answers say whether the upload is like its training shapes (by its hidden
+    features), and each hit the probability (``sigmoid(slope * cosine + intercept)``) that it
+    is of the query's class."""
     from scipy.special import expit
 
-    client, mean = calibrated_embed
-
-    def expected_flag(embedding: list[float]) -> bool:
-        d = np.asarray(embedding) - mean
-        return bool(4.0 * d @ d <= 4.0)
-
-    r = client.post("/v1/embed", files=_up(mesh_bytes("obj", "torus"), "t.obj"))
-    assert r.status_code == 200, r.text
-    assert r.json()["in_distribution"] is expected_flag(r.json()["embedding"])
+    client = calibrated_embed
+    for kind, like in (("torus", True), ("sphere", False)):
+        r = client.post("/v1/embed", files=_up(mesh_bytes("obj", kind), "t.obj"))
+        assert r.status_code == 200, r.text
+        assert r.json()["in_distribution"] is like, kind
     assert client.post("/v1/galleries", json={"name": "cal"}).status_code == 201
     for sid, kind in (("ball", "sphere"), ("ring", "torus"), ("egg", "ellipsoid")):
         r = client.post("/v1/galleries/cal/shapes", files=_up(mesh_bytes("ply", kind), "s.ply"),
                         data={"id": sid})
         assert r.status_code == 201, r.text
-        assert isinstance(r.json()["in_distribution"], bool)
+        assert r.json()["in_distribution"] is (sid == "ring")
     r = client.post("/v1/galleries/cal/search?k=3", files=_up(mesh_bytes("obj", "torus"), "q.obj"))
     assert r.status_code == 200, r.text
     body = r.json()
-    query = client.post("/v1/embed", files=_up(mesh_bytes("obj", "torus"), "q.obj")).json()
-    assert body["query_in_distribution"] is expected_flag(query["embedding"])
+    assert body["query_in_distribution"] is True
     by_id = client.post("/v1/galleries/cal/search?id=ring&k=2").json()
     assert by_id["query_in_distribution"] is None  # a stored shape: no upload to judge
     for hits in (body["hits"], by_id["hits"]):
