@@ -8,6 +8,11 @@ model's manifest. One ``.npz`` holds each ragged list as its arrays' values conc
 (``NAME_data``) and their shapes (``NAME_shapes [N, ndim]``); a list entry may be missing
 (``NAME_present``: the features of an answer without them).
 
+An embedder's file holds what ``fit_embed_calibration`` is given instead (``task`` "embed"):
+the validation answers' embeddings, classes, database rows, shapes and hidden features, the
+database's embeddings and classes, the training shapes' features (shapedb, 568 answers against
+1,125 shapes: about 1 MB).
+
 A classify entry of ``A`` answers over ``K`` classes is ``A * r * K`` floats (psb, 72 shapes, 3
 turns: about 0.1 MB); a segment entry is ``A * r * F_in * K`` (human_seg, 1,500 faces, 4 votes:
 about 0.2 MB a shape and turn).
@@ -21,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ANSWERS_VERSION", "load_answers", "save_answers"]
+__all__ = ["ANSWERS_VERSION", "load_answers", "save_answers", "save_embed_answers"]
 
 #: layout of the file (bump when it changes; older files are refused with the reason)
 ANSWERS_VERSION = 1
@@ -67,6 +72,27 @@ def save_answers(path: Path, task: str, logits: Sequence[np.ndarray], targets: S
                         turns=np.array(list(turns), dtype=str), **arrays)
 
 
+def save_embed_answers(path: Path, rotations: int, turns: Sequence[str], queries: np.ndarray,
+                       query_labels: Sequence[str], query_rows: Sequence[int],
+                       groups: Sequence[str], database: np.ndarray,
+                       database_labels: Sequence[str], features: Sequence[np.ndarray],
+                       train_features: Sequence[np.ndarray]) -> None:
+    """Write the inputs of :func:`evaluation.calibration.fit_embed_calibration` to ``path``."""
+    if not (len(queries) == len(query_labels) == len(query_rows) == len(groups)
+            == len(features)):  # fmt: skip
+        raise ValueError("queries, labels, rows, groups and features must have one entry each")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(
+        path, version=np.int64(ANSWERS_VERSION), task=np.str_("embed"),
+        rotations=np.int64(rotations), turns=np.array(list(turns), dtype=str),
+        groups=np.array(list(groups), dtype=str),
+        queries=np.asarray(queries, np.float32), query_labels=np.array(list(query_labels), str),
+        query_rows=np.asarray(query_rows, np.int64), database=np.asarray(database, np.float32),
+        database_labels=np.array(list(database_labels), dtype=str),
+        **_pack("features", features), **_pack("train_features", train_features))
+
+
 def load_answers(path: Path) -> dict[str, Any]:
     """The saved answers: ``task``, ``rotations``, ``turns``, ``groups`` and the lists
     ``logits``, ``targets`` (an int per classify entry, per-face ids for segment), ``features``,
@@ -83,6 +109,14 @@ def load_answers(path: Path) -> dict[str, Any]:
         out: dict[str, Any] = {"task": str(z["task"]), "rotations": int(z["rotations"]),
                                "groups": [str(g) for g in z["groups"]],
                                "turns": [str(t) for t in z["turns"]]}  # fmt: skip
+        if out["task"] == "embed":
+            for name in ("queries", "query_rows", "database"):
+                out[name] = np.asarray(z[name])
+            for name in ("query_labels", "database_labels"):
+                out[name] = [str(v) for v in z[name]]
+            out["features"] = _unpack(z, "features")
+            out["train_features"] = _unpack(z, "train_features")
+            return out
         for name in _RAGGED:
             out[name] = _unpack(z, name)
     if out["task"] == "classify":

@@ -50,6 +50,7 @@ import numpy as np
 
 from remesh.manifest import sha256_file
 from remesh.metrics import (
+    MATCH_TERMS,
     TEMPERATURE_SCORES,
     energy,
     expected_calibration_error,
@@ -65,7 +66,7 @@ from remesh.metrics import (
 )
 
 __all__ = ["FALSE_ALARM", "MATCH_TOP", "fit_calibration", "fit_embed_calibration",
-           "calibrated_eces", "turned_upload"]
+           "calibrated_eces", "reliability_error", "turned_upload"]
 
 #: share of validation answers the out-of-distribution threshold flags
 FALSE_ALARM = 0.05
@@ -73,7 +74,8 @@ FALSE_ALARM = 0.05
 _FACES_PER_MESH = 2000
 #: label draws of the noise floor
 _FLOOR_DRAWS = 100
-#: the hits of a search whose match probabilities the embedder's ECE is reported on
+#: the hits of each validation answer an embedder's match calibration is fitted on (a
+#: search's default ``k``)
 MATCH_TOP = 10
 
 
@@ -239,11 +241,14 @@ def fit_embed_calibration(queries: np.ndarray, query_labels: Sequence[Any],
       answer's inputs, as the service scores it); the threshold flags at most ``FALSE_ALARM``
       of the validation answers. The embedding itself cannot tell (module
       ``model_export.features_output``).
-    * ``match``: Platt scaling of the cosine of every (answer, other shape) pair to "same
-      class" (:func:`remesh.metrics.fit_match`), so it carries this folder's class prior. The
-      ECE is cross-fitted (each half of the shapes scored by the fit of the other half), over
-      all pairs and over each answer's top ``MATCH_TOP`` hits (what a search shows), that one
-      with its noise floor (a hit shown again under another turn shares its draw)."""
+    * ``match``: Platt scaling of each answer's top ``MATCH_TOP`` hits (what a search shows)
+      to "of the query's class", on their cosine and the log of their rank
+      (:func:`remesh.metrics.fit_match`), so it carries this folder's class odds. The
+      calibration error is cross-fitted (each half of the shapes scored by the fit of the
+      other half) over the first hits and over the top ``MATCH_TOP``: the gap between the
+      probability and how often such hits are right, over 15 bins of the probability
+      (:func:`reliability_error`), each with its noise floor (a hit shown again under another
+      turn shares its draw) and p-value."""
     q = np.asarray(queries, dtype=np.float64)
     db = np.asarray(database, dtype=np.float64)
     rows = np.asarray(query_rows, dtype=np.int64)
@@ -258,53 +263,71 @@ def fit_embed_calibration(queries: np.ndarray, query_labels: Sequence[Any],
     rng = np.random.default_rng(0)
     extra, scores = _ood_stats(model_dir, np.concatenate(train_features), features)
     sims = q @ db.T  # [M, N]
-    sims[np.arange(len(q)), rows] = np.nan  # a shape is not its own hit
-    same = np.asarray(query_labels)[:, None] == db_y[None, :]
+    sims[np.arange(len(q)), rows] = -np.inf  # a shape is not its own hit
+    shown = min(MATCH_TOP, len(db) - 1)  # the shape itself is never among them
+    if shown < 1:
+        raise ValueError("the database holds no other shape to search")
+    top = np.argsort(-sims, axis=1, kind="stable")[:, :shown]  # [M, shown], best first
+    s_top = np.take_along_axis(sims, top, axis=1)
+    y_top = np.asarray(query_labels)[:, None] == db_y[top]
+    ranks = np.broadcast_to(np.arange(1, top.shape[1] + 1), top.shape)
     names = sorted(set(groups))
     half = dict(zip(names, rng.permutation(len(names)) % 2, strict=True))
     fold = np.array([half[g] for g in groups])
-    top = np.argsort(-np.nan_to_num(sims, nan=-np.inf), axis=1)[:, :MATCH_TOP]  # [M, top]
-
-    def pairs(which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        keep = which[:, None] & ~np.isnan(sims)
-        return sims[keep], same[keep]
-
-    slope, intercept = fit_match(*pairs(np.ones(len(q), dtype=bool)))
-    crossed = np.full(sims.shape, np.nan)  # each answer's pairs scored by the other half's fit
+    w = fit_match(s_top, ranks, y_top)
+    crossed = np.full(s_top.shape, np.nan)  # each answer's hits scored by the other half's fit
     for k in (0, 1):
         if np.any(fold == k) and np.any(fold != k):
-            w = fit_match(*pairs(fold != k))
-            crossed[fold == k] = match_probability(sims[fold == k], *w)
-    pick = np.take_along_axis
-    p_top, y_top = pick(crossed, top, 1).reshape(-1), pick(same, top, 1).reshape(-1)
-    keep = ~np.isnan(crossed)
-
-    def two(p: np.ndarray) -> np.ndarray:
-        return np.stack([1.0 - p, p], axis=1)
-
+            other = fit_match(s_top[fold != k], ranks[fold != k], y_top[fold != k])
+            crossed[fold == k] = match_probability(s_top[fold == k], ranks[fold == k], *other)
     shape_of = np.array([names.index(g) for g in groups])
-    questions = (shape_of[:, None] * len(db) + top).reshape(-1)  # (shape, hit)
-    floor = calibrated_eces(two(p_top), rng, questions)
-    ece_top = expected_calibration_error(two(p_top), y_top.astype(np.int64))
+    questions = shape_of[:, None] * len(db) + top  # (shape, hit): the same hit under a turn
+    figures: dict[str, Any] = {}
+    for k in (1, MATCH_TOP):  # (the top MATCH_TOP: all ``shown`` in a smaller database)
+        p, y = crossed[:, :k].reshape(-1), y_top[:, :k].reshape(-1)
+        err = reliability_error(p, y)
+        floor = _reliability_floor(p, questions[:, :k].reshape(-1), rng)
+        figures |= {f"match_ece_top{k}_cross_fitted": round(err, 6),
+                    f"match_ece_top{k}_noise_floor_by_shape": round(float(floor.mean()), 6),
+                    f"match_ece_top{k}_p_value_by_shape": float(np.mean(floor >= err))}
     return {
         **extra,
         **_threshold(scores),
         "train_shapes": len(train_features),
-        "match": {"slope": round(slope, 6), "intercept": round(intercept, 6)},
-        "match_pairs": int(keep.sum()),
-        "match_same_class_rate": round(float(same[keep].mean()), 6),
-        "match_ece_cross_fitted": round(expected_calibration_error(
-            two(crossed[keep]), same[keep].astype(np.int64)), 6),
-        f"match_ece_top{MATCH_TOP}_cross_fitted": round(ece_top, 6),
-        f"match_ece_top{MATCH_TOP}_noise_floor_by_shape": round(float(floor.mean()), 6),
-        f"match_ece_top{MATCH_TOP}_p_value_by_shape": float(np.mean(floor >= ece_top)),
-        "match_top1_mean_probability": round(float(crossed[np.arange(len(q)), top[:, 0]].mean()),
-                                             6),  # fmt: skip
-        "match_top1_right": round(float(same[np.arange(len(q)), top[:, 0]].mean()), 6),
+        "match": dict(zip(MATCH_TERMS, (round(v, 6) for v in w), strict=True)),
+        "match_hits": int(y_top.size),
+        f"match_top{MATCH_TOP}_same_class_rate": round(float(y_top.mean()), 6),
+        **figures,
+        "match_top1_mean_probability": round(float(crossed[:, 0].mean()), 6),
+        "match_top1_right": round(float(y_top[:, 0].mean()), 6),
         "fitted_on": "single answers (votes=1)",
         "shapes": len(names),
         "answers": len(q),
     }
+
+
+def reliability_error(p: np.ndarray, y: np.ndarray, bins: int = 15) -> float:
+    """The calibration error of probabilities ``p [N]`` of a yes/no outcome ``y [N]``: over
+    ``bins`` equal-width bins of ``p``, the gap between the mean probability and the share of
+    yes, weighted by the bin's share (unlike the top-label ECE of ``[1 - p, p]``, a bin of
+    p = 0.3 does not pool with p = 0.7, where the errors of the two could cancel)."""
+    p = np.asarray(p, dtype=np.float64).reshape(-1)
+    y = np.asarray(y, dtype=np.float64).reshape(-1)
+    if len(p) != len(y) or len(p) == 0:
+        raise ValueError(f"need probabilities and outcomes of one length, got {len(p)}, {len(y)}")
+    which = np.clip((p * bins).astype(np.int64), 0, bins - 1)
+    gap = np.abs(np.bincount(which, p, bins) - np.bincount(which, y, bins))
+    return float(gap.sum() / len(p))
+
+
+def _reliability_floor(p: np.ndarray, questions: np.ndarray, rng: np.random.Generator
+                       ) -> np.ndarray:  # fmt: skip
+    """``[_FLOOR_DRAWS]`` :func:`reliability_error` of outcomes drawn yes with probability
+    ``p`` (perfect calibration), one uniform number per ``questions`` id."""
+    _, q = np.unique(questions, return_inverse=True)
+    q = q.reshape(-1)
+    n = int(q.max()) + 1 if len(q) else 0
+    return np.array([reliability_error(p, rng.random(n)[q] < p) for _ in range(_FLOOR_DRAWS)])
 
 
 def _answers(task: str, answers: list[np.ndarray], ys: list[np.ndarray], temps: np.ndarray,

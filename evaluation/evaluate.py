@@ -289,9 +289,6 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     if calibrate and task == "embed" and "features" not in {o.name for o in manifest.outputs}:
         raise ValueError(f"{entry.name} has no features output (the out-of-distribution "
                          f"score's): run `subdivnet add-features {model_dir}` first")
-    if save_answers is not None and task == "embed":
-        raise ValueError("--save-answers keeps a classifier's or segmenter's answers; an "
-                         "embedder's calibration is fitted without it")
     queries = [s for s in samples if subset_ids is None or s.id in subset_ids][:limit]
     # retrieval: the database is the whole folder; classify / segment: only the queries
     todo = samples if task == "embed" and limit is None else queries
@@ -309,7 +306,7 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
         if calibrate:
             out["calibration"] = _calibrate_embedder(model_dir, run_entry, samples, queries,
                                                      results, votes, turn, train_ids, workers,
-                                                     progress, ray)  # fmt: skip
+                                                     progress, ray, save_answers)  # fmt: skip
     flags = [f for s in queries for f in results.get(s.id, {}).get("in_distribution", [])]
     if flags and flags[0] is not None:  # the manifest's threshold, as served
         out["flagged_out_of_distribution"] = float(np.mean([not f for f in flags]))
@@ -406,11 +403,12 @@ def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], by_turn: dict
 def _calibrate_embedder(model_dir: Path, entry: Any, samples: list[Sample],
                         queries: list[Sample], results: dict, votes: int, turn: str,
                         train_ids: set[str] | None, workers: int, progress: bool,
-                        ray: str | None) -> dict:
+                        ray: str | None, save_answers: Path | None = None) -> dict:
     """Fit an embedder's calibration (:func:`evaluation.calibration.fit_embed_calibration`):
     the database is every shape of the folder as uploaded (this run's results when it did
     not turn them), the answers are the queries' remeshings under every turn of
-    ``CALIBRATION_TURNS``; write it into the manifest and ``ood.npz``."""
+    ``CALIBRATION_TURNS``; write it into the manifest and ``ood.npz``; ``save_answers``: keep
+    what it was fitted on."""
     from .calibration import fit_embed_calibration
 
     by_turn = {turn: results}
@@ -438,9 +436,16 @@ def _calibrate_embedder(model_dir: Path, entry: Any, samples: list[Sample],
                 rows.append(row[s.id])
                 groups.append(s.id)
     train = [by_turn["none"][s.id]["features"] for s in stored if s.id in (train_ids or ())]
-    cal = fit_embed_calibration(np.stack(answers), labels, rows, groups, database,
-                                [s.label for s in stored], features, train, model_dir)
-    cal["turns"] = sorted(t for t in by_turn if t in CALIBRATION_TURNS)
+    args = (np.stack(answers), labels, rows, groups, database, [s.label for s in stored],
+            features, train)
+    turns = sorted(t for t in by_turn if t in CALIBRATION_TURNS)
+    if save_answers is not None:
+        from .answers import save_embed_answers
+
+        save_embed_answers(save_answers, int(entry.manifest.rotations), turns, *args)
+        log.info("answers kept in %s", save_answers)
+    cal = fit_embed_calibration(*args, model_dir)
+    cal["turns"] = turns
     _write_calibration(model_dir, cal)
     return cal
 
@@ -465,7 +470,7 @@ def replay_calibration(answers: Path, score: str = TEMPERATURE_SCORES[0],
     from remesh.manifest import Manifest
 
     from .answers import load_answers
-    from .calibration import fit_calibration
+    from .calibration import fit_calibration, fit_embed_calibration
 
     a = load_answers(answers)
     if model_dir is not None:
@@ -474,9 +479,15 @@ def replay_calibration(answers: Path, score: str = TEMPERATURE_SCORES[0],
             raise ValueError(f"{model_dir} is a {m.task} model with {m.rotations} rotations; "
                              f"the answers are {a['task']} with {a['rotations']}")  # fmt: skip
     with tempfile.TemporaryDirectory() as scratch:
-        cal = fit_calibration(a["task"], a["logits"], a["targets"], a["features"],
-                              a["train_features"], model_dir or Path(scratch),
-                              groups=a["groups"], rotations=a["rotations"], score=score)
+        if a["task"] == "embed":
+            cal = fit_embed_calibration(a["queries"], a["query_labels"], a["query_rows"],
+                                        a["groups"], a["database"], a["database_labels"],
+                                        a["features"], a["train_features"],
+                                        model_dir or Path(scratch))  # fmt: skip
+        else:
+            cal = fit_calibration(a["task"], a["logits"], a["targets"], a["features"],
+                                  a["train_features"], model_dir or Path(scratch),
+                                  groups=a["groups"], rotations=a["rotations"], score=score)
     cal["turns"] = a["turns"]
     if model_dir is not None:
         _write_calibration(model_dir, cal)

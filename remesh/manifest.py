@@ -74,18 +74,21 @@ def calibration_temperatures(calibration: dict[str, Any]
     return float(t), tuple(sorted((int(v), float(tv)) for v, tv in by_votes.items()))
 
 
-def calibration_match(calibration: dict[str, Any]) -> tuple[float, float] | None:
-    """``(slope, intercept)`` of an embedder's ``calibration["match"]`` (search scores ->
+def calibration_match(calibration: dict[str, Any]) -> tuple[float, float, float] | None:
+    """``(slope, intercept, rank)`` of an embedder's ``calibration["match"]`` (search hits ->
     probability of the query's class: ``remesh.metrics.fit_match``), None when absent; the
-    slope is a positive number (a closer hit is likelier a match), the intercept a number."""
+    slope is a positive number (a closer hit is likelier a match), the others numbers
+    (``rank`` 0 when left out)."""
     match = calibration.get("match")
     if match is None:
         return None
-    values = [match.get(k) for k in ("slope", "intercept")] if isinstance(match, dict) else []
-    if len(values) != 2 or not all(isinstance(v, int | float) and not isinstance(v, bool)
+    values = ([match.get("slope"), match.get("intercept"), match.get("rank", 0.0)]
+              if isinstance(match, dict) else [])  # fmt: skip
+    if len(values) != 3 or not all(isinstance(v, int | float) and not isinstance(v, bool)
                                    and math.isfinite(v) for v in values) or not values[0] > 0:
-        raise ManifestError(f"calibration match must be {{slope > 0, intercept}}, got {match!r}")
-    return float(values[0]), float(values[1])
+        raise ManifestError(f"calibration match must be {{slope > 0, intercept, rank}}, got "
+                            f"{match!r}")
+    return float(values[0]), float(values[1]), float(values[2])
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,7 @@ __all__ = [
     "gaussian_fit",
     "fit_match",
     "match_probability",
+    "MATCH_TERMS",
     "Calibration",
     "load_stats",
     "save_stats",
@@ -164,40 +165,71 @@ def gaussian_fit(features: np.ndarray, shrinkage: float = 0.01) -> tuple[np.ndar
     return mean, np.linalg.inv(cov)
 
 
-def match_probability(similarities: Any, slope: float, intercept: float) -> np.ndarray:
-    """``sigmoid(slope * s + intercept)``: the probability that two shapes of cosine similarity
-    ``s`` are of one class (:func:`fit_match`)."""
+#: the match calibration's coefficients, in :func:`match_probability`'s order
+MATCH_TERMS = ("slope", "intercept", "rank")
+
+
+def match_probability(similarities: Any, ranks: Any, slope: float, intercept: float,
+                      rank: float = 0.0) -> np.ndarray:
+    """``sigmoid(slope * s + intercept + rank * log(r))``: the probability that a search hit of
+    cosine similarity ``s`` at rank ``r`` (1 = the first hit) is of the query's class
+    (:func:`fit_match`)."""
     from scipy.special import expit
 
-    return expit(slope * np.asarray(similarities, dtype=np.float64) + intercept)
+    s = np.asarray(similarities, dtype=np.float64)
+    r = np.asarray(ranks, dtype=np.float64)
+    return expit(slope * s + intercept + rank * np.log(np.maximum(r, 1.0)))
 
 
-def fit_match(similarities: np.ndarray, same: np.ndarray) -> tuple[float, float]:
-    """Platt scaling (Platt 1999) of retrieval scores: ``(slope, intercept)`` of the logistic
-    regression of ``same [N]`` (the two shapes are of one class) on their cosine
-    ``similarities [N]``, by maximum likelihood (``scipy.optimize.minimize``, L-BFGS, exact
-    gradient). The probability it gives carries the class prior of the pairs it is fitted on."""
+def fit_match(similarities: np.ndarray, ranks: np.ndarray, same: np.ndarray
+              ) -> tuple[float, float, float]:  # fmt: skip
+    """Platt scaling (Platt 1999) of search hits: ``(slope, intercept, rank)`` of the logistic
+    regression of ``same [N]`` (the hit is of the query's class) on its cosine similarity
+    ``similarities [N]`` and the log of its rank ``ranks [N]`` (1-based), by maximum
+    likelihood (``scipy.optimize.minimize``, L-BFGS, exact gradient; Platt's smoothed
+    targets). The rank term is there because one cosine means less in a dense part of the
+    gallery: measured on shapedb-embedder, fitted on the cosine alone the first hits came out
+    9 points surer than they were right. The probability carries the class odds of the
+    gallery it is fitted on."""
     from scipy.optimize import minimize
     from scipy.special import expit, log_expit
 
     s = np.asarray(similarities, dtype=np.float64).reshape(-1)
+    r = np.log(np.maximum(np.asarray(ranks, dtype=np.float64).reshape(-1), 1.0))
     y = np.asarray(same, dtype=np.float64).reshape(-1)
-    if len(s) != len(y) or len(s) == 0 or not (0 < y.sum() < len(y)):
-        raise ValueError(f"need similarities and labels of one length with both outcomes, got "
-                         f"{len(s)} similarities, {len(y)} labels, {int(y.sum())} same")
+    if not (len(s) == len(r) == len(y)) or len(s) == 0 or not (0 < y.sum() < len(y)):
+        raise ValueError(f"need similarities, ranks and labels of one length with both "
+                         f"outcomes, got {len(s)}, {len(r)}, {len(y)} ({int(y.sum())} same)")
+    # optimised on standardised terms (a term that does not vary is left out), mapped back
+    mu = np.array([s.mean(), r.mean()])
+    sd = np.array([s.std(), r.std()])
+    on = sd > 1e-9
+    terms = (np.stack([s, r], axis=1) - mu) / np.where(on, sd, 1.0)
+    x = np.column_stack([np.ones_like(s), terms[:, on]])
+    # Platt's targets, (N+ + 1) / (N+ + 2) and 1 / (N- + 2): a finite fit where the classes
+    # separate (a small gallery), and no change to speak of with many hits
+    pos = float(y.sum())
+    y = np.where(y > 0, (pos + 1) / (pos + 2), 1 / (len(y) - pos + 2))
 
     def loss(w: np.ndarray) -> tuple[float, np.ndarray]:
-        z = w[0] * s + w[1]
+        z = x @ w
         nll = -np.mean(y * log_expit(z) + (1 - y) * log_expit(-z))
-        g = expit(z) - y  # d nll / d z, per pair
-        return float(nll), np.array([np.mean(g * s), np.mean(g)])
+        return float(nll), x.T @ (expit(z) - y) / len(y)  # d nll / d w
 
     prior = float(np.clip(y.mean(), 1e-6, 1 - 1e-6))
-    res = minimize(loss, np.array([1.0, np.log(prior / (1 - prior))]), jac=True,
-                   method="L-BFGS-B")  # fmt: skip
-    if not res.success:
+    w0 = np.zeros(x.shape[1])
+    w0[0] = np.log(prior / (1 - prior))
+    res = minimize(loss, w0, jac=True, method="L-BFGS-B")
+    if not np.all(np.isfinite(res.x)) or np.linalg.norm(loss(res.x)[1]) > 1e-3:
         raise ValueError(f"the match calibration did not converge: {res.message}")
-    return float(res.x[0]), float(res.x[1])
+    coef = np.zeros(2)
+    coef[on] = res.x[1:] / sd[on]
+    if not coef[0] > 0:
+        raise ValueError(f"closer hits are not likelier matches (slope {coef[0]:.3g}): the "
+                         "embedding does not rank these shapes")
+    slope, rank = (float(v) for v in coef)
+    intercept = float(res.x[0] - coef @ mu)
+    return slope, intercept, rank
 
 
 _STATS: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -215,8 +247,9 @@ class Calibration:
     Mahalanobis distance of their penultimate features to the training features (statistics in
     the model folder's ``ood_stats`` file), or ``energy``, the mean energy of the logits. An
     embedder's score is the Mahalanobis distance of its answer (the embedding) to the training
-    shapes' embeddings, and ``match`` (``{"slope", "intercept"}``: :func:`fit_match`) turns a
-    search hit's cosine into the probability that it is of the query's class."""
+    shapes' embeddings, and ``match`` (``{"slope", "intercept", "rank"}``: :func:`fit_match`)
+    turns a search hit's cosine and rank into the probability that it is of the query's
+    class."""
 
     temperature: float = 1.0
     ood_threshold: float | None = None
@@ -225,8 +258,8 @@ class Calibration:
     stats: tuple[np.ndarray, np.ndarray] | None = None
     #: ``((votes, T), ...)`` ascending, for answers voted over at least ``votes`` remeshings
     by_votes: tuple[tuple[int, float], ...] = ()
-    #: embed: ``(slope, intercept)`` of :func:`match_probability`
-    match: tuple[float, float] | None = None
+    #: embed: ``(slope, intercept, rank)`` of :func:`match_probability`
+    match: tuple[float, float, float] | None = None
 
     @classmethod
     def from_manifest(cls, calibration: dict[str, Any] | None, model_dir: Any = None
@@ -266,11 +299,12 @@ class Calibration:
         return float(np.mean(energy(logits, self.temperature)))
 
     def match_probabilities(self, similarities: Sequence[float]) -> list[float] | None:
-        """Search hits' cosines -> the probability of each that it is of the query's class;
-        None for a model without a match calibration."""
+        """Search hits' cosines, best first -> the probability of each that it is of the
+        query's class; None for a model without a match calibration."""
         if self.match is None:
             return None
-        return [float(p) for p in match_probability(list(similarities), *self.match)]
+        s = list(similarities)
+        return [float(p) for p in match_probability(s, np.arange(1, len(s) + 1), *self.match)]
 
     def in_distribution(self, logits: np.ndarray | None, features: np.ndarray | None = None
                         ) -> bool | None:  # fmt: skip

@@ -53,3 +53,26 @@ def test_bad_files_are_refused_with_the_reason(tmp_path):
     with pytest.raises(ValueError, match="one entry each"):
         save_answers(tmp_path / "x.npz", "classify", [np.zeros((1, 2))], [0, 1], [None], [],
                      ["a"], 1, ["none"])
+
+
+def test_an_embedders_answers_round_trip(tmp_path):
+    from evaluation.answers import save_embed_answers
+
+    rng = np.random.default_rng(1)
+    q, db = rng.normal(size=(3, 4)), rng.normal(size=(5, 4))
+    feats = [rng.normal(size=(2, 6)) for _ in range(3)]
+    train = [rng.normal(size=(2, 6)) for _ in range(2)]
+    path = tmp_path / "e.npz"
+    save_embed_answers(path, 2, ["none", "so3"], q, ["A", "B", "A"], [0, 3, 0], ["s0", "s3", "s0"],
+                       db, list("ABABA"), feats, train)
+    a = load_answers(path)
+    assert (a["task"], a["rotations"], a["turns"], a["groups"]) == ("embed", 2, ["none", "so3"],
+                                                                   ["s0", "s3", "s0"])
+    assert np.allclose(a["queries"], q, atol=1e-6) and np.allclose(a["database"], db, atol=1e-6)
+    assert a["query_labels"] == ["A", "B", "A"] and a["database_labels"] == list("ABABA")
+    assert a["query_rows"].tolist() == [0, 3, 0]
+    assert all(np.allclose(g, w, atol=1e-6) for g, w in zip(a["features"], feats, strict=True))
+    assert len(a["train_features"]) == 2
+    with pytest.raises(ValueError, match="one entry each"):
+        save_embed_answers(path, 2, ["none"], q, ["A"], [0], ["s0"], db, list("ABABA"), feats,
+                           train)

@@ -236,9 +236,11 @@ def test_embedder_calibration_predicts_how_often_a_hit_is_of_the_query_class(tmp
                                 list(queries[:, None]), list(db[~val][:, None]), tmp_path)
     assert 0.2 < cal["match_top1_right"] < 0.95  # neither trivial nor hopeless
     assert cal["match_top1_mean_probability"] == pytest.approx(cal["match_top1_right"], abs=0.08)
-    assert cal["match_ece_cross_fitted"] < 0.02 and cal["match_ece_top10_cross_fitted"] < 0.1
-    assert cal["match"]["slope"] > 0 and cal["match_pairs"] == len(rows) * (len(db) - 1)
-    assert cal["match_same_class_rate"] == pytest.approx(14 / 299, abs=1e-6)
+    for k in (1, 10):  # within noise of a perfectly calibrated score
+        floor = cal[f"match_ece_top{k}_noise_floor_by_shape"]
+        assert cal[f"match_ece_top{k}_cross_fitted"] < 2 * floor, (k, cal)
+    assert cal["match"]["slope"] > 0 and cal["match_hits"] == len(rows) * 10
+    assert set(cal["match"]) == {"slope", "intercept", "rank"}
     assert cal["false_alarm_rate"] <= 0.05 and cal["train_shapes"] == int((~val).sum())
     served = Calibration.from_manifest(cal, tmp_path)  # as the service reads it
     assert served.in_distribution(None, db[:1]) is True
@@ -280,3 +282,17 @@ def test_an_embed_answer_is_judged_by_its_own_model_calibration_only(tmp_path) -
     assert embed(e, clf, models / "shapedb-classifier", features=far).in_distribution is None
     plain = dataclasses.replace(m, calibration={})
     assert embed(e, plain, tmp_path, features=far).in_distribution is None
+
+
+def test_reliability_error_does_not_let_the_two_sides_cancel() -> None:
+    """Hits at p = 0.3 that are right 10% of the time (too unsure that they are wrong) and hits
+    at p = 0.7 right 50% of the time (too sure): the top-label ECE of ``[1 - p, p]`` pools
+    both in its 0.7 bin and reads 0; the reliability error reads their 0.2 gaps."""
+    from evaluation.calibration import reliability_error
+    from remesh.metrics import expected_calibration_error
+
+    p = np.repeat([0.3, 0.7], 10)
+    y = np.concatenate([np.arange(10) < 1, np.arange(10) < 5]).astype(int)
+    assert expected_calibration_error(np.stack([1 - p, p], 1), y) == pytest.approx(0.0)
+    assert reliability_error(p, y) == pytest.approx(0.2)
+    assert reliability_error(np.full(4, 0.5), np.array([0, 1, 0, 1])) == 0.0

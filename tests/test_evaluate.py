@@ -203,3 +203,51 @@ def test_saved_answers_replay_the_calibration(service_models_dir, psb_folder, tm
         replay_calibration(answers, "nll", service_models_dir / "tiny_segment")
     assert main(["evaluate", str(models / "tiny_classify"), str(psb_folder),
                  "--save-answers", str(answers)]) == 2  # without --calibrate
+
+
+def test_an_embedder_is_calibrated_on_the_folder_and_replayed(service_models_dir, tmp_path):
+    """``--calibrate`` on an embedder: the out-of-distribution statistics of its hidden
+    features and the match calibration of its hits go into the manifest; ``--save-answers``
+    keeps what they were fitted on and ``replay-calibration`` fits the same again. An embedder
+    without the features output is refused before any shape is run."""
+    import dataclasses
+    import shutil
+
+    from service_fixtures import EMBED_DIM, build_model
+
+    from evaluation.evaluate import replay_calibration
+    from remesh.manifest import Manifest, TensorSpec, sha256_file
+    from remesh.metrics import Calibration
+
+    folder = tmp_path / "spheres_and_boxes"  # two classes the tiny embedder tells apart
+    (folder / "meshes").mkdir(parents=True)
+    rows = ["id,class"]
+    for i in range(3):
+        trimesh.creation.icosphere(3, radius=1 + 0.1 * i).export(folder / "meshes" / f"{i}.off")
+        trimesh.creation.box((1 + 0.2 * i, 1, 0.8)).export(folder / "meshes" / f"{10 + i}.off")
+        rows += [f"{i},Sphere", f"{10 + i},Box"]
+    (folder / "labels.csv").write_text("\n".join(rows) + "\n")
+    split = tmp_path / "split.json"
+    split.write_text(json.dumps({"train": ["0", "10"], "val": ["1", "2", "11", "12"]}))
+    d = tmp_path / "models" / "tiny_embed"
+    shutil.copytree(service_models_dir / "tiny_embed", d)
+    assert main(["evaluate", str(d), str(folder), "--calibrate", "--votes", "1",
+                 "--split", str(split), "--subset", "val"]) == 2  # no features output
+    build_model("embed", d / "model.onnx", EMBED_DIM, features=True)
+    m = Manifest.load(d / "manifest.json")
+    dataclasses.replace(m, outputs=[*m.outputs, TensorSpec("features", "float32", ["B", 13])],
+                        sha256=sha256_file(d / "model.onnx"),
+                        frame="pca").save(d / "manifest.json")  # turned inputs embed alike
+    answers = tmp_path / "answers.npz"
+    res = evaluate(d, folder, votes=1, workers=1, progress=False,
+                   subset_ids={"1", "2", "11", "12"}, calibrate=True, train_ids={"0", "10"},
+                   save_answers=answers)
+    cal = res["calibration"]
+    assert cal["answers"] == 8 and cal["turns"] == ["none", "so3"]  # 4 shapes, 2 turns
+    assert cal["train_shapes"] == 2 and cal["match_hits"] == 8 * 5  # the 5 other shapes
+    assert cal["match"]["slope"] > 0 and cal["ood_score"] == "mahalanobis"
+    assert cal["match_top1_right"] == 1.0 and cal["match_top1_mean_probability"] > 0.5
+    served = Calibration.from_manifest(Manifest.load(d / "manifest.json").calibration, d)
+    assert served.match is not None and served.ood_threshold == cal["ood_threshold"]
+    again = replay_calibration(answers)
+    assert again["match"] == cal["match"] and again["ood_threshold"] == cal["ood_threshold"]

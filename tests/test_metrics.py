@@ -131,31 +131,36 @@ def test_fit_temperature_of_the_voted_answer() -> None:
 
 
 def test_match_calibration_recovers_the_logistic_it_was_drawn_from() -> None:
-    """Platt scaling of search scores: pairs drawn "same class" with probability
-    ``sigmoid(9 s - 6)`` give back that slope and intercept, and its probabilities are the
-    service's ``match_probability``."""
+    """Platt scaling of search hits: hits drawn "of the query's class" with probability
+    ``sigmoid(9 s - 6 + 0.3 log r)`` give back those coefficients, and its probabilities are
+    the service's ``match_probability`` (hits in order: ranks 1, 2, ...)."""
     from scipy.special import expit
 
     from remesh.metrics import Calibration, fit_match, match_probability
 
     rng = np.random.default_rng(0)
     s = rng.uniform(-0.2, 1.0, 200_000)
-    same = rng.random(len(s)) < expit(9.0 * s - 6.0)
-    slope, intercept = fit_match(s, same)
+    r = rng.integers(1, 11, len(s))
+    same = rng.random(len(s)) < expit(9.0 * s - 6.0 + 0.3 * np.log(r))
+    slope, intercept, rank = fit_match(s, r, same)
     assert slope == pytest.approx(9.0, rel=0.03) and intercept == pytest.approx(-6.0, rel=0.03)
-    cal = Calibration.from_manifest({"match": {"slope": slope, "intercept": intercept}})
+    assert rank == pytest.approx(0.3, abs=0.03)
+    cal = Calibration.from_manifest({"match": {"slope": slope, "intercept": intercept,
+                                               "rank": rank}})
     got = cal.match_probabilities([0.9, 0.5, 0.1])
     assert got == sorted(got, reverse=True)  # a closer hit is the likelier match
-    np.testing.assert_allclose(got, match_probability([0.9, 0.5, 0.1], slope, intercept))
-    assert got[0] == pytest.approx(expit(9.0 * 0.9 - 6.0), abs=0.01)
+    np.testing.assert_allclose(got, match_probability([0.9, 0.5, 0.1], [1, 2, 3], slope,
+                                                      intercept, rank))
+    assert got[1] == pytest.approx(expit(9.0 * 0.5 - 6.0 + 0.3 * np.log(2)), abs=0.01)
     assert Calibration.from_manifest({}).match_probabilities([0.5]) is None
     with pytest.raises(ValueError, match="both outcomes"):
-        fit_match(s[:10], np.zeros(10, dtype=bool))
+        fit_match(s[:10], r[:10], np.zeros(10, dtype=bool))
 
 
 @pytest.mark.parametrize("bad", [{"slope": -1.0, "intercept": 0.0}, {"slope": 2.0},
                                  {"slope": "2", "intercept": 0.0}, [2.0, 0.0],
-                                 {"slope": float("nan"), "intercept": 0.0}])
+                                 {"slope": float("nan"), "intercept": 0.0},
+                                 {"slope": 2.0, "intercept": 0.0, "rank": None}])
 def test_a_bad_match_calibration_is_refused(bad) -> None:
     """Refused where the manifest loads (the registry at start-up), not at a search."""
     import dataclasses
