@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from service_fixtures import mesh_bytes
 
+from remesh.metrics import Calibration
 from service.jobs import make_job, run_job
 from service.registry import ModelRegistry
 
@@ -202,7 +203,9 @@ def test_embedder_known_neighbours(registry, name, seed) -> None:
     pairs = KNOWN_PAIRS[name]
     ids = [i for pair in pairs for i in pair]
     paths = [DATA / MESH_PATH[name].format(i) for i in ids]
-    gallery = np.stack([_answer(registry, name, p).embedding for p in paths])  # [12, E]
+    stored = [_answer(registry, name, p) for p in paths]
+    gallery = np.stack([a.embedding for a in stored])  # [12, E]
+    assert sum(a.in_distribution is False for a in stored) <= 1  # real shapes: few false alarms
     if seed is None:
         queries = gallery
     else:
@@ -213,6 +216,37 @@ def test_embedder_known_neighbours(registry, name, seed) -> None:
     nearest = {ids[k]: ids[int(sims[k].argmax())] for k in range(len(ids))}
     partner = {a: b for a, b in pairs} | {b: a for a, b in pairs}
     assert nearest == partner
+    # the hits as a search answers them: the partner first, with the highest match probability
+    cal = Calibration.from_manifest(e.manifest.calibration, e.path.parent)
+    for k in range(len(ids)):
+        probs = cal.match_probabilities(np.sort(sims[k][np.isfinite(sims[k])])[::-1])
+        assert probs[0] == max(probs) and probs[0] > probs[1], (name, ids[k], probs[:2])
+
+
+#: cross-fitted reliability error of each embedder's match probabilities over the top 10 hits
+#: (the first hits alone are a few hundred answers: they are held to their noise floor)
+MATCH_BAR = 0.05
+
+
+@pytest.mark.parametrize("name", ["psb-embedder", "shapedb-embedder"])
+def test_embedders_flag_degenerate_inputs_and_calibrate_their_hits(registry, name) -> None:
+    """An embedder's answers say when an upload is unlike its training shapes (its hidden
+    features: the embedding itself cannot tell), and its hits carry a match probability as
+    reliable as the noise allows, fitted on the hits a search shows."""
+    from remesh.io import export_bytes
+
+    e = registry.resolve("embed", name)
+    cal = e.manifest.calibration
+    assert cal["ood_score"] == "mahalanobis" and cal["false_alarm_rate"] <= 0.05
+    assert cal["fitted_on"].startswith("single answers") and cal["turns"] == ["none", "so3"]
+    assert "features" in [o.name for o in e.manifest.outputs]
+    assert e.manifest.output_sha256  # its galleries, filled before the features, stay valid
+    assert cal["match_ece_top10_cross_fitted"] <= MATCH_BAR, cal
+    assert cal["match_ece_top1_p_value_by_shape"] >= 0.05, cal  # not beyond its noise floor
+    assert abs(cal["match_top1_mean_probability"] - cal["match_top1_right"]) <= MATCH_BAR
+    for what, (v, f) in _degenerate().items():
+        data = export_bytes(v.astype(np.float64), f, "ply")
+        assert run_job(make_job(e, "embed", data, "ply")).answer.in_distribution is False, what
 
 
 #: human_seg validation meshes of the held-out source (FAUST, ``splits/human_seg_by_source.json``)
