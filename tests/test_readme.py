@@ -84,3 +84,8 @@ def test_calibration_figures_match_the_manifests():
         # the honest figure: each half of the shapes scored with the T fitted on the other half
         assert f"ECE {cal['ece_after_cross_fitted']:.3f} after scaling" in rows[name], name
         assert f"{_pct(cal['false_alarm_rate'])} false" in rows[name], name
+    for name in ("psb-embedder", "shapedb-embedder"):
+        cal = reg.entries[name].manifest.calibration
+        assert (f"match probability error {cal['match_ece_top1_cross_fitted']:.3f} on first hits, "
+                f"{cal['match_ece_top10_cross_fitted']:.3f} over the top 10") in rows[name], name
+        assert f"{_pct(cal['false_alarm_rate'])} false out-of-distribution" in rows[name], name
