@@ -105,8 +105,9 @@ def index_folder(folder: Path | list[Path], gallery: str, model: str | None = No
     """Embed every mesh of ``folder`` (a folder, a file, or a list of them: :func:`mesh_files`)
     and upsert it with a preview into ``gallery`` (id: the file stem), created if missing
     (only once the paths hold meshes). Uses the settings' store and models; returns counts
-    ``{"added", "failed"}``. ``ray``: the same job on a Ray cluster at that address
-    (``service.gallery_ray``; ``folder`` one folder or URI)."""
+    ``{"added", "failed", "out_of_distribution"}`` (the last: added shapes whose answer says
+    ``in_distribution: false``, each logged by id). ``ray``: the same job on a Ray cluster at
+    that address (``service.gallery_ray``; ``folder`` one folder or URI)."""
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
     from multiprocessing import get_context
 
@@ -114,7 +115,7 @@ def index_folder(folder: Path | list[Path], gallery: str, model: str | None = No
 
     from remesh.errors import MeshError
 
-    from .gallery.base import check_name
+    from .gallery.base import check_name, count_unlike
     from .gallery.commands import gallery_entry, mesh_files, open_all
     from .gallery.previews import PREVIEW_FACES
     from .jobs import Job, make_job, run_job
@@ -135,7 +136,7 @@ def index_folder(folder: Path | list[Path], gallery: str, model: str | None = No
 
             return add_on_ray(str(paths[0]), store, gallery, entry, settings, metadata, workers,
                               ray)
-        counts = {"added": 0, "failed": 0}
+        counts = {"added": 0, "failed": 0, "out_of_distribution": 0}
         n = workers or settings.workers
 
         def job(p: Path) -> Job | None:
@@ -161,6 +162,7 @@ def index_folder(folder: Path | list[Path], gallery: str, model: str | None = No
             if res.preview is not None:
                 previews.put(gallery, p.stem, res.preview)
             counts["added"] += 1
+            count_unlike(counts, p.stem, res.answer.in_distribution)
 
         with ProcessPoolExecutor(n, mp_context=get_context(settings.start_method),
                                  initializer=init_worker,

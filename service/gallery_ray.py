@@ -20,6 +20,7 @@ from batch.ray_runner import RayPool, TaskFailure
 from batch.uris import list_files, name_of, read_bytes
 
 from .errors import ShapeNotFoundError
+from .gallery.base import count_unlike
 
 if TYPE_CHECKING:  # pragma: no cover
     from .config import Settings
@@ -36,7 +37,8 @@ BATCH_SIZE = 128
 
 def embed_location(entry: ModelEntry, location: str, settings: Settings) -> dict[str, Any]:
     """Worker: the embedding of the mesh at ``location`` (path or URI) by the local run's job,
-    ``{"embedding": [E]}``, or ``{"error": {"type", "message"}}``; never raises."""
+    ``{"embedding": [E], "in_distribution": bool | None}``, or ``{"error": {"type",
+    "message"}}``; never raises."""
     from remesh.errors import MeshError
 
     from .jobs import make_job, run_job
@@ -45,7 +47,8 @@ def embed_location(entry: ModelEntry, location: str, settings: Settings) -> dict
         data = read_bytes(location)
         job = make_job(entry, "embed", data, PurePosixPath(location).suffix.lower().lstrip("."),
                        settings)
-        return {"embedding": list(run_job(job).answer.embedding)}
+        answer = run_job(job).answer
+        return {"embedding": list(answer.embedding), "in_distribution": answer.in_distribution}
     except (MeshError, OSError, ValueError) as e:  # ValueError: a location fsspec refuses
         return {"error": {"type": type(e).__name__, "message": str(e)}}
 
@@ -62,7 +65,8 @@ def add_on_ray(location: str, store: GalleryStore, gallery: str, entry: ModelEnt
                settings: Settings, metadata: dict[str, dict[str, Any]], workers: int | None,
                address: str, batch_size: int = BATCH_SIZE) -> dict[str, int]:
     """Embed every mesh under ``location`` not yet in ``gallery`` on the Ray cluster at
-    ``address``; returns counts ``{"added", "failed", "skipped", "retried"}``. The remesher
+    ``address``; returns counts ``{"added", "failed", "out_of_distribution", "skipped",
+    "retried"}`` (``gallery.base.count_unlike``). The remesher
     stops itself after ``settings.remesh_timeout_s``; a job still running after twice the
     request timeout + 30 s is a hang: its worker is killed and the mesh retried."""
     from .upload import FORMATS
@@ -70,7 +74,8 @@ def add_on_ray(location: str, store: GalleryStore, gallery: str, entry: ModelEnt
 
     files = list_files(str(location), tuple(f".{f}" for f in FORMATS), recursive=True)
     todo = [f for f in files if not _stored(store, gallery, PurePosixPath(f).stem)]
-    counts = {"added": 0, "failed": 0, "skipped": len(files) - len(todo), "retried": 0}
+    counts = {"added": 0, "failed": 0, "out_of_distribution": 0,
+              "skipped": len(files) - len(todo), "retried": 0}
     batch: list[tuple[str, list[float], dict[str, Any]]] = []
 
     def flush() -> None:
@@ -94,6 +99,7 @@ def add_on_ray(location: str, store: GalleryStore, gallery: str, entry: ModelEnt
                     continue
                 sid = PurePosixPath(f).stem
                 batch.append((sid, out["embedding"], {"file": name_of(f), **metadata.get(sid, {})}))
+                count_unlike(counts, sid, out.get("in_distribution"))
                 if len(batch) >= batch_size:
                     flush()
         finally:  # what was embedded is kept, even when the run is stopped

@@ -223,3 +223,34 @@ def mesh_bytes(fmt: str, mesh: str = "sphere", subdivisions: int = 3) -> bytes:
         return ("\n".join(lines) + "\n").encode()
     out = m.export(file_type=fmt)
     return out.encode() if isinstance(out, str) else bytes(out)
+
+
+def calibrated_embedder(src: Path, root: Path) -> Path:
+    """``root/tiny_embed``: ``src``'s tiny embedder with its ``features [B, 13]`` output and a
+    calibration as ``subdivnet evaluate --calibrate`` writes one: the match calibration
+    ``sigmoid(8 s - 5)`` and out-of-distribution statistics centred on a torus's features
+    (threshold 1e-6: a torus is in distribution, a sphere or ellipsoid is not). Returns
+    ``root`` (a models folder)."""
+    import dataclasses
+    import shutil
+
+    from remesh.manifest import Manifest, TensorSpec, sha256_file
+    from remesh.metrics import save_stats
+    from service.jobs import make_job, run_job
+    from service.registry import ModelRegistry
+
+    d = root / "tiny_embed"
+    shutil.copytree(src / "tiny_embed", d)
+    build_model("embed", d / "model.onnx", EMBED_DIM, features=True)
+    m = Manifest.load(d / "manifest.json")
+    m = dataclasses.replace(m, outputs=[*m.outputs, TensorSpec("features", "float32", ["B", 13])],
+                            sha256=sha256_file(d / "model.onnx"))
+    m.save(d / "manifest.json")
+    entry = ModelRegistry.load(root).entries["tiny_embed"]
+    torus = run_job(make_job(entry, "embed", mesh_bytes("obj", "torus"), "obj", raw=True))
+    save_stats(d / "ood.npz", torus.answer.features.mean(axis=0), np.eye(13))
+    cal = {"ood_score": "mahalanobis", "ood_stats": "ood.npz",
+           "ood_stats_sha256": sha256_file(d / "ood.npz"), "ood_threshold": 1e-6,
+           "match": {"slope": 8.0, "intercept": -5.0}}
+    dataclasses.replace(m, calibration=cal).save(d / "manifest.json")
+    return root

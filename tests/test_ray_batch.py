@@ -159,7 +159,7 @@ def test_gallery_add_on_ray_with_a_killed_worker_matches_local(service_models_di
     monkeypatch.setenv("SUBDIVNET_GALLERY_DIR", str(tmp_path / "gallery"))
     meta = {"m1": {"class": "Torus"}}
     local = index_folder(folder, "local", metadata=meta, workers=2)
-    assert local == {"added": 11, "failed": 1}
+    assert local == {"added": 11, "failed": 1, "out_of_distribution": 0}
 
     done = threading.Event()
     killer = threading.Thread(target=_kill_one_worker, args=("gallery-", done), daemon=True)
@@ -179,7 +179,8 @@ def test_gallery_add_on_ray_with_a_killed_worker_matches_local(service_models_di
     for sid, shape in want.items():
         assert got[sid].embedding == shape.embedding and got[sid].metadata == shape.metadata
     assert index_folder(str(folder), "onray", workers=2, ray="auto") == {
-        "added": 0, "failed": 1, "skipped": 11, "retried": 0}  # a rerun skips what is stored
+        "added": 0, "failed": 1, "out_of_distribution": 0, "skipped": 11,
+        "retried": 0}  # a rerun skips what is stored
 
 
 def test_gallery_add_bad_locations_are_clear_errors(service_models_dir, tmp_path, monkeypatch,

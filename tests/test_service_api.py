@@ -419,34 +419,11 @@ def test_metrics_after_requests(client):
 
 @pytest.fixture(scope="module")
 def calibrated_embed(service_models_dir, tmp_path_factory):
-    """The tiny embedder with its hidden ``features`` output and a calibration as ``subdivnet
-    evaluate --calibrate`` writes one: a match calibration and out-of-distribution statistics
-    centred on a torus's features (a torus is in distribution, a sphere is not)."""
-    import dataclasses
-    import shutil
+    """The tiny embedder, calibrated (``service_fixtures.calibrated_embedder``: a torus is in
+    distribution, a sphere is not)."""
+    from service_fixtures import calibrated_embedder
 
-    from service_fixtures import build_model
-
-    from remesh.manifest import Manifest, TensorSpec, sha256_file
-    from remesh.metrics import save_stats
-    from service.jobs import make_job, run_job
-    from service.registry import ModelRegistry
-
-    root = tmp_path_factory.mktemp("cal_models")
-    d = root / "tiny_embed"
-    shutil.copytree(service_models_dir / "tiny_embed", d)
-    build_model("embed", d / "model.onnx", EMBED_DIM, features=True)
-    m = Manifest.load(d / "manifest.json")
-    m = dataclasses.replace(m, outputs=[*m.outputs, TensorSpec("features", "float32", ["B", 13])],
-                            sha256=sha256_file(d / "model.onnx"))
-    m.save(d / "manifest.json")
-    entry = ModelRegistry.load(root).entries["tiny_embed"]
-    torus = run_job(make_job(entry, "embed", mesh_bytes("obj", "torus"), "obj", raw=True))
-    save_stats(d / "ood.npz", torus.answer.features.mean(axis=0), np.eye(13))
-    cal = {"ood_score": "mahalanobis", "ood_stats": "ood.npz",
-           "ood_stats_sha256": sha256_file(d / "ood.npz"), "ood_threshold": 1e-6,
-           "match": {"slope": 8.0, "intercept": -5.0}}
-    dataclasses.replace(m, calibration=cal).save(d / "manifest.json")
+    root = calibrated_embedder(service_models_dir, tmp_path_factory.mktemp("cal_models"))
     settings = Settings(models_dir=root, gallery_dir=tmp_path_factory.mktemp("cal_g"),
                         workers=1, max_queue=4, request_timeout_s=60)
     with TestClient(create_app(settings)) as c:

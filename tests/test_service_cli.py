@@ -154,7 +154,7 @@ def test_gallery_list_add_search_remove_delete(cli_env, capsys):
         (cli_env / f"{name}.obj").write_bytes(mesh_bytes("obj", kind))
         files.append(str(cli_env / f"{name}.obj"))
     rc, out = _cli(capsys, "add", *files, "--gallery", "g", "--workers", "1")
-    assert (rc, out) == (0, {"gallery": "g", "added": 3, "failed": 0})
+    assert (rc, out) == (0, {"gallery": "g", "added": 3, "failed": 0, "out_of_distribution": 0})
     rc, out = _cli(capsys, "list")
     assert rc == 0
     assert [(g["name"], g["count"], g["model"]) for g in out] == [("g", 3, "tiny_embed")]
@@ -177,3 +177,27 @@ def test_gallery_list_add_search_remove_delete(cli_env, capsys):
     assert _cli(capsys, "delete", "g") == (2, None)
     assert not previews.exists()
     assert _cli(capsys, "search", "--id", "ball", "--gallery", "g") == (2, None)
+
+
+def test_gallery_add_counts_the_shapes_unlike_the_training_data(service_models_dir, tmp_path,
+                                                                monkeypatch, capsys, caplog):
+    """With a calibrated embedder, ``gallery add`` says how many added shapes it judged unlike
+    its training shapes (and logs which), and ``gallery search`` gives each hit its match
+    probability, as the HTTP search does."""
+    from scipy.special import expit
+    from service_fixtures import calibrated_embedder
+
+    models = calibrated_embedder(service_models_dir, tmp_path / "models")
+    monkeypatch.setenv("SUBDIVNET_MODELS_DIR", str(models))
+    monkeypatch.setenv("SUBDIVNET_GALLERY_DIR", str(tmp_path / "gallery"))
+    files = []
+    for name, kind in (("ball", "icosphere"), ("ring", "torus")):
+        (tmp_path / f"{name}.obj").write_bytes(mesh_bytes("obj", kind))
+        files.append(str(tmp_path / f"{name}.obj"))
+    rc, out = _cli(capsys, "add", *files, "--gallery", "g", "--workers", "1")
+    assert (rc, out) == (0, {"gallery": "g", "added": 2, "failed": 0, "out_of_distribution": 1})
+    assert "ball: unlike the embedding model's training shapes" in caplog.text
+    rc, hits = _cli(capsys, "search", files[1], "--gallery", "g", "-k", "2")
+    assert rc == 0 and [h["id"] for h in hits] == ["ring", "ball"]
+    for h in hits:
+        assert h["match_probability"] == pytest.approx(expit(8.0 * h["score"] - 5.0))

@@ -12,6 +12,7 @@ contract tests (``tests/test_gallery_store.py``).
 
 from __future__ import annotations
 
+import logging
 import math
 import re
 from collections.abc import Iterable, Sequence
@@ -27,6 +28,7 @@ __all__ = [
     "Shape",
     "Hit",
     "hit_dicts",
+    "count_unlike",
     "GalleryStore",
     "check_name",
     "check_model",
@@ -38,6 +40,8 @@ __all__ = [
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 _MAX_ID = 256
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -104,6 +108,15 @@ def hit_dicts(hits: Sequence[Hit], calibration: Any) -> list[dict[str, Any]]:
     probs = calibration.match_probabilities([h.score for h in hits]) or [None] * len(hits)
     return [{"id": h.id, "score": h.score, "metadata": h.metadata, "match_probability": p}
             for h, p in zip(hits, probs, strict=True)]
+
+
+def count_unlike(counts: dict[str, int], shape_id: str, in_distribution: bool | None) -> None:
+    """A gallery fill's tally of added shapes the model judged unlike its training shapes
+    (``counts["out_of_distribution"]``), each logged by id so a user can look at them."""
+    if in_distribution is False:
+        counts["out_of_distribution"] += 1
+        log.warning("%s: unlike the embedding model's training shapes (in_distribution: false)",
+                    shape_id)
 
 
 def check_name(name: str) -> str:
