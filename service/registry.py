@@ -118,6 +118,11 @@ def _validate(name: str, manifest: Manifest, onnx_path: Path, expected_fv: int) 
             f"model {name!r}: feature_version {manifest.feature_version} != this code's "
             f"{expected_fv} (re-export the model)"
         )
+    cal = manifest.calibration
+    if (cal.get("ood_score") == "mahalanobis" and cal.get("ood_threshold") is not None
+            and "features" not in [t.name for t in manifest.outputs]):
+        raise ManifestError(f"model {name!r}: its out-of-distribution score needs a `features` "
+                            f"output (subdivnet add-features)")
     stats = manifest.calibration.get("ood_stats")
     if stats:  # the out-of-distribution statistics must be the ones fitted with the manifest
         path = onnx_path.parent / str(stats)

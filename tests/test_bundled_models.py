@@ -339,3 +339,20 @@ def test_a_model_whose_calibration_statistics_are_gone_is_refused(tmp_path) -> N
     (d / "ood.npz").unlink()
     with pytest.raises(ManifestError, match="ood.npz"):
         _validate("psb-classifier", m, d / "model.onnx", m.feature_version)
+
+
+def test_a_calibration_that_needs_features_the_model_lacks_is_refused(tmp_path) -> None:
+    """An embedder's flag is scored on its ``features`` output: a manifest whose calibration
+    asks for it on a file without it stops at load, not as a failed answer later."""
+    import dataclasses
+    import shutil
+
+    from remesh.manifest import ManifestError
+    from service.registry import _validate
+
+    d = tmp_path / "shapedb-embedder"
+    shutil.copytree(MODELS / "shapedb-embedder", d)
+    m = ModelRegistry.load(MODELS).entries["shapedb-embedder"].manifest
+    bare = dataclasses.replace(m, outputs=[o for o in m.outputs if o.name != "features"])
+    with pytest.raises(ManifestError, match="features"):
+        _validate("shapedb-embedder", bare, d / "model.onnx", m.feature_version)
