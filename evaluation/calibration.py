@@ -272,14 +272,16 @@ def fit_embed_calibration(queries: np.ndarray, query_labels: Sequence[Any],
     y_top = np.asarray(query_labels)[:, None] == db_y[top]
     ranks = np.broadcast_to(np.arange(1, top.shape[1] + 1), top.shape)
     names = sorted(set(groups))
+    if len(names) < 2:
+        raise ValueError("the match calibration is cross-fitted over halves of the validation "
+                         f"shapes: it needs at least 2, got {len(names)}")
     half = dict(zip(names, rng.permutation(len(names)) % 2, strict=True))
     fold = np.array([half[g] for g in groups])
     w = fit_match(s_top, ranks, y_top)
     crossed = np.full(s_top.shape, np.nan)  # each answer's hits scored by the other half's fit
     for k in (0, 1):
-        if np.any(fold == k) and np.any(fold != k):
-            other = fit_match(s_top[fold != k], ranks[fold != k], y_top[fold != k])
-            crossed[fold == k] = match_probability(s_top[fold == k], ranks[fold == k], *other)
+        other = fit_match(s_top[fold != k], ranks[fold != k], y_top[fold != k])
+        crossed[fold == k] = match_probability(s_top[fold == k], ranks[fold == k], *other)
     shape_of = np.array([names.index(g) for g in groups])
     questions = shape_of[:, None] * len(db) + top  # (shape, hit): the same hit under a turn
     figures: dict[str, Any] = {}

@@ -21,7 +21,7 @@ validation subset) fits the temperature and the out-of-distribution threshold
 (``CALIBRATION_TURNS``, the run's own turn reused) and writes them into the model's
 ``manifest.json``; the result reports the expected calibration error (ECE) before and after.
 For an embedder (the whole folder as the database) it fits the out-of-distribution threshold
-of its embeddings and the match calibration of search scores
+of its hidden features and the match calibration of search hits
 (:func:`evaluation.calibration.fit_embed_calibration`).
 ``--save-answers A.npz`` keeps the answers it fitted on; ``subdivnet replay-calibration A.npz``
 fits again from them without running the model (``--temperature-score``, ``--write MODEL``).

@@ -156,7 +156,8 @@ class Manifest:
     #: the frame the features are computed in (:data:`FRAMES`)
     frame: str = "input"
     #: score calibration fitted on the validation split (``subdivnet evaluate --calibrate``):
-    #: ``temperature``, ``ood_threshold`` (energy), and the figures measured while fitting
+    #: ``temperature``, ``ood_threshold`` (and ``ood_score``), an embedder's ``match``, and the
+    #: figures measured while fitting
     calibration: dict[str, Any] = field(default_factory=dict)
     schema_version: int = MANIFEST_SCHEMA_VERSION
     #: sha256 of the ONNX file whose first output this one reproduces bit for bit, where the

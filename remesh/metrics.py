@@ -245,11 +245,10 @@ class Calibration:
     (set on validation so that ``false_alarm_rate`` of it is flagged). The score
     (``ood_score``) is ``mahalanobis``, the mean over the model inputs of the squared
     Mahalanobis distance of their penultimate features to the training features (statistics in
-    the model folder's ``ood_stats`` file), or ``energy``, the mean energy of the logits. An
-    embedder's score is the Mahalanobis distance of its answer (the embedding) to the training
-    shapes' embeddings, and ``match`` (``{"slope", "intercept", "rank"}``: :func:`fit_match`)
-    turns a search hit's cosine and rank into the probability that it is of the query's
-    class."""
+    the model folder's ``ood_stats`` file), or ``energy``, the mean energy of the logits (an
+    embedder's features are its hidden layer's, as a classifier's). An embedder's ``match``
+    (``{"slope", "intercept", "rank"}``: :func:`fit_match`) turns a search hit's cosine and
+    rank into the probability that it is of the query's class."""
 
     temperature: float = 1.0
     ood_threshold: float | None = None
