@@ -421,13 +421,12 @@ def _calibrate_embedder(model_dir: Path, entry: Any, samples: list[Sample],
     row = {s.id: i for i, s in enumerate(stored)}
     database = np.stack([by_turn["none"][s.id]["outputs"][0] for s in stored])
     r = max(1, int(entry.manifest.rotations))
+    turns = sorted(t for t in by_turn if t in CALIBRATION_TURNS)
     answers, labels, rows, groups, features = [], [], [], [], []
     for s in queries:
         if s.id not in row:
             continue
-        for t in sorted(by_turn):
-            if t not in CALIBRATION_TURNS:
-                continue
+        for t in turns:
             res = by_turn[t].get(s.id, {})
             for k, emb in enumerate(res.get("outputs", [])):  # one remeshing: r model inputs
                 answers.append(emb)
@@ -438,11 +437,10 @@ def _calibrate_embedder(model_dir: Path, entry: Any, samples: list[Sample],
     train = [by_turn["none"][s.id]["features"] for s in stored if s.id in (train_ids or ())]
     args = (np.stack(answers), labels, rows, groups, database, [s.label for s in stored],
             features, train)
-    turns = sorted(t for t in by_turn if t in CALIBRATION_TURNS)
     if save_answers is not None:
         from .answers import save_embed_answers
 
-        save_embed_answers(save_answers, int(entry.manifest.rotations), turns, *args)
+        save_embed_answers(save_answers, r, turns, *args)
         log.info("answers kept in %s", save_answers)
     cal = fit_embed_calibration(*args, model_dir)
     cal["turns"] = turns

@@ -123,10 +123,10 @@ def _validate(name: str, manifest: Manifest, onnx_path: Path, expected_fv: int) 
             and "features" not in [t.name for t in manifest.outputs]):
         raise ManifestError(f"model {name!r}: its out-of-distribution score needs a `features` "
                             f"output (subdivnet add-features)")
-    stats = manifest.calibration.get("ood_stats")
+    stats = cal.get("ood_stats")
     if stats:  # the out-of-distribution statistics must be the ones fitted with the manifest
         path = onnx_path.parent / str(stats)
-        if not path.is_file() or sha256_file(path) != manifest.calibration.get("ood_stats_sha256"):
+        if not path.is_file() or sha256_file(path) != cal.get("ood_stats_sha256"):
             raise ManifestError(f"model {name!r}: {path} is missing or not the one calibrated")
     session = open_session(onnx_path, 1)
     got_in = [i.name for i in session.get_inputs()]

@@ -92,8 +92,8 @@ class SegmentResponse(_Answer):
 
 #: the out-of-distribution flag of an embedder's answer
 _EMBED_OOD = ("false: the upload looks unlike the shapes the embedder was trained on (its "
-              "embedding's distance to theirs above the threshold set on validation); null or "
-              "left out for a model without a threshold")
+              "hidden features' distance to theirs above the threshold set on validation); "
+              "null or left out for a model without a threshold")
 
 
 class EmbedResponse(_Answer):
@@ -138,8 +138,8 @@ class HitOut(BaseModel):
     score: float = Field(description="cosine similarity")
     match_probability: float | None = Field(
         default=None, description="calibrated probability that the hit is of the query's "
-        "class (the cosine through the model's match calibration, fitted on its validation "
-        "split: a gallery like its training data); null for a model without one")
+        "class (its cosine and rank through the model's match calibration, fitted on its "
+        "validation split: a gallery like its training data); null for a model without one")
     metadata: dict[str, Any]
 
 
