@@ -66,7 +66,10 @@ def register(sub: argparse._SubParsersAction) -> None:
             p.add_argument(flag, type=typ, default=default, help=text)
     p.set_defaults(handler=_train)
     e = sub.add_parser("export", help="export a checkpoint to OUTDIR/model.onnx + manifest.json")
-    e.add_argument("checkpoint", help="a best.pt written by subdivnet train")
+    e.add_argument("checkpoint", nargs="+",
+                   help="a best.pt or last.pt written by subdivnet train; several classifiers' "
+                   "checkpoints make one ensemble model (the mean of their probabilities; the "
+                   "first gives the remesh settings)")
     e.add_argument("outdir", help="output folder")
     e.add_argument("--name", default=None, help="model name in the manifest")
     e.add_argument(
@@ -103,8 +106,13 @@ def _add_features(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from .export import export_checkpoint
+    from .export import export_checkpoint, export_ensemble
 
-    m = export_checkpoint(args.checkpoint, args.outdir, name=args.name, rotations=args.rotations)
+    if len(args.checkpoint) == 1:
+        m = export_checkpoint(args.checkpoint[0], args.outdir, name=args.name,
+                              rotations=args.rotations)
+    else:
+        m = export_ensemble(args.checkpoint, args.outdir, name=args.name,
+                            rotations=args.rotations)
     log.info("wrote %s/model.onnx (sha256 %s) and manifest.json", args.outdir, m.sha256[:12])
     return 0

@@ -23,8 +23,9 @@ from torch import Tensor, nn
 from remesh.batching import validate_inputs
 from remesh.manifest import Manifest, TensorSpec, parse_index_name, sha256_file
 
+from .features_output import FEATURES
 from .layers import MaskedBatchNorm, MeshConv
-from .networks import ConvBNReLU, MeshNetwork, build_network
+from .networks import ConvBNReLU, Ensemble, MeshNetwork, build_network
 from .synthetic import synthetic_inputs
 
 __all__ = [
@@ -40,6 +41,7 @@ __all__ = [
     "parity_check",
     "load_checkpoint_model",
     "export_checkpoint",
+    "export_ensemble",
 ]
 
 log = logging.getLogger(__name__)
@@ -128,14 +130,30 @@ def _example(net: MeshNetwork, base_faces: list[int], seed: int = 0) -> dict[str
     return synthetic_inputs(base_faces, net.depth, net.input_names, net.in_channels, seed)
 
 
+class _WithFeatures(nn.Module):
+    """``Ensemble.forward_with_features`` as ``forward``: what ``torch.onnx.export`` traces."""
+
+    def __init__(self, net: Ensemble) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, feats: Tensor, mask: Tensor, *indices: Tensor) -> tuple[Tensor, Tensor]:
+        return self.net.forward_with_features(feats, mask, *indices)
+
+
 def export_onnx(net: MeshNetwork, path: str | Path) -> Path:
     """Fold BN, export with dynamic ``B`` / ``F_0`` (opset ``OPSET``, weights inside) and run
-    ``onnx.checker``. Returns the path of the written file."""
+    ``onnx.checker``. Returns the path of the written file. An :class:`Ensemble` gets its
+    ``features`` output here; every other network gets it by a graph edit
+    (``features_output.add_features_output``)."""
     import onnx
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     folded = fold_batchnorm(net)
+    names = [net.output_name]
+    if isinstance(folded, Ensemble):  # its features are the members' hidden layers side by side
+        folded, names = _WithFeatures(folded), [*names, FEATURES]
     ex = _example(net, [20, 12])  # B = 2 and F_0 > 1: nothing specialises to 1
     args = tuple(torch.from_numpy(ex[n]) for n in net.input_names)
     t0 = time.perf_counter()
@@ -146,7 +164,7 @@ def export_onnx(net: MeshNetwork, path: str | Path) -> Path:
         dynamo=True,
         opset_version=OPSET,
         input_names=list(net.input_names),
-        output_names=[net.output_name],
+        output_names=names,
         dynamic_shapes=dynamic_shapes(net),
         external_data=False,
         optimize=True,
@@ -231,11 +249,54 @@ def export_checkpoint(
 
     ``rotations > 1`` (test-time voting over cube rotations, see ``Manifest.rotations``) is only
     meaningful for a model trained with ``--rotate``, and is refused otherwise."""
+    net, ckpt = load_checkpoint_model(checkpoint)
+    return _export(net, ckpt, out_dir, name, rotations, checkpoint_metrics(ckpt))
+
+
+def export_ensemble(
+    checkpoints: list[str | Path], out_dir: str | Path, name: str | None = None,
+    rotations: int = 1,
+) -> Manifest:
+    """``subdivnet export`` of several classifier checkpoints as one :class:`Ensemble` model.
+
+    The members must agree on what they answer and how they read an upload: task ``classify``,
+    the label names in their order, the feature version, the depth and the frame. The first
+    checkpoint gives the remesh settings and the name; ``metrics`` lists each member's own
+    training-time figures under ``members``."""
+    if len(checkpoints) < 2:
+        raise ValueError("an ensemble needs at least 2 checkpoints")
+    loaded = [load_checkpoint_model(p) for p in checkpoints]
+    first = loaded[0][1]
+
+    def reads(ck: dict[str, Any]) -> tuple[Any, ...]:
+        cfg = ck.get("config") or {}
+        return (list(ck["labels"]), ck.get("feature_version"), cfg.get("frame", "input"))
+
+    for path, (net, ck) in zip(checkpoints, loaded, strict=True):
+        if net.task != "classify":
+            raise ValueError(f"{path}: a {net.task} model; an ensemble is of classifiers")
+        if reads(ck) != reads(first):
+            raise ValueError(f"{path}: other labels, feature version or frame than "
+                             f"{checkpoints[0]}")
+    net = Ensemble([n for n, _ in loaded])
+    members = [{"checkpoint": str(p), **checkpoint_metrics(ck)}
+               for p, (_, ck) in zip(checkpoints, loaded, strict=True)]
+    config = {**(first.get("config") or {}),
+              "rotate": all((ck.get("config") or {}).get("rotate") for _, ck in loaded)}
+    return _export(net, {**first, "config": config}, out_dir, name, rotations,
+                   {"members": members})
+
+
+def _export(
+    net: MeshNetwork, ckpt: dict[str, Any], out_dir: str | Path, name: str | None,
+    rotations: int, metrics: dict[str, Any],
+) -> Manifest:
     from remesh.config import RemeshConfig, recorded_features
     from remesh.features import FEATURE_VERSION
     from remesh.pipeline import FOLD_RETRY_GROWTHS
 
-    net, ckpt = load_checkpoint_model(checkpoint)
+    from .features_output import add_features_output  # every answer's OOD score
+
     if rotations > 1 and not (ckpt.get("config") or {}).get("rotate"):
         raise ValueError(f"rotations={rotations} needs a model trained with --rotate")
     out = Path(out_dir)
@@ -245,8 +306,6 @@ def export_checkpoint(
     labels = list(ckpt["labels"])
     n_out = getattr(net, "embedding_dim", 0) if net.task == "embed" else len(labels)
     ins, outs = tensor_specs(net, n_out)
-    from .features_output import FEATURES, add_features_output  # every answer's OOD score
-
     outs.append(TensorSpec(FEATURES, "float32", add_features_output(onnx_path, net.task)))
     remesh_cfg = dict(ckpt.get("remesh") or {})
     remesh_cfg.update(recorded_features(remesh_cfg))
@@ -269,7 +328,7 @@ def export_checkpoint(
         sha256=sha256_file(onnx_path),
         label_ids=[int(i) for i in ckpt.get("label_ids", [])],
         remesh=remesh_cfg,
-        metrics={**checkpoint_metrics(ckpt), "parity": parity},
+        metrics={**metrics, "parity": parity},
         architecture=net.architecture,
         embedding_dim=int(getattr(net, "embedding_dim", 0) or 0),
         rotations=int(rotations),

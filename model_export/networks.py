@@ -34,6 +34,7 @@ __all__ = [
     "UNet",
     "DeepLabV3Plus",
     "Embedder",
+    "Ensemble",
     "ARCHITECTURES",
     "build_network",
     "sort_input_names",
@@ -139,13 +140,17 @@ class MeshNetwork(nn.Module):
         return "embedding" if self.task == "embed" else "logits"
 
     def forward(self, feats: Tensor, mask: Tensor, *indices: Tensor) -> Tensor:
+        return self._forward(*self._prepare(feats, mask, indices))
+
+    def _prepare(self, feats: Tensor, mask: Tensor, indices: tuple[Tensor, ...]
+                 ) -> tuple[Tensor, dict[str, Tensor], list[Tensor]]:
+        """``x [B, F_D, C]``, the index tensors by name and the per-level masks."""
         names = self.input_names[2:]
         if len(indices) != len(names):
             raise ValueError(f"expected {len(names)} index tensors {names}, got {len(indices)}")
         inp = dict(zip(names, indices, strict=True))
         masks = [level_mask(mask.to(feats.dtype), d) for d in range(self.depth + 1)]
-        x = feats.transpose(1, 2)  # [B, F_D, C]
-        return self._forward(x, inp, masks)
+        return feats.transpose(1, 2), inp, masks
 
     def _forward(self, x: Tensor, inp: dict[str, Tensor], masks: list[Tensor]) -> Tensor:
         raise NotImplementedError
@@ -206,9 +211,12 @@ class VGGClassifier(MeshNetwork):
     def required_inputs(cls, depth: int) -> list[str]:
         return sort_input_names(_nbr_names(range(depth + 1)))
 
+    def hidden(self, x: Tensor, inp: dict[str, Tensor], masks: list[Tensor]) -> Tensor:
+        """The MLP's hidden layer after its ReLU, ``[B, hidden]``: the input of ``head``."""
+        return self.fc(self.trunk(x, inp, masks), None, None)
+
     def _forward(self, x: Tensor, inp: dict[str, Tensor], masks: list[Tensor]) -> Tensor:
-        g = self.trunk(x, inp, masks)  # [B, C]
-        return self.head(self.drop(self.fc(g, None, None)))
+        return self.head(self.drop(self.hidden(x, inp, masks)))
 
 
 class Embedder(MeshNetwork):
@@ -376,6 +384,58 @@ class DeepLabV3Plus(MeshNetwork):
         y = self.dec2(self.dec1(y, n1, masks[d - 1]), n1, masks[d - 1])
         logits = self.bil(self.head(y), n1)  # [B, F_D, K]
         return logits.transpose(1, 2)
+
+
+class Ensemble(MeshNetwork):
+    """Classifiers trained apart, answering together: the mean of their class probabilities.
+
+    Every member reads the same inputs (task ``classify``, one depth, one input layout), so one
+    remesh feeds them all and the cost of an answer grows only by the networks' share of it.
+    The output is the log of the mean probability, ``logsumexp_i(log_softmax(z_i)) - log n``:
+    ``softmax(output)`` is that mean exactly, and a temperature acts on it as on any logits.
+    :meth:`forward_with_features` also returns the members' hidden layers side by side, the
+    ``features`` output that the out-of-distribution score reads.
+    """
+
+    task, architecture = "classify", "ensemble"
+
+    def __init__(self, members: list[MeshNetwork]) -> None:
+        if len(members) < 2:
+            raise ValueError(f"an ensemble needs at least 2 members, got {len(members)}")
+        first = members[0]
+        for i, m in enumerate(members):
+            if not isinstance(m, VGGClassifier):
+                raise ValueError(f"member {i} is {m.architecture!r}; members must be 'vgg'")
+            if (m.depth, m.in_channels, m.input_names) != (
+                first.depth, first.in_channels, first.input_names):
+                raise ValueError(f"member {i} reads other inputs than member 0 (depth "
+                                 f"{m.depth} against {first.depth})")
+            if m.head.out_features != first.head.out_features:
+                raise ValueError(f"member {i} has {m.head.out_features} classes, member 0 "
+                                 f"{first.head.out_features}")
+        super().__init__(first.depth, first.in_channels)
+        self.members = nn.ModuleList(members)
+        self.input_names = list(first.input_names)
+
+    @classmethod
+    def required_inputs(cls, depth: int) -> list[str]:
+        return VGGClassifier.required_inputs(depth)
+
+    def _both(self, x: Tensor, inp: dict[str, Tensor], masks: list[Tensor]
+              ) -> tuple[Tensor, Tensor]:
+        hidden = [m.hidden(x, inp, masks) for m in self.members]  # n x [B, H]
+        logp = torch.stack([F.log_softmax(m.head(h), dim=1)
+                            for m, h in zip(self.members, hidden, strict=True)])
+        mean = torch.logsumexp(logp, dim=0) - float(torch.log(torch.tensor(len(hidden))))
+        return mean, torch.cat(hidden, dim=1)
+
+    def _forward(self, x: Tensor, inp: dict[str, Tensor], masks: list[Tensor]) -> Tensor:
+        return self._both(x, inp, masks)[0]
+
+    def forward_with_features(self, feats: Tensor, mask: Tensor, *indices: Tensor
+                              ) -> tuple[Tensor, Tensor]:
+        """``(logits [B, K], features [B, n * hidden])`` on the inputs of :meth:`forward`."""
+        return self._both(*self._prepare(feats, mask, indices))
 
 
 ARCHITECTURES: dict[str, type[MeshNetwork]] = {

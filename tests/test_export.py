@@ -172,3 +172,60 @@ def test_adding_features_to_an_embedder_keeps_its_galleries_valid(service_models
     check_model(old, entry.name, entry.manifest.output_version)  # a gallery it filled: fine
     expose_features(d)  # again: nothing changes
     assert Manifest.load(d / "manifest.json") == after
+
+
+@pytest.fixture(scope="module")
+def ensemble(tmp_path_factory):
+    from model_export.networks import Ensemble
+
+    members = []
+    for seed in range(3):
+        torch.manual_seed(10 + seed)
+        members.append(_trained_bn(VGGClassifier(5, depth=2, channels=(8, 16, 16), hidden=16)))
+    net = Ensemble(members).eval()
+    return net, export_onnx(net, tmp_path_factory.mktemp("ensemble") / "model.onnx")
+
+
+def test_ensemble_answers_the_mean_of_its_members_probabilities(ensemble) -> None:
+    """softmax(output) is the mean of the members' softmaxes (golden: computed member by member),
+    the features are their hidden layers side by side, and onnxruntime gives both."""
+    from scipy.special import softmax
+
+    from model_export.features_output import FEATURES
+
+    net, path = ensemble
+    ex = synthetic_inputs([20, 12], net.depth, net.input_names, seed=4)
+    mean = np.mean([softmax(_torch(m, ex), axis=1) for m in net.members], axis=0)
+    np.testing.assert_allclose(softmax(_torch(net, ex), axis=1), mean, atol=1e-6)
+    np.testing.assert_allclose(np.exp(_torch(net, ex)).sum(1), 1.0, atol=1e-5)  # log-probs
+    seen: list[torch.Tensor] = []
+    hooks = [m.head.register_forward_hook(lambda mod, i, o: seen.append(i[0].detach()))
+             for m in net.members]
+    args = [torch.from_numpy(ex[n]) for n in net.input_names]
+    with torch.no_grad():
+        logits, feats = net.forward_with_features(*args)
+    for h in hooks:
+        h.remove()
+    np.testing.assert_allclose(feats.numpy(), torch.cat(seen, 1).numpy(), atol=1e-6)
+    assert feats.shape == (2, 3 * 16)
+    sess = make_session(path)
+    assert [o.name for o in sess.get_outputs()] == ["logits", FEATURES]
+    out, got = sess.run(None, {n: ex[n] for n in net.input_names})
+    np.testing.assert_allclose(out, logits.numpy(), atol=1e-4)
+    np.testing.assert_allclose(got, feats.numpy(), atol=1e-4)
+    parity = parity_check(net, sess, base_sets=([12], [48], [12, 20]))
+    assert parity["argmax_agreement"] == 1.0
+
+
+def test_ensemble_refuses_members_that_read_or_answer_differently() -> None:
+    from model_export.networks import Embedder, Ensemble
+
+    a = VGGClassifier(5, depth=2, channels=(8, 16, 16), hidden=16)
+    with pytest.raises(ValueError, match="at least 2"):
+        Ensemble([a])
+    with pytest.raises(ValueError, match="other inputs"):
+        Ensemble([a, VGGClassifier(5, depth=3, channels=(8, 8, 16, 16), hidden=16)])
+    with pytest.raises(ValueError, match="classes"):
+        Ensemble([a, VGGClassifier(4, depth=2, channels=(8, 16, 16), hidden=16)])
+    with pytest.raises(ValueError, match="'vgg'"):
+        Ensemble([a, Embedder(8, depth=2, channels=(8, 16, 16), hidden=16)])

@@ -469,3 +469,57 @@ def test_pca_frame_is_trained_in_and_exported_into_the_manifest(ds2, tmp_path) -
     np.testing.assert_array_equal(item["feats"], hierarchy_features(h, frame="pca"))
     with pytest.raises(ValueError, match="frame"):
         TrainConfig(frame="up")
+
+
+def test_export_of_several_checkpoints_is_one_ensemble_model(ds2, tmp_path) -> None:
+    """``subdivnet export A B OUT``: one model answering the mean of A's and B's probabilities
+    (checked against both checkpoints' torch models), served by the registry and the job path
+    like any classifier, with both members' training figures in the manifest."""
+    from scipy.special import softmax
+
+    from model_export.data import collate
+    from model_export.export import load_checkpoint_model, make_session, run_onnx
+    from service.jobs import make_job, run_job
+    from service.registry import ModelRegistry
+
+    runs = [tmp_path / f"m{s}" for s in range(2)]
+    for s, out in enumerate(runs):
+        _run(ds2, "classify", out, "--seed", str(s), "--frame", "pca", "--rotate")
+    models = tmp_path / "models"
+    cks = [str(r / "best.pt") for r in runs]
+    assert main(["export", *cks, str(models / "ens"), "--name", "ens", "--rotations", "2"]) == 0
+    m = Manifest.load(models / "ens" / "manifest.json")
+    assert m.architecture == "ensemble" and m.task == "classify" and m.frame == "pca"
+    assert m.rotations == 2 and [t.name for t in m.outputs] == ["logits", "features"]
+    assert m.outputs[1].shape == ["B", 2 * 256]
+    assert [r["checkpoint"] for r in m.metrics["members"]] == cks
+    assert m.metrics["parity"]["argmax_agreement"] == 1.0
+    h = MeshHierarchy.load(ds2["data"] / "shape1_s0.npz")
+    item = {"h": h, "feats": hierarchy_features(h, frame="pca"), "target": 0, "shape": "shape1",
+            "seed": 0}
+    probs = []
+    for ck in cks:
+        net, _ = load_checkpoint_model(ck)
+        args, _, _ = collate([item], net.input_names, "classify")
+        with torch.no_grad():
+            probs.append(softmax(net(*args).numpy(), axis=1))
+    got = run_onnx(make_session(models / "ens" / "model.onnx"),
+                   {n: a.numpy() for n, a in zip(net.input_names, args, strict=True)})
+    np.testing.assert_allclose(softmax(got, axis=1), np.mean(probs, axis=0), atol=1e-5)
+    entry = ModelRegistry.load(models).entries["ens"]
+    data = (ds2["raw"] / "shape1.obj").read_bytes()
+    answer = run_job(make_job(entry, "classify", data, "obj", top_k=2)).answer
+    assert answer.label in CLASSES and len(answer.scores) == 2
+    assert abs(sum(s["score"] for s in answer.scores) - 1) < 1e-4  # both classes: all the mass
+
+
+def test_export_of_an_ensemble_refuses_unlike_checkpoints(ds2, tmp_path) -> None:
+    a, b = tmp_path / "a", tmp_path / "b"
+    _run(ds2, "classify", a, "--label-names", ",".join(CLASSES))
+    _run(ds2, "classify", b, "--label-names", ",".join(reversed(CLASSES)))
+    with pytest.raises(ValueError, match="labels"):
+        main(["export", str(a / "best.pt"), str(b / "best.pt"), str(tmp_path / "x")])
+    seg = tmp_path / "seg"
+    _run(ds2, "segment", seg, "--arch", "unet")
+    with pytest.raises(ValueError, match="segment"):
+        main(["export", str(a / "best.pt"), str(seg / "best.pt"), str(tmp_path / "y")])
