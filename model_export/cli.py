@@ -79,6 +79,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="test-time voting over this many of the 24 cube rotations (models trained with "
         "--rotate; 1: none)",
     )
+    e.add_argument(
+        "--posterior-embedding",
+        action="store_true",
+        help="export the classifiers' (mean) class probability, scaled to unit length, as an "
+        "embedding model (task embed, one dimension per class)",
+    )
     e.set_defaults(handler=_export)
     f = sub.add_parser(
         "add-features",
@@ -108,11 +114,12 @@ def _add_features(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from .export import export_checkpoint, export_ensemble
 
-    if len(args.checkpoint) == 1:
+    if len(args.checkpoint) == 1 and not args.posterior_embedding:
         m = export_checkpoint(args.checkpoint[0], args.outdir, name=args.name,
                               rotations=args.rotations)
     else:
         m = export_ensemble(args.checkpoint, args.outdir, name=args.name,
-                            rotations=args.rotations)
+                            rotations=args.rotations,
+                            task="embed" if args.posterior_embedding else "classify")
     log.info("wrote %s/model.onnx (sha256 %s) and manifest.json", args.outdir, m.sha256[:12])
     return 0

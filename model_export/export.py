@@ -255,16 +255,16 @@ def export_checkpoint(
 
 def export_ensemble(
     checkpoints: list[str | Path], out_dir: str | Path, name: str | None = None,
-    rotations: int = 1,
+    rotations: int = 1, task: str = "classify",
 ) -> Manifest:
-    """``subdivnet export`` of several classifier checkpoints as one :class:`Ensemble` model.
+    """``subdivnet export`` of classifier checkpoints as one :class:`Ensemble` model:
+    ``task="classify"`` answers their mean probability (2 checkpoints or more), ``"embed"``
+    that probability at unit length as an embedding (``--posterior-embedding``, one or more).
 
     The members must agree on what they answer and how they read an upload: task ``classify``,
     the label names in their order, the feature version, the depth and the frame. The first
     checkpoint gives the remesh settings and the name; ``metrics`` lists each member's own
     training-time figures under ``members``."""
-    if len(checkpoints) < 2:
-        raise ValueError("an ensemble needs at least 2 checkpoints")
     loaded = [load_checkpoint_model(p) for p in checkpoints]
     first = loaded[0][1]
 
@@ -278,7 +278,7 @@ def export_ensemble(
         if reads(ck) != reads(first):
             raise ValueError(f"{path}: other labels, feature version or frame than "
                              f"{checkpoints[0]}")
-    net = Ensemble([n for n, _ in loaded])
+    net = Ensemble([n for n, _ in loaded], task)
     members = [{"checkpoint": str(p), **checkpoint_metrics(ck)}
                for p, (_, ck) in zip(checkpoints, loaded, strict=True)]
     config = {**(first.get("config") or {}),

@@ -389,19 +389,29 @@ class DeepLabV3Plus(MeshNetwork):
 class Ensemble(MeshNetwork):
     """Classifiers trained apart, answering together: the mean of their class probabilities.
 
-    Every member reads the same inputs (task ``classify``, one depth, one input layout), so one
-    remesh feeds them all and the cost of an answer grows only by the networks' share of it.
-    The output is the log of the mean probability, ``logsumexp_i(log_softmax(z_i)) - log n``:
-    ``softmax(output)`` is that mean exactly, and a temperature acts on it as on any logits.
+    Every member reads the same inputs (one depth, one input layout), so one remesh feeds them
+    all and the cost of an answer grows only by the networks' share of it.
+
+    * ``task="classify"`` (at least 2 members): the output is the log of the mean probability,
+      ``logsumexp_i(log_softmax(z_i)) - log n``, so ``softmax(output)`` is that mean exactly and
+      a temperature acts on it as on any logits.
+    * ``task="embed"`` (one member or more): the output is the mean probability scaled to unit
+      length, a ``K``-d embedding: two shapes are as close as what the classifiers believe
+      them to be (retrieval by class posterior; see the shapedb-embedder card for what it does
+      on classes the members never saw).
+
     :meth:`forward_with_features` also returns the members' hidden layers side by side, the
     ``features`` output that the out-of-distribution score reads.
     """
 
-    task, architecture = "classify", "ensemble"
+    architecture = "ensemble"
 
-    def __init__(self, members: list[MeshNetwork]) -> None:
-        if len(members) < 2:
-            raise ValueError(f"an ensemble needs at least 2 members, got {len(members)}")
+    def __init__(self, members: list[MeshNetwork], task: str = "classify") -> None:
+        if task not in ("classify", "embed"):
+            raise ValueError(f"an ensemble classifies or embeds, not {task!r}")
+        if len(members) < (2 if task == "classify" else 1):
+            raise ValueError(f"a {task} ensemble needs at least {2 if task == 'classify' else 1}"
+                             f" members, got {len(members)}")
         first = members[0]
         for i, m in enumerate(members):
             if not isinstance(m, VGGClassifier):
@@ -414,8 +424,11 @@ class Ensemble(MeshNetwork):
                 raise ValueError(f"member {i} has {m.head.out_features} classes, member 0 "
                                  f"{first.head.out_features}")
         super().__init__(first.depth, first.in_channels)
+        self.task = task
         self.members = nn.ModuleList(members)
         self.input_names = list(first.input_names)
+        if task == "embed":
+            self.embedding_dim = first.head.out_features
 
     @classmethod
     def required_inputs(cls, depth: int) -> list[str]:
@@ -427,6 +440,9 @@ class Ensemble(MeshNetwork):
         logp = torch.stack([F.log_softmax(m.head(h), dim=1)
                             for m, h in zip(self.members, hidden, strict=True)])
         mean = torch.logsumexp(logp, dim=0) - float(torch.log(torch.tensor(len(hidden))))
+        if self.task == "embed":
+            p = mean.exp()
+            mean = p / p.norm(dim=1, keepdim=True).clamp(min=1e-12)
         return mean, torch.cat(hidden, dim=1)
 
     def _forward(self, x: Tensor, inp: dict[str, Tensor], masks: list[Tensor]) -> Tensor:
@@ -434,7 +450,7 @@ class Ensemble(MeshNetwork):
 
     def forward_with_features(self, feats: Tensor, mask: Tensor, *indices: Tensor
                               ) -> tuple[Tensor, Tensor]:
-        """``(logits [B, K], features [B, n * hidden])`` on the inputs of :meth:`forward`."""
+        """``(output [B, K], features [B, n * hidden])`` on the inputs of :meth:`forward`."""
         return self._both(*self._prepare(feats, mask, indices))
 
 

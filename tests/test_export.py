@@ -229,3 +229,24 @@ def test_ensemble_refuses_members_that_read_or_answer_differently() -> None:
         Ensemble([a, VGGClassifier(4, depth=2, channels=(8, 16, 16), hidden=16)])
     with pytest.raises(ValueError, match="'vgg'"):
         Ensemble([a, Embedder(8, depth=2, channels=(8, 16, 16), hidden=16)])
+
+
+def test_posterior_embedding_is_the_mean_probability_at_unit_length(ensemble, tmp_path) -> None:
+    from scipy.special import softmax
+
+    from model_export.networks import Ensemble
+
+    members = list(ensemble[0].members)
+    for ms in (members, members[:1]):  # one classifier is enough for an embedding
+        net = Ensemble(ms, task="embed").eval()
+        assert net.output_name == "embedding" and net.embedding_dim == 5
+        ex = synthetic_inputs([20, 12], net.depth, net.input_names, seed=6)
+        mean = np.mean([softmax(_torch(m, ex), axis=1) for m in ms], axis=0)
+        want = mean / np.linalg.norm(mean, axis=1, keepdims=True)
+        np.testing.assert_allclose(_torch(net, ex), want, atol=1e-6)
+    path = export_onnx(net, tmp_path / "model.onnx")
+    sess = make_session(path)
+    assert [o.name for o in sess.get_outputs()] == ["embedding", "features"]
+    parity_check(net, sess, base_sets=([12], [12, 20]))
+    with pytest.raises(ValueError, match="classifies or embeds"):
+        Ensemble(members, task="segment")

@@ -523,3 +523,24 @@ def test_export_of_an_ensemble_refuses_unlike_checkpoints(ds2, tmp_path) -> None
     _run(ds2, "segment", seg, "--arch", "unet")
     with pytest.raises(ValueError, match="segment"):
         main(["export", str(a / "best.pt"), str(seg / "best.pt"), str(tmp_path / "y")])
+
+
+def test_export_of_a_posterior_embedding_serves_embed_jobs(ds2, tmp_path) -> None:
+    """``--posterior-embedding``: an embed model whose embedding is the class probability at unit
+    length, one dimension per class, served by the embed job path."""
+    from service.jobs import make_job, run_job
+    from service.registry import ModelRegistry
+
+    out = tmp_path / "cls"
+    _run(ds2, "classify", out, "--label-names", ",".join(CLASSES))
+    models = tmp_path / "models"
+    argv = ["export", str(out / "best.pt"), str(models / "post"), "--name", "post",
+            "--posterior-embedding"]
+    assert main(argv) == 0
+    m = Manifest.load(models / "post" / "manifest.json")
+    assert m.task == "embed" and m.architecture == "ensemble" and m.embedding_dim == 2
+    assert m.labels == CLASSES and m.outputs[0].shape == ["B", 2]
+    entry = ModelRegistry.load(models).entries["post"]
+    data = (ds2["raw"] / "shape1.obj").read_bytes()
+    emb = np.asarray(run_job(make_job(entry, "embed", data, "obj")).answer.embedding)
+    assert emb.shape == (2,) and np.all(emb >= 0) and abs(np.linalg.norm(emb) - 1) < 1e-5
