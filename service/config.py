@@ -49,8 +49,8 @@ class Settings(BaseSettings):
     default_segment_model: str = ""
     """default segmentation model (empty: the first segment model, by name)"""
     default_embed_model: str = ""
-    """default embedding model of new galleries and ``/v1/embed`` (empty: ``shapedb-embedder``
-    when loaded, else the first embed model by name)"""
+    """default embedding model of new galleries and ``/v1/embed`` (empty: ``shapedb-posterior``
+    when loaded, else ``shapedb-embedder``, else the first embed model by name)"""
 
     # --- workers -----------------------------------------------------------------------------
     workers: int = Field(default_factory=lambda: max(1, os.cpu_count() or 1), ge=1, le=64)

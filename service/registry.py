@@ -145,9 +145,11 @@ def _validate(name: str, manifest: Manifest, onnx_path: Path, expected_fv: int) 
         raise ManifestError(f"model {name!r}: label_ids and labels differ in length")
 
 
-#: the bundled model a task falls back to when it is loaded and no default is configured
-#: (``SUBDIVNET_DEFAULT_*_MODEL``): the everyday-object models, before the first one by name
-PREFERRED_DEFAULTS = {"classify": "shapedb-classifier", "embed": "shapedb-embedder"}
+#: the bundled models a task falls back to, the first of them loaded, when no default is
+#: configured (``SUBDIVNET_DEFAULT_*_MODEL``): the everyday-object models, before the first
+#: model of the task by name
+PREFERRED_DEFAULTS = {"classify": ("shapedb-classifier",),
+                      "embed": ("shapedb-posterior", "shapedb-embedder")}
 
 
 class ModelRegistry:
@@ -208,8 +210,9 @@ class ModelRegistry:
             return entry
         if task in self._defaults:
             return self.entries[self._defaults[task]]
-        if PREFERRED_DEFAULTS.get(task) in self.entries:
-            return self.entries[PREFERRED_DEFAULTS[task]]
+        for preferred in PREFERRED_DEFAULTS.get(task, ()):
+            if preferred in self.entries:
+                return self.entries[preferred]
         candidates = [e for e in self.entries.values() if e.task == task]
         if not candidates:
             candidates = [e for e in self.entries.values() if self._serves(e, task)]
