@@ -24,9 +24,10 @@ from service.registry import ModelRegistry
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "models"
 SHIPPED = {"psb-classifier": "classify", "human-seg": "segment", "psb-embedder": "embed",
-           "shapedb-classifier": "classify", "shapedb-embedder": "embed"}
+           "shapedb-classifier": "classify", "shapedb-embedder": "embed",
+           "shapedb-posterior": "embed"}
 #: what a request without ``?model=`` gets (``service.registry.PREFERRED_DEFAULTS``)
-DEFAULTS = {"classify": "shapedb-classifier", "segment": "human-seg", "embed": "shapedb-embedder"}
+DEFAULTS = {"classify": "shapedb-classifier", "segment": "human-seg", "embed": "shapedb-posterior"}
 N_CLASSES = {"psb-classifier": 18, "shapedb-classifier": 69}
 DATA = ROOT.parent / "shared" / "data"
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"{DATA} (shared data) is absent")
@@ -77,6 +78,7 @@ SERVED_WITH = {
     "human-seg": {"fold_retry"},
     "psb-embedder": {"fold_retry", "tiny_edge_chart", "input_fold_retry"},
     "shapedb-embedder": {"fold_retry", "tiny_edge_chart", "input_fold_retry"},
+    "shapedb-posterior": {"fold_retry", "tiny_edge_chart", "input_fold_retry"},
 }
 
 
@@ -188,8 +190,15 @@ KNOWN_PAIRS = {
                          ("HumanHead__D00106", "HumanHead__m370"),
                          ("Humanoid__m242", "Humanoid__m244"), ("Drum__D00308", "Drum__D00596"),
                          ("Fish__D00251", "Fish__D00535")],
+    # class posteriors: 0.68-1.00 within a pair, at most 0.33 to any other, when written
+    "shapedb-posterior": [("Glasses__D00050", "Glasses__D00507"),
+                          ("Chess__D01138", "Chess__D01145"),
+                          ("HumanHead__D00106", "HumanHead__D00313"),
+                          ("Drum__D00308", "Drum__D00383"), ("Fish__D00251", "Fish__D00535"),
+                          ("Hand__D01020", "Hand__D01022")],
 }
-MESH_PATH = {"psb-embedder": "psb/meshes/{}.off", "shapedb-embedder": "shapedb/meshes/{}.ply"}
+MESH_PATH = {"psb-embedder": "psb/meshes/{}.off", "shapedb-embedder": "shapedb/meshes/{}.ply",
+             "shapedb-posterior": "shapedb/meshes/{}.ply"}
 
 
 @needs_data
@@ -225,11 +234,14 @@ def test_embedder_known_neighbours(registry, name, seed) -> None:
 
 #: cross-fitted reliability error of each embedder's match probabilities over the top 10 hits
 #: (the first hits alone are a few hundred answers: they are held to their noise floor);
-#: psb-embedder's near-certain hits leave its logistic tails off (its card: 0.051 when fitted)
-MATCH_BAR = {"shapedb-embedder": 0.05, "psb-embedder": 0.06}
+#: psb-embedder's near-certain hits leave its logistic tails off (its card: 0.051 when fitted),
+#: and so do shapedb-posterior's, whose cosines crowd near 0 and 1 (its card: 0.056)
+MATCH_BAR = {"shapedb-embedder": 0.05, "psb-embedder": 0.06, "shapedb-posterior": 0.06}
+#: the embedders that got their features output after they had filled galleries
+FEATURES_ADDED_LATER = {"shapedb-embedder", "psb-embedder"}
 
 
-@pytest.mark.parametrize("name", ["psb-embedder", "shapedb-embedder"])
+@pytest.mark.parametrize("name", sorted(MATCH_BAR))
 def test_embedders_flag_degenerate_inputs_and_calibrate_their_hits(registry, name) -> None:
     """An embedder's answers say when an upload is unlike its training shapes (its hidden
     features: the embedding itself cannot tell), and its hits carry a match probability as
@@ -241,7 +253,8 @@ def test_embedders_flag_degenerate_inputs_and_calibrate_their_hits(registry, nam
     assert cal["ood_score"] == "mahalanobis" and cal["false_alarm_rate"] <= 0.05
     assert cal["fitted_on"].startswith("single answers") and cal["turns"] == ["none", "so3"]
     assert "features" in [o.name for o in e.manifest.outputs]
-    assert e.manifest.output_sha256  # its galleries, filled before the features, stay valid
+    if name in FEATURES_ADDED_LATER:  # its galleries, filled before the features, stay valid
+        assert e.manifest.output_sha256
     assert cal["match_ece_top10_cross_fitted"] <= MATCH_BAR[name], cal
     assert cal["match_ece_top1_p_value_by_shape"] >= 0.05, cal  # not beyond its noise floor
     assert abs(cal["match_top1_mean_probability"] - cal["match_top1_right"]) <= 0.05

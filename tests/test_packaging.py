@@ -33,7 +33,7 @@ def wheel(tmp_path_factory) -> Path:
 def test_wheel_holds_the_models_and_the_page(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     for model in ("psb-classifier", "human-seg", "psb-embedder", "shapedb-classifier",
-                  "shapedb-embedder"):
+                  "shapedb-embedder", "shapedb-posterior"):
         for f in ("manifest.json", "model.onnx"):
             assert f"subdivnet/models/{model}/{f}" in names
     for f in ("index.html", "viewer.js", "vendor/three/three.module.min.js",
@@ -55,4 +55,4 @@ def test_plain_install_serves_the_bundled_models(wheel, tmp_path):
     where, names = r.stdout.splitlines()[-2:]
     assert Path(where) == target / "subdivnet" / "models"
     assert names == ("['human-seg', 'psb-classifier', 'psb-embedder', 'shapedb-classifier', "
-                     "'shapedb-embedder']")
+                     "'shapedb-embedder', 'shapedb-posterior']")

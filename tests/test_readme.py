@@ -67,12 +67,13 @@ def test_model_figures_match_what_the_service_serves():
     one, two = emb["single"], emb["voted"]
     assert f"NN {one['nn']:.2f}, mAP {one['map']:.2f} with one remeshing" in rows["psb-embedder"]
     assert f"NN {two['nn']:.2f}, mAP {two['map']:.2f} with two" in rows["psb-embedder"]
-    one = reg.entries["shapedb-embedder"].evaluation()["single"]
-    turned = json.loads((ROOT / "models" / "shapedb-embedder" / "evaluation_so3.json")
-                        .read_text())["single"]
-    row = rows["shapedb-embedder"]
-    assert f"NN {one['nn']:.2f}, mAP {one['map']:.2f} with one remeshing" in row
-    assert f"under random SO(3) turns NN {turned['nn']:.2f}, mAP {turned['map']:.2f}" in row
+    for name in ("shapedb-embedder", "shapedb-posterior"):
+        one = reg.entries[name].evaluation()["single"]
+        turned = json.loads((ROOT / "models" / name / "evaluation_so3.json")
+                            .read_text())["single"]
+        row = rows[name]
+        assert f"NN {one['nn']:.2f}, mAP {one['map']:.2f} with one remeshing" in row, name
+        assert f"under random SO(3) turns NN {turned['nn']:.2f}, mAP {turned['map']:.2f}" in row
 
 
 def test_calibration_figures_match_the_manifests():
@@ -84,7 +85,7 @@ def test_calibration_figures_match_the_manifests():
         # the honest figure: each half of the shapes scored with the T fitted on the other half
         assert f"ECE {cal['ece_after_cross_fitted']:.3f} after scaling" in rows[name], name
         assert f"{_pct(cal['false_alarm_rate'])} false" in rows[name], name
-    for name in ("psb-embedder", "shapedb-embedder"):
+    for name in ("psb-embedder", "shapedb-embedder", "shapedb-posterior"):
         cal = reg.entries[name].manifest.calibration
         assert (f"match probability error {cal['match_ece_top1_cross_fitted']:.3f} on first hits, "
                 f"{cal['match_ece_top10_cross_fitted']:.3f} over the top 10") in rows[name], name

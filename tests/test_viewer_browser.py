@@ -208,8 +208,9 @@ def test_similar_shapes_with_previews(page, server):
     hits = page.locator("#hits li")
     assert hits.count() == len(GALLERY_SHAPES)
     assert "Chair" in hits.first.inner_text()
-    # the gallery's model (shapedb-embedder) is calibrated: every hit shows how likely it is of
-    # the upload's class, and the heading whether the upload is like the model's training shapes
+    # the gallery's model (the default, shapedb-posterior) is calibrated: every hit shows how
+    # likely it is of the upload's class, and the heading whether the upload is like the
+    # model's training shapes
     assert hits.locator(".badge.match").count() == len(GALLERY_SHAPES)
     assert hits.first.locator(".badge.match").inner_text().startswith("match ")
     assert page.locator("#result h2 .badge").count() == 1
