@@ -265,6 +265,8 @@ def export_ensemble(
     the label names in their order, the feature version, the depth and the frame. The first
     checkpoint gives the remesh settings and the name; ``metrics`` lists each member's own
     training-time figures under ``members``."""
+    if not checkpoints:
+        raise ValueError("an ensemble needs at least one checkpoint")
     loaded = [load_checkpoint_model(p) for p in checkpoints]
     first = loaded[0][1]
 
