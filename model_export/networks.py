@@ -397,7 +397,7 @@ class Ensemble(MeshNetwork):
       a temperature acts on it as on any logits.
     * ``task="embed"`` (one member or more): the output is the mean probability scaled to unit
       length, a ``K``-d embedding: two shapes are as close as what the classifiers believe
-      them to be (retrieval by class posterior; see the shapedb-embedder card for what it does
+      them to be (retrieval by class posterior; see the shapedb-posterior card for what it does
       on classes the members never saw).
 
     :meth:`forward_with_features` also returns the members' hidden layers side by side, the
@@ -409,9 +409,10 @@ class Ensemble(MeshNetwork):
     def __init__(self, members: list[MeshNetwork], task: str = "classify") -> None:
         if task not in ("classify", "embed"):
             raise ValueError(f"an ensemble classifies or embeds, not {task!r}")
-        if len(members) < (2 if task == "classify" else 1):
-            raise ValueError(f"a {task} ensemble needs at least {2 if task == 'classify' else 1}"
-                             f" members, got {len(members)}")
+        least = 2 if task == "classify" else 1
+        if len(members) < least:
+            raise ValueError(f"a {task} ensemble needs at least {least} members, got "
+                             f"{len(members)}")
         first = members[0]
         for i, m in enumerate(members):
             if not isinstance(m, VGGClassifier):
@@ -425,8 +426,7 @@ class Ensemble(MeshNetwork):
                                  f"{first.head.out_features}")
         super().__init__(first.depth, first.in_channels)
         self.task = task
-        self.members = nn.ModuleList(members)
-        self.input_names = list(first.input_names)
+        self.members = nn.ModuleList(members)  # their input_names: required_inputs(depth)
         if task == "embed":
             self.embedding_dim = first.head.out_features
 
@@ -439,6 +439,8 @@ class Ensemble(MeshNetwork):
         hidden = [m.hidden(x, inp, masks) for m in self.members]  # n x [B, H]
         logp = torch.stack([F.log_softmax(m.head(h), dim=1)
                             for m, h in zip(self.members, hidden, strict=True)])
+        # log n in float32, as the shipped files were exported with: the same checkpoints
+        # give the same file
         mean = torch.logsumexp(logp, dim=0) - float(torch.log(torch.tensor(len(hidden))))
         if self.task == "embed":
             p = mean.exp()
