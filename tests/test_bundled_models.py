@@ -369,3 +369,17 @@ def test_a_calibration_that_needs_features_the_model_lacks_is_refused(tmp_path) 
     bare = dataclasses.replace(m, outputs=[o for o in m.outputs if o.name != "features"])
     with pytest.raises(ManifestError, match="features"):
         _validate("shapedb-embedder", bare, d / "model.onnx", m.feature_version)
+
+
+def test_shapedb_posterior_reexports_bit_for_bit_from_its_checkpoints(tmp_path) -> None:
+    """The card's Reproduce: its four committed member checkpoints export to the shipped file."""
+    from model_export.export import export_ensemble
+    from remesh.manifest import Manifest, sha256_file
+
+    shipped = Manifest.load(MODELS / "shapedb-posterior" / "manifest.json")
+    members = [r["checkpoint"] for r in shipped.metrics["members"]]
+    assert all((ROOT / p).is_file() for p in members), members
+    m = export_ensemble([ROOT / p for p in members], tmp_path / "p", name="shapedb-posterior",
+                        rotations=shipped.rotations, task="embed")
+    assert m.sha256 == shipped.sha256 == sha256_file(MODELS / "shapedb-posterior" / "model.onnx")
+    assert m.remesh == shipped.remesh and m.labels == shipped.labels
