@@ -84,6 +84,18 @@ def test_single_file_dynamic_axes_opset(arch, vgg, deeplab) -> None:
 
 
 @pytest.mark.parametrize("arch", ["vgg", "deeplab"])
+def test_exported_file_does_not_depend_on_where_the_checkout_lies(arch, vgg, deeplab) -> None:
+    """torch.onnx.export writes stack traces with this checkout's file paths into every node;
+    they are dropped, so a checkpoint exports to the same bytes in CI's checkout as here."""
+    path = (vgg if arch == "vgg" else deeplab)[1]
+    root = str(Path(__file__).resolve().parents[1]).encode()
+    assert root not in Path(path).read_bytes()
+    model = onnx.load(str(path))
+    assert not any(len(n.metadata_props) or n.doc_string for n in model.graph.node)
+    assert model.graph.node  # the graph itself is kept
+
+
+@pytest.mark.parametrize("arch", ["vgg", "deeplab"])
 def test_parity_three_sizes_one_file(arch, vgg, deeplab) -> None:
     """One ONNX file; meshes of base 12, 20, 48 (3 mesh sizes) and a mixed padded batch."""
     net, path = vgg if arch == "vgg" else deeplab
