@@ -141,40 +141,13 @@ class _WithFeatures(nn.Module):
         return self.net.forward_with_features(feats, mask, *indices)
 
 
-def strip_debug_info(model: Any) -> Any:
-    """Drop what ``torch.onnx.export`` writes for debugging: each node's metadata (stack traces
-    with the exporting checkout's file paths, fx node text, name scopes) and doc strings. What is
-    left (graph, weights, opset, producer) depends only on the checkpoint, so the same
-    checkpoint exports to the same bytes wherever the repository lies. Changes ``model`` in
-    place and returns it."""
-    graphs = [model.graph, *(f for f in model.functions)]
-    while graphs:
-        g = graphs.pop()
-        for n in g.node:
-            del n.metadata_props[:]
-            n.doc_string = ""
-            for a in n.attribute:  # an If's or a Loop's body
-                graphs.extend([a.g] if a.HasField("g") else [])
-                graphs.extend(a.graphs)
-        if hasattr(g, "metadata_props"):
-            del g.metadata_props[:]
-        if hasattr(g, "doc_string"):
-            g.doc_string = ""
-        fields = ("value_info", "input", "output", "initializer")
-        for v in [v for f in fields for v in getattr(g, f, [])]:
-            if hasattr(v, "metadata_props"):
-                del v.metadata_props[:]
-            if hasattr(v, "doc_string"):
-                v.doc_string = ""
-    return model
-
-
 def export_onnx(net: MeshNetwork, path: str | Path) -> Path:
     """Fold BN, export with dynamic ``B`` / ``F_0`` (opset ``OPSET``, weights inside) and run
-    ``onnx.checker``. Returns the path of the written file. An :class:`Ensemble` gets its
-    ``features`` output here; every other network gets it by a graph edit
-    (``features_output.add_features_output``)."""
+    ``onnx.checker``, without the exporter's debug metadata. Returns the path of the written
+    file. An :class:`Ensemble` gets its ``features`` output here; every other network gets it
+    by a graph edit (``features_output.add_features_output``)."""
     import onnx
+    from onnx_ir.passes.common import ClearMetadataAndDocStringPass
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -185,22 +158,22 @@ def export_onnx(net: MeshNetwork, path: str | Path) -> Path:
     ex = _example(net, [20, 12])  # B = 2 and F_0 > 1: nothing specialises to 1
     args = tuple(torch.from_numpy(ex[n]) for n in net.input_names)
     t0 = time.perf_counter()
-    torch.onnx.export(
+    program = torch.onnx.export(
         folded,
         args,
-        str(path),
         dynamo=True,
         opset_version=OPSET,
         input_names=list(net.input_names),
         output_names=names,
         dynamic_shapes=dynamic_shapes(net),
-        external_data=False,
         optimize=True,
         verbose=False,
     )
-    model = strip_debug_info(onnx.load(str(path)))
-    onnx.checker.check_model(model, full_check=True)
-    onnx.save(model, str(path))
+    # the nodes' debug metadata holds stack traces with this checkout's file paths: without
+    # it the same checkpoint exports to the same bytes wherever the repository lies
+    ClearMetadataAndDocStringPass()(program.model)
+    program.save(str(path), external_data=False)
+    onnx.checker.check_model(onnx.load(str(path)), full_check=True)
     log.info("exported %s to %s in %.1f s", net.architecture, path, time.perf_counter() - t0)
     return path
 
