@@ -9,7 +9,11 @@ Folder layouts (as in ``../shared/data``):
   and without voting, confusion matrix (PNG); for an embedding model the retrieval figures NN,
   first tier, second tier, DCG and mAP (each query shape against every other shape of the folder).
 * human_seg-style — ``meshes/<name>.obj`` + ``face_labels/<name>.txt`` (one label per face, in the
-  file's face order): per-face accuracy on the raw meshes, with and without voting.
+  file's face order): per-face accuracy on the raw meshes, with and without voting, per part
+  (the share of each true part's faces labelled right) and the confusion matrix of the faces
+  (PNG); with ``edge_labels/<name>.seseg`` beside (COSEG as MeshCNN published it) also MeshCNN's
+  soft per-edge accuracy (``remesh.metrics.soft_edge_accuracy``); with a ``labels.csv`` beside
+  (psb with its Labeled-PSB ``face_labels/``) also the mean accuracy per class.
 
 ``--split FILE --subset val`` restricts the evaluated (query) shapes to a split list of
 ``splits/``; retrieval still searches the whole folder. Meshes that fail are listed in the result.
@@ -61,6 +65,8 @@ class Sample:
     label: str | None = None
     #: per-face label file (human_seg-style) or None
     face_labels: Path | None = None
+    #: MeshCNN's soft per-edge labels (``edge_labels/<id>.seseg``) or None
+    soft_edge_labels: Path | None = None
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -96,8 +102,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.set_defaults(handler=_replay_main)
 
 
-def read_dataset(folder: Path) -> tuple[str, list[Sample]]:
-    """``("classes", samples)`` for a psb-style folder, ``("faces", samples)`` for human_seg."""
+def read_dataset(folder: Path, faces: bool = False) -> tuple[str, list[Sample]]:
+    """``("classes", samples)`` for a psb-style folder, ``("faces", samples)`` for human_seg, or
+    with ``faces`` for a folder that has both (psb: the class of each shape kept beside its
+    face labels)."""
     meshes = folder / "meshes"
     if not meshes.is_dir():
         raise FileNotFoundError(f"{folder} has no meshes/ folder")
@@ -105,16 +113,22 @@ def read_dataset(folder: Path) -> tuple[str, list[Sample]]:
 
     files = {p.stem: p for p in sorted(meshes.iterdir())
              if p.suffix.lower().lstrip(".") in SUPPORTED_FORMATS}
+    labels: dict[str, str] = {}
     if (folder / "labels.csv").is_file():
         with open(folder / "labels.csv", newline="") as f:
             labels = {row["id"]: row["class"] for row in csv.DictReader(f)}
-        return "classes", [Sample(i, files[i], label=c) for i, c in labels.items() if i in files]
-    if (folder / "face_labels").is_dir():
+    if (folder / "face_labels").is_dir() and (faces or not labels):
+        soft = folder / "edge_labels"
         return "faces", [
-            Sample(stem, path, face_labels=folder / "face_labels" / f"{stem}.txt")
+            Sample(stem, path, label=labels.get(stem),
+                   face_labels=folder / "face_labels" / f"{stem}.txt",
+                   soft_edge_labels=(soft / f"{stem}.seseg"
+                                     if (soft / f"{stem}.seseg").is_file() else None))
             for stem, path in files.items()
             if (folder / "face_labels" / f"{stem}.txt").is_file()
         ]
+    if labels:
+        return "classes", [Sample(i, files[i], label=c) for i, c in labels.items() if i in files]
     raise FileNotFoundError(f"{folder} has neither labels.csv nor face_labels/")
 
 
@@ -186,20 +200,26 @@ def _classification(samples, results, labels) -> dict[str, Any]:
     }
 
 
-def _segmentation(samples, results) -> dict[str, Any]:
-    from remesh.metrics import vote
+def _segmentation(samples, results, label_ids: list[int], labels: list[str]) -> dict[str, Any]:
+    from remesh.io import load_path
+    from remesh.metrics import confusion_matrix, soft_edge_accuracy, vote
 
+    ids = np.asarray(label_ids, dtype=np.int64)
+    column = {int(i): k for k, i in enumerate(ids)}
     correct = correct_voted = total = 0
-    per_mesh = {}
+    cm = np.zeros((len(ids), len(ids)), dtype=np.int64)  # faces: true part x voted part
+    per_mesh: dict[str, float] = {}
+    edge, edge_voted = [], []
+    by_class: dict[str, list[float]] = {}
     for s in samples:
         r = results.get(s.id)
         if r is None or "outputs" not in r:
             continue
         truth = np.loadtxt(s.face_labels, dtype=np.int64).reshape(-1)
         probs = np.stack(r["outputs"])  # [votes, F_in, K]
-        ids = np.asarray(r["label_ids"], dtype=np.int64)
+        voted_p = vote(probs)
         single = ids[probs[0].argmax(axis=1)]
-        voted = ids[vote(probs).argmax(axis=1)]
+        voted = ids[voted_p.argmax(axis=1)]
         if len(truth) != len(single):
             r["error"] = f"label file has {len(truth)} labels for {len(single)} faces"
             continue
@@ -207,13 +227,37 @@ def _segmentation(samples, results) -> dict[str, Any]:
         correct_voted += int((voted == truth).sum())
         total += len(truth)
         per_mesh[s.id] = float((voted == truth).mean())
-    return {
+        known = np.isin(truth, ids)  # a true label the model does not have is never right
+        cm += confusion_matrix([column[int(t)] for t in truth[known]],
+                               voted_p.argmax(axis=1)[known], len(ids))
+        if s.label is not None:
+            by_class.setdefault(s.label, []).append(per_mesh[s.id])
+        if s.soft_edge_labels is not None:
+            _, faces = load_path(s.path)
+            soft = np.loadtxt(s.soft_edge_labels, dtype=np.float64, ndmin=2)
+            edge.append(soft_edge_accuracy(faces, probs[0], ids, soft))
+            edge_voted.append(soft_edge_accuracy(faces, voted_p, ids, soft))
+    rows = cm.sum(axis=1)
+    out: dict[str, Any] = {
         "face_accuracy": correct / total if total else float("nan"),
         "face_accuracy_voted": correct_voted / total if total else float("nan"),
         "evaluated": len(per_mesh),
         "faces": total,
+        "labels": list(labels),
+        "label_ids": [int(i) for i in ids],
+        "per_part_accuracy_voted": {
+            name: float(cm[k, k] / rows[k]) for k, name in enumerate(labels) if rows[k]},
+        "confusion_matrix": cm.tolist(),
         "per_mesh_accuracy_voted": per_mesh,
     }
+    if edge:  # MeshCNN's metric, mean over meshes as MeshCNN reports it
+        out["soft_edge_accuracy"] = float(np.mean(edge))
+        out["soft_edge_accuracy_voted"] = float(np.mean(edge_voted))
+    if by_class:
+        per_class = {c: float(np.mean(v)) for c, v in sorted(by_class.items())}
+        out["per_class_accuracy_voted"] = per_class
+        out["mean_class_accuracy_voted"] = float(np.mean(list(per_class.values())))
+    return out
 
 
 def _retrieval(all_samples, results, query_ids) -> dict[str, Any]:
@@ -278,8 +322,8 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     manifest = entry.manifest
     if rotations is not None:
         manifest = dataclasses.replace(manifest, rotations=rotations)  # validated there
-    kind, samples = read_dataset(data_dir)
     task = entry.task
+    kind, samples = read_dataset(data_dir, faces=task == "segment")
     if task == "segment" and kind != "faces":
         raise ValueError(f"a segmentation model needs a human_seg-style folder, {data_dir} is not")
     if task in ("classify", "embed") and kind != "classes":
@@ -300,7 +344,9 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     if task == "classify":
         out.update(_classification(queries, results, entry.manifest.labels))
     elif task == "segment":
-        out.update(_segmentation(queries, results))
+        out.update(_segmentation(queries, results, list(manifest.label_ids)
+                                 or list(range(1, len(manifest.labels) + 1)),
+                                 list(manifest.labels)))
     else:
         out.update(_retrieval(todo, results, {s.id for s in queries}))
         if calibrate:
@@ -530,7 +576,7 @@ def _main(args: argparse.Namespace) -> int:
         return 2
     summary = {k: v for k, v in res.items()
                if k not in ("confusion_matrix", "per_mesh_accuracy_voted",
-                            "per_class_accuracy_voted")}
+                            "per_class_accuracy_voted", "labels", "label_ids")}
     print(json.dumps(summary, indent=1))  # noqa: T201 - the command's output
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
@@ -540,4 +586,9 @@ def _main(args: argparse.Namespace) -> int:
             _confusion_png(res["confusion_matrix"], res["labels"],
                            args.out / f"{res['model']}_confusion.png",
                            f"{res['model']}: {res['accuracy_voted']:.1%} with {args.votes} votes")
+        elif res["task"] == "segment":
+            _confusion_png(res["confusion_matrix"], res["labels"],
+                           args.out / f"{res['model']}_confusion{tag}.png",
+                           f"{res['model']}: faces, {res['face_accuracy_voted']:.1%} with "
+                           f"{args.votes} votes")
     return 0 if not res["failed"] else 1

@@ -10,7 +10,9 @@ people the other sources do not have, in 10 poses) held out for validation, the 
 T-pose (arm span = height: bounding-box extents 1 : 1 : 0.15, the others 1 : 0.3-0.6 : 0.2-0.5),
 so holding them out tests a pose no training body has, not a new source, and T-posed uploads
 (rigged characters) are common. shapedb: stratified, a quarter of each
-class (at least 2) for validation. Only ids and names are written here, never data.
+class (at least 2) for validation. coseg_<set> (aliens, chairs, vases): a seeded 4:1 split of
+MeshCNN's published training meshes of each set (names sorted, then shuffled), as the paper
+splits chairs and vases; its test meshes are kept back. Only ids and names are written here, never data.
 """
 
 from __future__ import annotations
@@ -75,6 +77,19 @@ def shapedb_split(data: Path, val_share: float = 0.25) -> dict:
     return {"seed": SEED, "classes": sorted(by_class), "train": sorted(train), "val": sorted(val)}
 
 
+COSEG_SETS = ("aliens", "chairs", "vases")
+
+
+def coseg_split(data: Path, name: str, val_share: float = 0.2) -> dict:
+    names = sorted(p.stem for p in (data / "coseg" / name / "meshes").glob("*.obj"))
+    rng = random.Random(SEED)
+    shuffled = names[:]
+    rng.shuffle(shuffled)
+    n_val = round(val_share * len(names))
+    return {"seed": SEED, "set": name, "train": sorted(shuffled[n_val:]),
+            "val": sorted(shuffled[:n_val])}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=HERE.parent.parent / "shared" / "data")
@@ -84,6 +99,7 @@ def main() -> None:
         ("human_seg", human_seg_split(args.data)),
         ("human_seg_by_source", human_seg_by_source(args.data)),
         ("shapedb", shapedb_split(args.data)),
+        *((f"coseg_{name}", coseg_split(args.data, name)) for name in COSEG_SETS),
     ):
         (HERE / f"{name}.json").write_text(json.dumps(split, indent=1) + "\n")
 

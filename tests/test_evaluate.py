@@ -115,6 +115,65 @@ def test_segmentation_accuracy_on_raw_faces(service_models_dir, seg_folder):
     assert res["face_accuracy_voted"] == pytest.approx(hits_voted / 2560)
 
 
+@pytest.fixture(scope="module")
+def coseg_folder(tmp_path_factory):
+    """Two spheres laid out as COSEG (soft edge labels) with a psb-style ``labels.csv`` beside:
+    part 1 above z = 0, part 2 below; each edge's soft labels are its two faces' labels."""
+    from remesh.metrics import meshcnn_edges
+
+    root = tmp_path_factory.mktemp("coseg_like")
+    for d in ("meshes", "face_labels", "edge_labels"):
+        (root / d).mkdir()
+    for i in range(2):
+        m = trimesh.creation.icosphere(3)
+        m.export(root / "meshes" / f"{i}.obj")
+        lab = np.where(m.triangles_center[:, 2] > 0, 1, 2)
+        np.savetxt(root / "face_labels" / f"{i}.txt", lab, fmt="%d")
+        _, ef = meshcnn_edges(m.faces)
+        soft = np.zeros((len(ef), 4))
+        soft[np.arange(len(ef)), lab[ef[:, 0]] - 1] = 1
+        soft[np.arange(len(ef)), lab[ef[:, 1]] - 1] = 1
+        np.savetxt(root / "edge_labels" / f"{i}.seseg", soft, fmt="%.6f")
+    (root / "labels.csv").write_text("id,class\n0,Ball\n1,Orb\n")
+    return root
+
+
+def test_segmentation_per_part_soft_edges_and_classes(service_models_dir, coseg_folder):
+    """Per part, the confusion matrix, MeshCNN's soft per-edge accuracy and the per-class mean
+    equal the figures worked out here from the service's per-seed answers."""
+    from remesh.metrics import meshcnn_edges
+
+    res = evaluate(service_models_dir / "tiny_segment", coseg_folder, votes=2, workers=1,
+                   progress=False)
+    assert res["evaluated"] == 2
+    e, per = _by_hand(service_models_dir, "tiny_segment", coseg_folder, ["0", "1"], 2,
+                      lambda e, a: np.asarray(a.probabilities))
+    ids = np.asarray(e.manifest.label_ids)
+    cm = np.zeros((len(ids), len(ids)), dtype=int)
+    edge_right, per_mesh = [], {}
+    for stem, p in per.items():
+        truth = np.loadtxt(coseg_folder / "face_labels" / f"{stem}.txt", dtype=np.int64)
+        voted = p.mean(0).argmax(1)
+        for t, v in zip(truth, voted, strict=True):
+            if t in ids:
+                cm[list(ids).index(t), v] += 1
+        per_mesh[stem] = (ids[voted] == truth).mean()
+        faces = trimesh.load(coseg_folder / "meshes" / f"{stem}.obj", process=False).faces
+        _, ef = meshcnn_edges(faces)
+        pm = p.mean(0)
+        pred = ids[(pm[ef[:, 0]] + pm[ef[:, 1]]).argmax(1)]  # an edge: its two faces' mean
+        edge_right.append(np.mean([pred[k] in (truth[ef[k, 0]], truth[ef[k, 1]])
+                                   for k in range(len(ef))]))
+    assert res["confusion_matrix"] == cm.tolist()
+    for k, name in enumerate(e.manifest.labels):
+        if cm[k].sum():
+            assert res["per_part_accuracy_voted"][name] == pytest.approx(cm[k, k] / cm[k].sum())
+    assert res["soft_edge_accuracy_voted"] == pytest.approx(np.mean(edge_right))
+    assert res["per_class_accuracy_voted"] == pytest.approx(
+        {"Ball": per_mesh["0"], "Orb": per_mesh["1"]})
+    assert res["mean_class_accuracy_voted"] == pytest.approx(np.mean(list(per_mesh.values())))
+
+
 def test_retrieval_cli_writes_json(service_models_dir, psb_folder, tmp_path):
     split = tmp_path / "split.json"
     split.write_text(json.dumps({"train": ["0", "10"], "val": ["1", "2", "11", "12"]}))
