@@ -20,6 +20,7 @@ __all__ = [
     "RemeshTimeoutError",
     "ModelInputError",
     "IndexRangeError",
+    "NoPartModelError",
 ]
 
 
@@ -99,3 +100,22 @@ class IndexRangeError(ModelInputError):
     """A neighbour-index tensor holds an index outside ``[0, F)`` (ONNX Gather would wrap it)."""
 
     code = "index-out-of-range"
+
+
+class NoPartModelError(MeshError):
+    """A segmentation without a named model: no part model takes the upload as its kind of
+    shape; ``routing`` has every candidate's out-of-distribution score (the nearest first)."""
+
+    code = "no-part-model"
+
+    def __init__(self, message: str, routing: dict | None = None) -> None:
+        super().__init__(message)
+        self.routing = routing or {}
+
+    @property
+    def extensions(self) -> dict:
+        """Members added to the problem+json body."""
+        return {"routing": self.routing}
+
+    def __reduce__(self):  # crosses the worker pool's process boundary with its routing
+        return (type(self), (str(self), self.routing))

@@ -358,6 +358,14 @@ class Calibration:
             return None
         return bool(self.score(logits, features) <= self.ood_threshold)
 
+    def ood_ratio(self, logits: np.ndarray | None, features: np.ndarray | None = None
+                  ) -> float | None:  # fmt: skip
+        """The mahalanobis score over its threshold (at most 1: in distribution), comparable
+        between models; None without such a threshold (an energy score may be negative)."""
+        if self.ood_threshold is None or self.ood_score != "mahalanobis":
+            return None
+        return float(self.score(logits, features) / self.ood_threshold)
+
 
 def load_stats(path: str) -> tuple[np.ndarray, np.ndarray]:
     """``(mean, precision)`` from an ``.npz`` written by :func:`save_stats` (cached)."""

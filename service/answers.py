@@ -79,6 +79,9 @@ class SegmentAnswer:
     confidence: float = 0.0
     #: see :class:`ClassifyAnswer`
     in_distribution: bool | None = None
+    #: the out-of-distribution score over its threshold (at most 1: in distribution); what the
+    #: routing of a segmentation without ``?model=`` compares; None without a threshold
+    ood_ratio: float | None = None
     #: offline tools only (``Job.raw``): raw logits on the uploaded faces ``[B*R, F_in, K]``
     logits: np.ndarray | None = None
     #: offline tools only: the decoder's features, averaged over the faces ``[B*R, C]``
@@ -166,6 +169,7 @@ def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchie
         mesh=mesh,
         confidence=float(face_probs.max(axis=1).mean()),
         in_distribution=cal.in_distribution(z, pooled),
+        ood_ratio=cal.ood_ratio(z, pooled),
         logits=z.astype(np.float32) if raw else None,
         features=None if pooled is None or not raw else pooled.astype(np.float32),
     )

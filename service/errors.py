@@ -144,6 +144,7 @@ HTTP_STATUS: dict[type[Exception], int] = {
     me.ModelInputError: 422,
     me.IndexRangeError: 422,
     me.RemeshTimeoutError: 504,
+    me.NoPartModelError: 422,
     CoordinateRangeError: 422,
     # the service
     ServiceError: 500,
@@ -163,8 +164,10 @@ def http_status(exc: BaseException | type[BaseException]) -> int:
     return next((HTTP_STATUS[c] for c in cls.__mro__ if c in HTTP_STATUS), 500)
 
 
-def problem(status: int, code: str, detail: str, instance: str = "") -> dict[str, Any]:
-    """The problem+json body: type, title, status, detail, code, instance."""
+def problem(status: int, code: str, detail: str, instance: str = "",
+            extensions: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The problem+json body: type, title, status, detail, code, instance, and an error's own
+    extension members (RFC 9457), e.g. the routing of a ``no-part-model``."""
     from http import HTTPStatus
 
     try:
@@ -180,16 +183,19 @@ def problem(status: int, code: str, detail: str, instance: str = "") -> dict[str
     }
     if instance:
         body["instance"] = instance
+    for k, v in (extensions or {}).items():
+        body.setdefault(k, v)
     return body
 
 
 def problem_response(
-    status: int, code: str, detail: str, instance: str = "", headers: dict[str, str] | None = None
+    status: int, code: str, detail: str, instance: str = "", headers: dict[str, str] | None = None,
+    extensions: dict[str, Any] | None = None,
 ) -> Response:
     from starlette.responses import JSONResponse
 
     return JSONResponse(
-        problem(status, code, detail, instance),
+        problem(status, code, detail, instance, extensions),
         status_code=status,
         media_type=PROBLEM_JSON,
         headers=headers,
@@ -215,7 +221,8 @@ def install_handlers(app: FastAPI) -> None:
             detail = "internal error"
         else:
             detail = str(exc) or exc.__class__.__doc__ or code
-        return problem_response(status, code, detail, request.url.path, headers)
+        return problem_response(status, code, detail, request.url.path, headers,
+                                getattr(exc, "extensions", None) if status < 500 else None)
 
     async def _validation(request: Request, exc: RequestValidationError) -> Response:
         parts = []

@@ -29,13 +29,29 @@ if TYPE_CHECKING:  # pragma: no cover
     from .config import Settings
     from .registry import ModelEntry
 
-__all__ = ["Job", "JobReport", "JobResult", "OFFLINE_REMESH_TIMEOUT_S", "make_job", "run_job"]
+__all__ = ["Job", "JobReport", "JobResult", "OFFLINE_REMESH_TIMEOUT_S", "ROUTING_RULE",
+           "RouteCandidate", "make_job", "run_job"]
 
 log = logging.getLogger(__name__)
 
 #: the remesher's budget where no request waits (evaluation, warm-up: a cold numba cache
 #: compiles inside the first job); a served request gets ``Settings.remesh_timeout_s``
 OFFLINE_REMESH_TIMEOUT_S = 120.0
+
+
+#: how a segmentation without ``?model=`` picks its model (``Job.candidates``)
+ROUTING_RULE = ("every segmentation model with an out-of-distribution threshold judges the "
+                "upload; the one whose score is lowest relative to its threshold answers, "
+                "when that is at most 1 (in its distribution); else no part model fits")
+
+
+@dataclass(frozen=True)
+class RouteCandidate:
+    """One segmentation model a routed job may answer with."""
+
+    model: str
+    onnx_path: str
+    manifest: Manifest
 
 
 @dataclass(frozen=True)
@@ -62,6 +78,9 @@ class Job:
     raw: bool = False
     #: also return a preview mesh of at most this many faces (gallery adds; 0: none)
     preview_faces: int = 0
+    #: segment without ``?model=``: the models the upload is routed between (ROUTING_RULE);
+    #: the job's own model is then the first of them
+    candidates: tuple[RouteCandidate, ...] = ()
 
 
 def make_job(entry: ModelEntry, task: str, data: bytes, file_type: str,
@@ -113,11 +132,19 @@ class JobResult:
     timings: dict[str, float] = field(default_factory=dict)
     #: a small remeshed mesh (``remeshing.preview_geometry``) when the job asked for one
     preview: bytes | None = None
+    #: the model that answered (a routed job: the one the routing chose)
+    model: str = ""
+    #: a routed job: the rule, the chosen model and every candidate's score
+    routing: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """The response body: the answer's fields, ``timings`` and ``report``."""
-        return {**answers.as_dict(self.answer), "timings": self.timings,
-                "report": asdict(self.report)}
+        """The response body: the answer's fields, ``timings`` and ``report`` (and ``routing``
+        for a routed job)."""
+        out = {**answers.as_dict(self.answer), "timings": self.timings,
+               "report": asdict(self.report)}
+        if self.routing is not None:
+            out["routing"] = self.routing
+        return out
 
 
 def run_job(job: Job) -> JobResult:
@@ -138,44 +165,119 @@ def run_job(job: Job) -> JobResult:
         ) from None
 
 
+def _remesh_key(m: Manifest) -> str:
+    """Models whose remeshings are the same (settings, base, depth) share them in one job."""
+    import json
+
+    return json.dumps({"remesh": {k: v for k, v in m.remesh.items() if k != "seeds"},
+                       "base": m.base_faces, "range": [m.base_faces_min, m.base_faces_max],
+                       "depth": m.depth}, sort_keys=True, default=str)
+
+
+@dataclass
+class _Run:
+    """One model's outputs on one upload (the inputs of its answer)."""
+
+    manifest: Manifest
+    onnx_path: str
+    outputs: Any
+    per_input: list[Any]
+    summaries: list[Any]
+
+    def segment(self, vertices: Any, faces: Any, job: Job, fmt: str = "json",
+                probabilities: bool = False) -> answers.SegmentAnswer:
+        m = self.manifest
+        return answers.segment(m, self.outputs.outputs[m.outputs[0].name],
+                               self.outputs.padded_base, self.per_input, vertices, faces,
+                               probabilities, fmt, raw=job.raw,
+                               features=self.outputs.outputs.get("features"),
+                               model_dir=str(Path(self.onnx_path).parent))
+
+
+def _run_model(job: Job, m: Manifest, onnx_path: str, vertices: Any, faces: Any,
+               timings: dict[str, float], remeshed: dict[str, Any], deadline: float) -> _Run:
+    """Remesh (once per remeshing setting: ``remeshed`` keeps them) and run one model."""
+    from remesh.errors import RemeshTimeoutError
+
+    key = _remesh_key(m)
+    if key not in remeshed:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise RemeshTimeoutError(f"remeshing exceeded its {job.remesh_timeout_s:.1f} s "
+                                     f"budget (before the remeshing for {m.name or 'a model'})")
+        remeshed[key] = remesh_seeds(vertices, faces, m, job.seeds, left, job.limits.max_faces)
+        for s in remeshed[key][1]:
+            for k, v in s.timings.items():
+                timings[k] = timings.get(k, 0.0) + v
+    hierarchies, summaries = remeshed[key]
+    t1 = time.perf_counter()
+    rotations = max(1, int(m.rotations))
+    per_input, feats = model_features(hierarchies, rotations, m.frame)
+    timings["features"] = timings.get("features", 0.0) + time.perf_counter() - t1
+    t2 = time.perf_counter()
+    out = run_model(onnx_path, m, per_input, feats, rotations)
+    timings["inference"] = timings.get("inference", 0.0) + time.perf_counter() - t2
+    return _Run(m, onnx_path, out, per_input, summaries)
+
+
+def _route(job: Job, vertices: Any, faces: Any, timings: dict[str, float],
+           remeshed: dict[str, Any], deadline: float) -> tuple[_Run, str, dict[str, Any]]:
+    """Every candidate's out-of-distribution ratio; the lowest answers (ROUTING_RULE), or
+    :class:`remesh.errors.NoPartModelError` when no candidate takes the upload as its own."""
+    from remesh.errors import NoPartModelError
+
+    scored = []
+    for c in job.candidates:
+        run = _run_model(job, c.manifest, c.onnx_path, vertices, faces, timings, remeshed,
+                         deadline)
+        ratio = run.segment(vertices, faces, job).ood_ratio
+        scored.append((float("inf") if ratio is None else ratio, c.model, run))
+    scored.sort(key=lambda t: t[0])
+    table = [{"model": name, "ood_ratio": round(r, 4), "in_distribution": bool(r <= 1.0)}
+             for r, name, _ in scored]
+    best_ratio, best, run = scored[0]
+    routing = {"rule": ROUTING_RULE, "chosen": best if best_ratio <= 1.0 else None,
+               "candidates": table}
+    if best_ratio > 1.0:
+        raise NoPartModelError(
+            f"no part model fits this kind of shape: the nearest is {best} (its "
+            f"out-of-distribution score is {best_ratio:.2f}x its threshold); ask for a model "
+            f"with ?model= to have its parts anyway", routing=routing)
+    return run, best, routing
+
+
 def _run_job(job: Job) -> JobResult:
-    m = job.manifest
     timings: dict[str, float] = {}
+    deadline = time.monotonic() + job.remesh_timeout_s
     t0 = time.perf_counter()
     vertices, faces = parse_upload(job.data, job.file_type, job.limits)
     timings["load"] = time.perf_counter() - t0
 
-    hierarchies, summaries = remesh_seeds(vertices, faces, m, job.seeds, job.remesh_timeout_s,
-                                          job.limits.max_faces)
-    for s in summaries:
-        for k, v in s.timings.items():
-            timings[k] = timings.get(k, 0.0) + v
+    remeshed: dict[str, Any] = {}
+    routing = None
+    model = job.model
+    if job.candidates:
+        run, model, routing = _route(job, vertices, faces, timings, remeshed, deadline)
+    else:
+        run = _run_model(job, job.manifest, job.onnx_path, vertices, faces, timings, remeshed,
+                         deadline)
     timings["remesh"] = sum(timings.get(s, 0.0) for s in REMESH_STAGES)
-
-    t1 = time.perf_counter()
+    m, summaries = run.manifest, run.summaries
     rotations = max(1, int(m.rotations))
-    per_input, feats = model_features(hierarchies, rotations, m.frame)
-    timings["features"] = time.perf_counter() - t1
-    t2 = time.perf_counter()
-    out = run_model(job.onnx_path, m, per_input, feats, rotations)
-    timings["inference"] = time.perf_counter() - t2
-
-    first = out.outputs[m.outputs[0].name]
-    feats_out = out.outputs.get("features")
-    model_dir = str(Path(job.onnx_path).parent)
+    first = run.outputs.outputs[m.outputs[0].name]
+    feats_out = run.outputs.outputs.get("features")
+    model_dir = str(Path(run.onnx_path).parent)
     answer: answers.Answer
     if job.task == "classify":
         answer = answers.classify(m, first, job.top_k, rotations, raw=job.raw,
                                   features=feats_out, model_dir=model_dir)
     elif job.task == "segment":
         t3 = time.perf_counter()
-        answer = answers.segment(m, first, out.padded_base, per_input, vertices, faces,
-                                 job.probabilities, job.fmt, raw=job.raw,
-                                 features=feats_out, model_dir=model_dir)
+        answer = run.segment(vertices, faces, job, job.fmt, job.probabilities)
         timings["export"] = time.perf_counter() - t3
     else:
-        answer = answers.embed(out.outputs[job.embedding_output or m.outputs[0].name], m,
-                               model_dir, features=feats_out, raw=job.raw)
+        answer = answers.embed(run.outputs.outputs[job.embedding_output or m.outputs[0].name],
+                               m, model_dir, features=feats_out, raw=job.raw)
     report = JobReport(
         input_faces=int(len(faces)),
         input_vertices=int(len(vertices)),
@@ -187,6 +289,7 @@ def _run_job(job: Job) -> JobResult:
         seeds=list(job.seeds),
         rotations=rotations,
     )
+    hierarchies = remeshed[_remesh_key(m)][0]
     preview = (preview_geometry(hierarchies[0], job.preview_faces)
                if job.preview_faces and hierarchies else None)
-    return JobResult(answer, report, timings, preview)
+    return JobResult(answer, report, timings, preview, model, routing)

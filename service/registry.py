@@ -220,11 +220,33 @@ class ModelRegistry:
             raise ModelNotFoundError(f"no {task} model is loaded")
         return sorted(candidates, key=lambda e: e.name)[0]
 
+    def segment_candidates(self) -> list[ModelEntry]:
+        """The segmentation models a request without ``?model=`` is routed between
+        (``service.jobs.ROUTING_RULE``): every segment model with a mahalanobis
+        out-of-distribution threshold, by name; none (no routing) when a default segment model
+        is configured or fewer than two such models are loaded."""
+        if "segment" in self._defaults:
+            return []
+        found = [e for e in self.entries.values() if e.task == "segment"
+                 and e.manifest.calibration.get("ood_threshold") is not None
+                 and e.manifest.calibration.get("ood_score") == "mahalanobis"]
+        return sorted(found, key=lambda e: e.name) if len(found) >= 2 else []
+
+    def routing(self) -> dict[str, Any]:
+        """``{task: {"rule", "candidates"}}`` for the tasks routed by the upload (segment)."""
+        from .jobs import ROUTING_RULE
+
+        found = self.segment_candidates()
+        return {"segment": {"rule": ROUTING_RULE, "candidates": [e.name for e in found]}
+                } if found else {}
+
     def defaults(self) -> dict[str, str]:
         """The model each task gets without ``?model=`` (:meth:`resolve`), for every task that
-        some loaded model serves."""
-        out = {}
+        some loaded model serves; ``"route"`` for a task routed by the upload (:meth:`routing`)."""
+        out = {task: "route" for task in self.routing()}
         for task in TASKS:
+            if task in out:
+                continue
             try:
                 out[task] = self.resolve(task).name
             except ModelNotFoundError:

@@ -17,7 +17,7 @@ from .errors import BadParameterError
 from .gallery import GalleryStore
 from .gallery.base import hit_dicts
 from .gallery.previews import PREVIEW_FACES, PreviewStore
-from .jobs import JobResult, make_job, run_job
+from .jobs import JobResult, RouteCandidate, make_job, run_job
 from .legend import face_shares, glb_with_extras, legend
 from .metrics import ServiceMetrics
 from .pool import WorkerPool
@@ -94,7 +94,7 @@ class Runtime:
     async def _run(self, task: str, entry: ModelEntry, data: bytes, file_type: str,
                    **kw: Any) -> dict[str, Any]:
         result = await self._job(task, entry, data, file_type, **kw)
-        return {**result.to_dict(), "model": entry.name}
+        return {**result.to_dict(), "model": result.model or entry.name}
 
     async def mesh(self, data: bytes, file_type: str) -> bytes:
         """The upload as the service parses it (``upload.mesh_geometry``), for the viewer."""
@@ -117,9 +117,13 @@ class Runtime:
     async def segment(self, data: bytes, file_type: str, model: str | None, fmt: str = "json",
                       probabilities: bool = False, votes: int = 1) -> dict[str, Any]:
         self._check_votes(votes)
-        entry = self.registry.resolve("segment", model)
+        routed = [] if model else self.registry.segment_candidates()
+        entry = routed[0] if routed else self.registry.resolve("segment", model)
+        candidates = tuple(RouteCandidate(e.name, str(e.path), e.manifest) for e in routed)
         out = await self._run("segment", entry, data, file_type, fmt=fmt,
-                              probabilities=probabilities, seeds=tuple(range(votes)))
+                              probabilities=probabilities, seeds=tuple(range(votes)),
+                              candidates=candidates)
+        entry = self.registry.entries[out["model"]]
         if "mesh" in out:  # a coloured mesh: its legend goes with it
             out["legend"] = face_shares(out["labels"], legend(entry.manifest))
             if fmt == "glb":

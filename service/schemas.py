@@ -88,6 +88,12 @@ class SegmentResponse(_Answer):
         default=None, description="as for classify: false when the upload looks unlike the "
         "training data",
     )
+    ood_ratio: float | None = Field(
+        default=None, description="the out-of-distribution score over the model's threshold "
+        "(at most 1: in distribution); what routing compares")
+    routing: dict[str, Any] | None = Field(
+        default=None, description="without ?model=: the rule, the chosen model and every "
+        "candidate's ood_ratio")
 
 
 #: the out-of-distribution flag of an embedder's answer
@@ -156,7 +162,13 @@ class ModelsResponse(BaseModel):
     models: list[dict[str, Any]]
     defaults: dict[str, str] = Field(
         default_factory=dict,
-        description="task -> the model a request without ?model= gets (classify, segment, embed)")
+        description="task -> the model a request without ?model= gets (classify, segment, "
+        "embed), or `route` where the upload picks it (see routing)")
+    routing: dict[str, Any] = Field(
+        default_factory=dict,
+        description="task -> {rule, candidates}: how a request without ?model= picks its model "
+        "(segment: the part model whose out-of-distribution score is lowest against its "
+        "threshold, or 422 no-part-model)")
 
 
 class Problem(BaseModel):

@@ -24,6 +24,7 @@ __all__ = [
     "quad_sphere",
     "quad_obj",
     "holey_plate",
+    "routed_segmenters",
     "FORMATS",
 ]
 
@@ -51,7 +52,8 @@ def build_model(task: str, path: Path, n_out: int, depth: int = DEPTH, seed: int
     """Write ``path`` (model.onnx) for ``task`` with ``n_out`` classes / embedding size.
     ``extra_inputs`` (``mask``, ``ring1``, ``dil2_0`` ...) are declared graph inputs the graph
     does not read: they exercise the batching of every input kind. ``features`` (classify,
-    embed): also the pooled ``features [B, 13]`` output (the out-of-distribution score's)."""
+    embed): also the pooled ``features [B, 13]`` output (the out-of-distribution score's);
+    segment: the per-face ``features [B, F_D, 13]``."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
@@ -89,7 +91,11 @@ def build_model(task: str, path: Path, n_out: int, depth: int = DEPTH, seed: int
            for n in extra_inputs],
         [out], initializer=[w, two],
     )
-    if features and task != "segment":
+    if features and task == "segment":
+        graph.node.append(helper.make_node("Identity", ["h"], ["features"]))
+        graph.output.append(helper.make_tensor_value_info("features", TensorProto.FLOAT,
+                                                          ["B", "F", 13]))
+    elif features:
         graph.node.append(helper.make_node("Identity", ["p"], ["features"]))
         graph.output.append(helper.make_tensor_value_info("features", TensorProto.FLOAT,
                                                           ["B", 13]))
@@ -253,4 +259,51 @@ def calibrated_embedder(src: Path, root: Path) -> Path:
            "ood_stats_sha256": sha256_file(d / "ood.npz"), "ood_threshold": 1e-6,
            "match": {"slope": 8.0, "intercept": -5.0}}
     dataclasses.replace(m, calibration=cal).save(d / "manifest.json")
+    return root
+
+
+def routed_segmenters(src: Path, root: Path, tight: bool = False) -> Path:
+    """``root/{tiny_seg_sphere, tiny_seg_torus}``: ``src``'s tiny segmenter twice (different
+    weights) with the ``features`` output and a mahalanobis calibration centred on a sphere's
+    (resp. a torus's) mean face features, its threshold the geometric mean of that kind's own
+    score and the other kind's, so that a sphere is routed to the first and a torus to the
+    second; ``tight``: statistics moved off every real upload's features and thresholds of
+    1e-6, so that no upload fits either. Returns ``root``."""
+    import dataclasses
+    import shutil
+
+    from remesh.manifest import Manifest, TensorSpec, sha256_file
+    from remesh.metrics import mahalanobis, save_stats
+    from service.jobs import make_job, run_job
+    from service.registry import ModelRegistry
+
+    kinds = {"tiny_seg_sphere": "sphere", "tiny_seg_torus": "torus"}
+    for seed, name in enumerate(kinds):
+        d = root / name
+        shutil.copytree(src / "tiny_segment", d)
+        build_model("segment", d / "model.onnx", len(PARTS), seed=seed + 1, features=True)
+        m = Manifest.load(d / "manifest.json")
+        m = dataclasses.replace(
+            m, name=name, sha256=sha256_file(d / "model.onnx"),
+            outputs=[*m.outputs, TensorSpec("features", "float32", ["B", "F_2", 13])])
+        m.save(d / "manifest.json")
+    reg = ModelRegistry.load(root)
+    feats = {}
+    for name in kinds:
+        for kind in kinds.values():
+            job = make_job(reg.entries[name], "segment", mesh_bytes("obj", kind), "obj", raw=True)
+            feats[name, kind] = run_job(job).answer.features.mean(axis=0)
+    for name, own in kinds.items():
+        other = next(k for k in kinds.values() if k != own)
+        d = root / name
+        save_stats(d / "ood.npz", feats[name, own] + (1.0 if tight else 0.0), np.eye(13))
+        stats = (feats[name, own], np.eye(13))
+        d_own = float(mahalanobis(feats[name, own][None], *stats)[0])
+        d_other = float(mahalanobis(feats[name, other][None], *stats)[0])
+        assert d_own < d_other, (name, d_own, d_other)
+        cal = {"ood_score": "mahalanobis", "ood_stats": "ood.npz",
+               "ood_stats_sha256": sha256_file(d / "ood.npz"),
+               "ood_threshold": 1e-6 if tight else float(np.sqrt(max(d_own, 1e-9) * d_other))}
+        m = Manifest.load(d / "manifest.json")
+        dataclasses.replace(m, calibration=cal).save(d / "manifest.json")
     return root

@@ -21,7 +21,7 @@ async def models(request: Request) -> dict:
     ``defaults``, the model each task gets without ``?model=``."""
     reg = runtime(request).registry
     return {"models": [reg.entries[n].describe() for n in reg.names()],
-            "defaults": reg.defaults()}
+            "defaults": reg.defaults(), "routing": reg.routing()}
 
 
 @router.get("/healthz")

@@ -55,15 +55,23 @@ async def segment(
     """A part label for every face of the uploaded mesh, in its face order (polygons
     fan-triangulated in place); or that mesh coloured by part (PLY per-face, GLB crisp), its
     legend (id, name, colour, share of the faces) in the ``X-Legend`` header (JSON) and, for
-    GLB, in ``asset.extras.legend``."""
+    GLB, in ``asset.extras.legend``.
+
+    Without ``model`` the upload picks the part model (``GET /v1/models`` ``routing``): the
+    answer's ``routing`` (``X-Routing`` for a mesh) names the rule, the chosen model and each
+    candidate's ``ood_ratio``; where no part model takes the upload as its kind of shape, 422
+    ``no-part-model`` with the same ``routing``."""
     data, ft = await read_upload(request, file, file_type)
     out = await runtime(request).segment(data, ft, model, format, probabilities, votes)
     if format != "json":
-        return Response(out["mesh"], media_type=_MESH_TYPES[format], headers={
+        headers = {
             "Content-Disposition": f'attachment; filename="segmentation.{format}"',
             "X-Model": out["model"],
             "X-Legend": json.dumps(out["legend"]),
-        })
+        }
+        if out.get("routing") is not None:
+            headers["X-Routing"] = json.dumps(out["routing"])
+        return Response(out["mesh"], media_type=_MESH_TYPES[format], headers=headers)
     return out
 
 

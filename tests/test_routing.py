@@ -1,0 +1,105 @@
+"""A segmentation without ``?model=`` is routed to the part model that takes the upload as its
+own kind of shape (``service.jobs.ROUTING_RULE``), or answered 422 ``no-part-model``; through
+HTTP, on two tiny segmenters calibrated on a sphere and on a torus
+(``service_fixtures.routed_segmenters``)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from fastapi.testclient import TestClient
+from service_fixtures import mesh_bytes, routed_segmenters
+
+from service.app import create_app
+from service.config import Settings
+
+
+def _client(models, gallery, **kw):
+    settings = Settings(models_dir=models, gallery_dir=gallery, workers=1, max_queue=4,
+                        request_timeout_s=60, **kw)
+    return TestClient(create_app(settings))
+
+
+def _wait_ready(c):
+    import time
+
+    for _ in range(600):
+        if c.get("/readyz").status_code == 200:
+            return
+        time.sleep(0.1)
+    raise AssertionError("service not ready")
+
+
+@pytest.fixture(scope="module")
+def routed(service_models_dir, tmp_path_factory):
+    root = routed_segmenters(service_models_dir, tmp_path_factory.mktemp("routed"))
+    with _client(root, tmp_path_factory.mktemp("routed_g")) as c:
+        _wait_ready(c)
+        yield c
+
+
+def _segment(c, kind, query=""):
+    return c.post(f"/v1/segment{query}", files={"file": (f"{kind}.obj", mesh_bytes("obj", kind))})
+
+
+def test_models_say_segment_is_routed(routed):
+    body = routed.get("/v1/models").json()
+    assert body["defaults"]["segment"] == "route"
+    assert body["routing"]["segment"]["candidates"] == ["tiny_seg_sphere", "tiny_seg_torus"]
+    assert "threshold" in body["routing"]["segment"]["rule"]
+
+
+@pytest.mark.parametrize(("kind", "model"), [("sphere", "tiny_seg_sphere"),
+                                             ("torus", "tiny_seg_torus")])
+def test_each_kind_is_answered_by_its_own_part_model(routed, kind, model):
+    r = _segment(routed, kind)
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["model"] == model and body["routing"]["chosen"] == model
+    table = body["routing"]["candidates"]
+    assert [t["model"] for t in table][0] == model  # the nearest first
+    assert table[0]["ood_ratio"] <= 1.0 < table[1]["ood_ratio"]
+    assert body["in_distribution"] is True and body["ood_ratio"] == pytest.approx(
+        table[0]["ood_ratio"], rel=1e-3)
+    # the answer is the chosen model's, as if it had been named
+    forced = _segment(routed, kind, f"?model={model}").json()
+    assert forced["labels"] == body["labels"] and "routing" not in forced
+
+
+def test_a_named_model_is_not_routed(routed):
+    body = _segment(routed, "sphere", "?model=tiny_seg_torus").json()
+    assert body["model"] == "tiny_seg_torus" and body["in_distribution"] is False
+
+
+def test_a_routed_mesh_answer_says_its_model_and_routing(routed):
+    r = _segment(routed, "torus", "?format=ply")
+    assert r.status_code == 200
+    assert r.headers["X-Model"] == "tiny_seg_torus"
+    assert json.loads(r.headers["X-Routing"])["chosen"] == "tiny_seg_torus"
+
+
+def test_no_part_model_fits_is_a_typed_422(service_models_dir, tmp_path_factory):
+    root = routed_segmenters(service_models_dir, tmp_path_factory.mktemp("tight"), tight=True)
+    with _client(root, tmp_path_factory.mktemp("tight_g")) as c:
+        _wait_ready(c)
+        r = _segment(c, "sphere")
+        assert r.status_code == 422
+        assert r.headers["content-type"].startswith("application/problem+json")
+        body = r.json()
+        assert body["code"] == "no-part-model" and "no part model" in body["detail"]
+        assert body["routing"]["chosen"] is None
+        ratios = [t["ood_ratio"] for t in body["routing"]["candidates"]]
+        assert ratios == sorted(ratios) and ratios[0] > 1.0
+        assert body["routing"]["candidates"][0]["model"] in body["detail"]  # the nearest named
+        assert _segment(c, "sphere", "?model=tiny_seg_sphere").status_code == 200
+
+
+def test_a_configured_default_turns_routing_off(service_models_dir, tmp_path_factory):
+    root = routed_segmenters(service_models_dir, tmp_path_factory.mktemp("fixed"))
+    with _client(root, tmp_path_factory.mktemp("fixed_g"),
+                 default_segment_model="tiny_seg_torus") as c:
+        _wait_ready(c)
+        assert c.get("/v1/models").json()["routing"] == {}
+        body = _segment(c, "sphere").json()
+        assert body["model"] == "tiny_seg_torus" and "routing" not in body
