@@ -12,7 +12,8 @@ so holding them out tests a pose no training body has, not a new source, and T-p
 (rigged characters) are common. shapedb: stratified, a quarter of each
 class (at least 2) for validation. coseg_<set> (aliens, chairs, vases): a seeded 4:1 split of
 MeshCNN's published training meshes of each set (names sorted, then shuffled), as the paper
-splits chairs and vases; its test meshes are kept back. Only ids and names are written here, never data.
+splits chairs and vases; its test meshes are kept back. Only ids and names are written here,
+never data.
 """
 
 from __future__ import annotations
