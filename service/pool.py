@@ -4,15 +4,16 @@
   refused at once with :class:`OverloadedError` (503 + Retry-After), so nothing piles up.
 * Deadline: ``timeout_s`` counts from admission, queue wait included: a job that gets no worker
   within it answers 503 without running; a running job not done by it is answered with
-  :class:`RequestTimeoutError` (504); its pool is killed (SIGKILL to every worker) and replaced
-  by a fresh one. Other jobs that were running on the killed pool are resubmitted once to the
-  new one.
-* A worker that dies (segfault, OOM kill) breaks its pool: the pool is replaced and the jobs on it
-  are retried once; a job that breaks the pool twice is refused (:class:`WorkerCrashedError`).
+  :class:`RequestTimeoutError` (504) and **its own worker** is killed and replaced (pebble's
+  ``ProcessPool`` stops one task's process on its timeout); jobs running beside it keep their
+  workers and their deadlines.
+* A worker that dies (segfault, OOM kill) is replaced; the job it ran is retried once, and a
+  job that kills its worker twice is refused (:class:`WorkerCrashedError`).
 
 Workers are started with the ``spawn`` (or ``forkserver``) context; each runs
-:func:`service.worker.init_worker` (numba warm-up, one onnxruntime session per model).
-``on_restart(reason)`` is told why a pool was replaced: ``"timeout"`` or ``"crash"``.
+:func:`service.worker.init_worker` (numba warm-up, one onnxruntime session per model), a
+replacement too. ``on_restart(reason)`` is told why a worker was replaced: ``"timeout"`` or
+``"crash"``.
 """
 
 from __future__ import annotations
@@ -23,9 +24,9 @@ import multiprocessing as mp
 import os
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from typing import Any
+
+from pebble import ProcessExpired, ProcessPool
 
 from .errors import OverloadedError, RequestTimeoutError, WorkerCrashedError
 from .worker import init_worker, warm_worker
@@ -34,10 +35,13 @@ __all__ = ["WorkerPool"]
 
 log = logging.getLogger(__name__)
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+#: how much longer than a job's own limit the event loop waits before it cancels the job (the
+#: worker's timer, started when the job reaches its worker, is the one that normally fires)
+_GRACE_S = 0.5
 
 
 class WorkerPool:
-    """A replaceable ``ProcessPoolExecutor`` with admission control and per-job hard timeouts."""
+    """A pebble ``ProcessPool`` with admission control and per-job hard timeouts."""
 
     def __init__(
         self,
@@ -61,14 +65,13 @@ class WorkerPool:
         self._warm = warm
         self._warm_jobs = tuple(warm_jobs)
         self._ctx = mp.get_context(start_method)
-        self._executor: ProcessPoolExecutor | None = None
-        self._generation = 0
+        self._executor: ProcessPool | None = None
         self.in_flight = 0
         self.running = 0
         self._slots: asyncio.Semaphore | None = None
         self.restarts = 0
         self.ready = False
-        #: called with "timeout" or "crash" after each replacement
+        #: called with "timeout" or "crash" for each worker replaced
         self.on_restart: Callable[[str], None] | None = None
 
     # --- lifecycle ----------------------------------------------------------------------------
@@ -80,13 +83,12 @@ class WorkerPool:
         """
         for var in _THREAD_VARS:
             os.environ.setdefault(var, str(self._threads))
-        self._executor = ProcessPoolExecutor(
+        self._executor = ProcessPool(
             max_workers=self.workers,
-            mp_context=self._ctx,
+            context=self._ctx,
             initializer=init_worker,
             initargs=(self._threads, self._models, self._warm, self._warm_jobs),
         )
-        self._generation += 1
 
     async def warm(self) -> None:
         """Start every worker now (one warm-up job each) and mark the pool ready.
@@ -98,9 +100,8 @@ class WorkerPool:
         self.ready = False
         ex = self._require()
         t0 = time.monotonic()
-        futs = [
-            asyncio.wrap_future(ex.submit(warm_worker, self._models)) for _ in range(self.workers)
-        ]
+        futs = [asyncio.wrap_future(ex.schedule(warm_worker, (self._models,)))
+                for _ in range(self.workers)]
         results = await asyncio.gather(*futs, return_exceptions=True)
         errors = [r for r in results if isinstance(r, BaseException)]
         if errors:
@@ -111,13 +112,13 @@ class WorkerPool:
         self.ready = True
 
     def close(self) -> None:
-        """Stop the workers now (SIGKILL: a job still running is abandoned) and wait for the
-        executor to release its queues and locks, so nothing is left to the resource tracker
-        (no "leaked semaphore" warnings at exit)."""
+        """Stop the workers now (a job still running is abandoned) and wait for the pool to
+        release its queues and locks, so nothing is left to the resource tracker (no "leaked
+        semaphore" warnings at exit)."""
         ex, self._executor = self._executor, None
         if ex is not None:
-            self._kill(ex)
-            ex.shutdown(wait=True, cancel_futures=True)
+            ex.stop()
+            ex.join()
         self.ready = False
 
     # --- jobs ---------------------------------------------------------------------------------
@@ -172,69 +173,41 @@ class WorkerPool:
             self.in_flight -= 1
 
     async def _run(self, fn: Callable[..., Any], args: tuple, timeout_s: float) -> Any:
-        own = False
         for attempt in (0, 1):
             ex = self._require()
-            gen = self._generation
+            t0 = time.monotonic()
+            fut = ex.schedule(fn, args, timeout=timeout_s)  # the worker's own timer
             try:
-                fut = ex.submit(fn, *args)
-            except (BrokenProcessPool, RuntimeError):
-                self._replace(gen, "crash", "broken pool on submit")
-                continue
-            try:
-                result = await asyncio.wait_for(asyncio.wrap_future(fut), timeout=timeout_s)
+                result = await asyncio.wait_for(asyncio.wrap_future(fut),
+                                                timeout=timeout_s + _GRACE_S)
                 self.ready = True
                 return result
-            except TimeoutError:
-                self._replace(gen, "timeout", f"a job ran past {timeout_s:.1f} s")
+            except asyncio.CancelledError:  # the request went away: its job goes with it
+                fut.cancel()
+                raise
+            except TimeoutError:  # the worker's timer or, failing that, the loop's
+                fut.cancel()  # a job still running: pebble stops its worker
+                self._replaced("timeout", f"a job ran past {timeout_s:.1f} s")
                 raise RequestTimeoutError(
                     f"the request took longer than {timeout_s:.1f} s; its worker was stopped"
                 ) from None
-            except BrokenProcessPool:
-                own = gen == self._generation  # False: another job's timeout killed the pool
-                self._replace(gen, "crash", "a worker died")
-                if attempt == 1:
+            except ProcessExpired as e:
+                self._replaced("crash", f"a worker died ({e})")
+                timeout_s -= time.monotonic() - t0  # the retry has what is left of the limit
+                if attempt == 1 or timeout_s <= 0:
                     break
-        if own:
-            raise WorkerCrashedError("a worker process died while handling this input")
-        raise OverloadedError("the worker pool was restarted while this request waited",
-                              self.retry_after_s)
+        raise WorkerCrashedError("a worker process died while handling this input")
 
-    def _require(self) -> ProcessPoolExecutor:
-        if self._executor is None:
+    def _require(self) -> ProcessPool:
+        if self._executor is None or not self._executor.active:
             self.start()
         assert self._executor is not None
         return self._executor
 
-    @staticmethod
-    def _kill(ex: ProcessPoolExecutor) -> None:
-        for p in list(getattr(ex, "_processes", {}).values()):
-            try:
-                p.kill()
-            except Exception:  # already gone
-                pass
-
-    def _replace(self, generation: int, reason: str, why: str) -> None:
-        """Kill the pool of ``generation`` (if still current) and start a fresh one;
-        ``reason`` ("timeout" | "crash") goes to ``on_restart``, ``why`` to the log."""
-        if generation != self._generation or self._executor is None:
-            return
-        log.warning("replacing the worker pool: %s", why)
-        old = self._executor
-        self._kill(old)
-        old.shutdown(wait=False, cancel_futures=True)
+    def _replaced(self, reason: str, why: str) -> None:
+        """Count one worker replaced (pebble starts its successor, which warms itself in
+        :func:`service.worker.init_worker`); ``reason`` goes to ``on_restart``."""
+        log.warning("replacing one worker: %s", why)
         self.restarts += 1
-        self.start()
         if self.on_restart is not None:
             self.on_restart(reason)
-        if self._warm:
-            try:
-                asyncio.get_running_loop().create_task(self._rewarm())
-            except RuntimeError:
-                pass
-
-    async def _rewarm(self) -> None:
-        try:
-            await self.warm()
-        except Exception:  # the next job retries
-            log.warning("re-warming the replaced pool failed", exc_info=True)

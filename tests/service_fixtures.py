@@ -25,6 +25,7 @@ __all__ = [
     "quad_obj",
     "holey_plate",
     "routed_segmenters",
+    "sleep_then_pid",
     "FORMATS",
 ]
 
@@ -307,3 +308,12 @@ def routed_segmenters(src: Path, root: Path, tight: bool = False) -> Path:
         m = Manifest.load(d / "manifest.json")
         dataclasses.replace(m, calibration=cal).save(d / "manifest.json")
     return root
+
+
+def sleep_then_pid(seconds: float) -> int:
+    """A worker job: sleep, then say which process ran it."""
+    import os
+    import time
+
+    time.sleep(seconds)
+    return os.getpid()

@@ -269,7 +269,7 @@ def test_pool_kills_hung_worker_and_recovers():
             await pool.run(abs, 0)  # worker up
             with pytest.raises(RequestTimeoutError):
                 await pool.run(time.sleep, 30, timeout_s=0.5)
-            assert pool.restarts == 1
+            assert pool.restarts == 1  # its worker, replaced
             assert await pool.run(abs, -5) == 5  # fresh pool answers
         finally:
             pool.close()
@@ -277,19 +277,36 @@ def test_pool_kills_hung_worker_and_recovers():
     asyncio.run(main())
 
 
-def test_pool_resubmits_innocent_job_after_kill():
-    """A hung job's pool is killed; a job running beside it is resubmitted and succeeds."""
+def test_a_hung_job_costs_only_its_own_worker():
+    """A job past its limit stops its own worker, nobody else's: the job beside it keeps its
+    worker and answers at its own time (not resubmitted), and afterwards one of the two
+    workers is new and the other is the same process."""
+    from service_fixtures import sleep_then_pid
+
     async def main():
-        pool = _pool(workers=2, max_queue=2)
+        pool = _pool(workers=2, max_queue=2, timeout_s=30.0)
         pool.start()
         try:
-            await asyncio.gather(pool.run(abs, 0), pool.run(abs, 0))
+            before = set(await asyncio.gather(pool.run(sleep_then_pid, 0.5, timeout_s=120.0),
+                                              pool.run(sleep_then_pid, 0.5, timeout_s=120.0)))
+            assert len(before) == 2
+            t0 = time.monotonic()
             hung = asyncio.create_task(pool.run(time.sleep, 30, timeout_s=1.0))
-            innocent = asyncio.create_task(pool.run(time.sleep, 2.0))
+            neighbour = asyncio.create_task(pool.run(sleep_then_pid, 2.0, timeout_s=10.0))
             with pytest.raises(RequestTimeoutError):
                 await hung
-            assert await innocent is None
+            pid = await neighbour
+            assert pid in before  # the neighbour ran on its own worker, start to end
+            assert time.monotonic() - t0 < 2.9  # once, not again after a pool restart
             assert pool.restarts == 1
+            after: set[int] = set()
+            for _ in range(60):  # until the replacement has started (spawn: slow on a busy box)
+                after = set(await asyncio.gather(
+                    pool.run(sleep_then_pid, 0.5, timeout_s=120.0),
+                    pool.run(sleep_then_pid, 0.5, timeout_s=120.0)))
+                if len(after) == 2:
+                    break
+            assert len(after) == 2 and after & before == {pid}
         finally:
             pool.close()
 
