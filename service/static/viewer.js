@@ -149,6 +149,8 @@ async function call(url, options = {}) {
     const p = await res.json();
     text = `${p.title || "Error"} (${p.status || res.status}${p.code ? `, ${p.code}` : ""})` +
       (p.detail ? `: ${p.detail}` : "");
+    if (p.routing && p.routing.candidates) text += ` Scores against each part model's ` +
+      `threshold: ${ratios(p.routing.candidates)}.`;
   } catch (e) { /* not problem+json: keep the status line */ }
   throw new Problem(text);
 }
@@ -231,9 +233,14 @@ function present(task, out) {
   if (out.report) presentReport(out.report);
 }
 
+// "coseg-chairs 0.42x, human-seg 3.10x": each routing candidate's out-of-distribution score
+// over its threshold (at most 1x: the upload is of the kind the model knows)
+const ratios = (cands) => cands.map((c) => `${c.model} ${c.ood_ratio.toFixed(2)}x`).join(", ");
+
 function badges(out) {
   let html = "";
-  if (typeof out.confidence === "number") html += ` <span class="badge">confidence ${pct(out.confidence)}</span>`;
+  // out of distribution: the answer is "I don't know", so no confident percentage beside it
+  if (typeof out.confidence === "number" && out.in_distribution !== false) html += ` <span class="badge">confidence ${pct(out.confidence)}</span>`;
   if (out.in_distribution === false) html += ` <span class="badge ood" title="this upload does not look like the shapes the model was trained on">out of distribution</span>`;
   else if (out.in_distribution === true) html += ` <span class="badge ind">in distribution</span>`;
   return html;
@@ -251,7 +258,13 @@ function presentSegment(out) {
   const rows = legend.map((e) => `<tr data-part="${e.id}"><td><span class="swatch" ` +
     `style="background:${e.color}"></span></td><td>${esc(e.name)}</td>` +
     `<td class="num">${pct((counts[e.id] || 0) / state.labels.length)}</td></tr>`).join("");
-  $("result").innerHTML = `<h2>Parts${badges(out)}</h2><table id="legend"><tr><th></th>` +
+  const routed = out.routing ? `<p class="meta" id="routing">Part model chosen for this ` +
+    `upload: <b>${esc(out.model)}</b>, the one that takes it as its own kind of shape ` +
+    `(out-of-distribution score against each model's threshold: ` +
+    `${esc(ratios(out.routing.candidates))}).</p>` : "";
+  const ood = out.in_distribution === false ? `<p class="meta ood-note">This upload does not ` +
+    `look like the shapes ${esc(out.model)} was trained on: read these parts as a guess.</p>` : "";
+  $("result").innerHTML = `<h2>Parts${badges(out)}</h2>${routed}${ood}<table id="legend"><tr><th></th>` +
     `<th>part</th><th class="num">faces</th></tr>${rows}</table>` +
     `<p class="meta">${state.labels.length} faces, model ${esc(out.model)}. Hover the mesh to see a face's part.</p>`;
 }
