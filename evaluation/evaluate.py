@@ -152,8 +152,9 @@ def _predict(entry: Any, sample: Sample, votes: int, turn: str = "none") -> dict
             if task == "classify":
                 scores = {s["label"]: s["score"] for s in ans.scores}
                 per_seed.append([scores.get(name, 0.0) for name in m.labels])
-            elif task == "segment":
-                per_seed.append(np.asarray(ans.probabilities, dtype=np.float32))
+            elif task == "segment":  # a model over part sets: every channel, the set chosen later
+                per_seed.append(np.asarray(ans.channel_probabilities if m.label_groups
+                                           else ans.probabilities, dtype=np.float32))
             else:
                 per_seed.append(np.asarray(ans.embedding, dtype=np.float32))
             if task != "embed":
@@ -200,12 +201,32 @@ def _classification(samples, results, labels) -> dict[str, Any]:
     }
 
 
-def _segmentation(samples, results, label_ids: list[int], labels: list[str]) -> dict[str, Any]:
+def _channels(p: np.ndarray, groups: list[dict]) -> np.ndarray:
+    """The output channel each face is answered with: the argmax, or for a model over part
+    sets (``label_groups``) the argmax within the set the service answers in."""
+    if not groups:
+        return p.argmax(axis=1)
+    from remesh.metrics import choose_group
+
+    g, _, within = choose_group(p, groups)
+    return np.asarray(groups[g]["channels"])[within.argmax(axis=1)]
+
+
+def _segmentation(samples, results, label_ids: list[int], labels: list[str],
+                  groups: list[dict] | None = None) -> dict[str, Any]:
+    """Per-face figures on the raw meshes. Faces are compared by output channel: a file label
+    is its channel by ``label_ids``, or for a model over part sets (``groups``) by the set named
+    as the shape's class (psb: ``labels.csv``) and the label id within it."""
     from remesh.io import load_path
     from remesh.metrics import confusion_matrix, soft_edge_accuracy, vote
 
+    groups = list(groups or [])
     ids = np.asarray(label_ids, dtype=np.int64)
-    column = {int(i): k for k, i in enumerate(ids)}
+    names = list(labels)
+    if groups:  # a part is named with its set: "Airplane/wing"
+        for g in groups:
+            for c in g["channels"]:
+                names[c] = f"{g['name']}/{labels[c]}"
     correct = correct_voted = total = 0
     cm = np.zeros((len(ids), len(ids)), dtype=np.int64)  # faces: true part x voted part
     per_mesh: dict[str, float] = {}
@@ -218,21 +239,25 @@ def _segmentation(samples, results, label_ids: list[int], labels: list[str]) -> 
         truth = np.loadtxt(s.face_labels, dtype=np.int64).reshape(-1)
         probs = np.stack(r["outputs"])  # [votes, F_in, K]
         voted_p = vote(probs)
-        single = ids[probs[0].argmax(axis=1)]
-        voted = ids[voted_p.argmax(axis=1)]
-        if len(truth) != len(single):
-            r["error"] = f"label file has {len(truth)} labels for {len(single)} faces"
+        if len(truth) != probs.shape[1]:
+            r["error"] = f"label file has {len(truth)} labels for {probs.shape[1]} faces"
             continue
-        correct += int((single == truth).sum())
-        correct_voted += int((voted == truth).sum())
+        if groups:
+            g = next((g for g in groups if g["name"] == s.label), None)
+            column = {} if g is None else dict(zip(g["label_ids"], g["channels"], strict=True))
+        else:
+            column = {int(i): k for k, i in enumerate(ids)}
+        want = np.array([column.get(int(t), -1) for t in truth])  # -1: never right
+        single, voted = _channels(probs[0], groups), _channels(voted_p, groups)
+        correct += int((single == want).sum())
+        correct_voted += int((voted == want).sum())
         total += len(truth)
-        per_mesh[s.id] = float((voted == truth).mean())
-        known = np.isin(truth, ids)  # a true label the model does not have is never right
-        cm += confusion_matrix([column[int(t)] for t in truth[known]],
-                               voted_p.argmax(axis=1)[known], len(ids))
+        per_mesh[s.id] = float((voted == want).mean())
+        known = want >= 0
+        cm += confusion_matrix(want[known], voted[known], len(ids))
         if s.label is not None:
             by_class.setdefault(s.label, []).append(per_mesh[s.id])
-        if s.soft_edge_labels is not None:
+        if s.soft_edge_labels is not None and not groups:
             _, faces = load_path(s.path)
             soft = np.loadtxt(s.soft_edge_labels, dtype=np.float64, ndmin=2)
             edge.append(soft_edge_accuracy(faces, probs[0], ids, soft))
@@ -243,10 +268,10 @@ def _segmentation(samples, results, label_ids: list[int], labels: list[str]) -> 
         "face_accuracy_voted": correct_voted / total if total else float("nan"),
         "evaluated": len(per_mesh),
         "faces": total,
-        "labels": list(labels),
+        "labels": names,
         "label_ids": [int(i) for i in ids],
         "per_part_accuracy_voted": {
-            name: float(cm[k, k] / rows[k]) for k, name in enumerate(labels) if rows[k]},
+            name: float(cm[k, k] / rows[k]) for k, name in enumerate(names) if rows[k]},
         "confusion_matrix": cm.tolist(),
         "per_mesh_accuracy_voted": per_mesh,
     }
@@ -346,7 +371,7 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     elif task == "segment":
         out.update(_segmentation(queries, results, list(manifest.label_ids)
                                  or list(range(1, len(manifest.labels) + 1)),
-                                 list(manifest.labels)))
+                                 list(manifest.labels), list(manifest.label_groups)))
     else:
         out.update(_retrieval(todo, results, {s.id for s in queries}))
         if calibrate:
@@ -576,7 +601,8 @@ def _main(args: argparse.Namespace) -> int:
         return 2
     summary = {k: v for k, v in res.items()
                if k not in ("confusion_matrix", "per_mesh_accuracy_voted",
-                            "per_class_accuracy_voted", "labels", "label_ids")}
+                            "per_class_accuracy_voted", "labels", "label_ids")
+               and not (k == "per_part_accuracy_voted" and len(v) > 12)}
     print(json.dumps(summary, indent=1))  # noqa: T201 - the command's output
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)

@@ -21,6 +21,9 @@ _HELP = {
     "out": "output folder (best.pt, last.pt, log.csv, curves.png)",
     "arch": "vgg | unet | deeplabv3plus | vgg-embed (default per task)",
     "label_names": "comma-separated label names in output order (default: sorted)",
+    "label_groups": "segment: JSON {\"groups\": [{name, file_ids, label_ids, names}]}: the "
+    "label ids of the files split into named part sets (e.g. one a psb class), each answered "
+    "with its own ids and names (splits/make_psb_parts.py writes one)",
     "padded": "pad each batch to its largest base instead of packing its meshes side by side "
     "(the same outputs and gradients, slower where base sizes differ; remesh.batching)",
     "max_steps": "stop after this many optimiser steps (0: no limit)",

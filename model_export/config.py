@@ -26,6 +26,7 @@ class TrainConfig:
     out: str = "runs/train"
     arch: str = ""  # default per task (DEFAULT_ARCH)
     label_names: str = ""  # comma-separated fixed order (default: sorted)
+    label_groups: str = ""  # segment: JSON of part sets over the label ids (psb-parts)
     epochs: int = 30
     batch_size: int = 8
     lr: float = 1e-3

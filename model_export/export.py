@@ -332,6 +332,7 @@ def _export(
         opset=OPSET,
         sha256=sha256_file(onnx_path),
         label_ids=[int(i) for i in ckpt.get("label_ids", [])],
+        label_groups=list(ckpt.get("label_groups", [])),
         remesh=remesh_cfg,
         metrics={**metrics, "parity": parity},
         architecture=net.architecture,

@@ -75,6 +75,8 @@ def _build_datasets(cfg: TrainConfig) -> tuple[MeshDataset, MeshDataset, dict[st
         ids = sorted({int(x) for _, _, lab in raw.values() for x in np.unique(lab)})
         info["label_ids"] = ids
         info["labels"] = list(given) if given else [str(i) for i in ids]
+        if cfg.label_groups:
+            info["labels"], info["label_groups"] = read_label_groups(cfg.label_groups, ids)
         if len(info["labels"]) != len(ids):
             raise ValueError(f"{len(info['labels'])} label names for label ids {ids}")
         cls_of: dict[str, int] = {}
@@ -106,6 +108,25 @@ def _build_datasets(cfg: TrainConfig) -> tuple[MeshDataset, MeshDataset, dict[st
     )
     info["remesh"] = remesh_cfg
     return tr, va, info
+
+
+def read_label_groups(path: str, ids: list[int]) -> tuple[list[str], list[dict[str, Any]]]:
+    """``(names of the channels, Manifest.label_groups)`` from a part-set file (``--label-groups``)
+    over the files' label ``ids`` (channel ``c`` is file label ``ids[c]``); every id in one set."""
+    groups = json.loads(Path(path).read_text())["groups"]
+    names: dict[int, str] = {}
+    out = []
+    for g in groups:
+        if not len(g["file_ids"]) == len(g["label_ids"]) == len(g["names"]):
+            raise ValueError(f"part set {g['name']!r}: file_ids, label_ids and names differ")
+        out.append({"name": g["name"], "channels": [ids.index(int(i)) for i in g["file_ids"]
+                                                    if int(i) in ids],
+                    "label_ids": [int(j) for i, j in zip(g["file_ids"], g["label_ids"],
+                                                         strict=True) if int(i) in ids]})
+        names.update({int(i): n for i, n in zip(g["file_ids"], g["names"], strict=True)})
+    if sorted(names) != sorted(set(names)) or set(ids) - set(names):
+        raise ValueError(f"label ids {sorted(set(ids) - set(names))} are in no part set")
+    return [names[i] for i in ids], [g for g in out if g["channels"]]
 
 
 def _model_kwargs(cfg: TrainConfig, info: dict[str, Any]) -> dict[str, Any]:
@@ -252,6 +273,7 @@ def _checkpoint(net, opt, cfg, info, epoch, step, metrics, best, history) -> dic
         "config": asdict(cfg),
         "labels": info["labels"],
         "label_ids": info["label_ids"],
+        "label_groups": info.get("label_groups", []),
         "metrics": metrics,
         "best": best,
         "history": history,

@@ -145,6 +145,11 @@ class Manifest:
     sha256: str
     #: segment: dataset label id of each output channel (human_seg: 1..8); else empty
     label_ids: list[int] = field(default_factory=list)
+    #: segment over a union of part sets (psb-parts: each class its own parts): ``[{"name",
+    #: "channels", "label_ids"}]``, each set's output channels and the label ids it answers
+    #: them with (the dataset's own, 1..k a set); an answer is given in one set, the one with
+    #: the most probability (``remesh.metrics.choose_group``); empty: one set, every channel
+    label_groups: list[dict[str, Any]] = field(default_factory=list)
     #: remeshing settings used in training (RemeshConfig fields)
     remesh: dict[str, Any] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
@@ -183,6 +188,13 @@ class Manifest:
             raise ManifestError(f"frame must be one of {FRAMES}, got {self.frame!r}")
         if self.task == "segment" and self.label_ids and len(self.label_ids) != len(self.labels):
             raise ManifestError("label_ids and labels differ in length")
+        if self.label_groups:
+            chans = sorted(c for g in self.label_groups for c in g.get("channels", []))
+            if chans != list(range(len(self.labels))) or any(
+                    len(g.get("channels", [])) != len(g.get("label_ids", [])) or not g.get("name")
+                    for g in self.label_groups):
+                raise ManifestError("label_groups must split the output channels into named "
+                                    "sets, a label id for each channel")
         if not isinstance(self.calibration, dict):
             raise ManifestError(f"calibration must be an object, got {self.calibration!r}")
         calibration_temperatures(self.calibration)

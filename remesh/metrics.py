@@ -31,6 +31,7 @@ __all__ = [
     "load_stats",
     "save_stats",
     "meshcnn_edges",
+    "choose_group",
     "soft_edge_accuracy",
 ]
 
@@ -66,6 +67,19 @@ def meshcnn_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     same_edge = edge_of[slot[nxt]] == np.arange(len(order))
     edge_faces[:, 1] = np.where(same_edge & (starts + 1 < len(slot)), second, edge_faces[:, 0])
     return pairs[first[order]], edge_faces
+
+
+def choose_group(face_probabilities: np.ndarray, groups: Sequence[dict[str, Any]]
+                 ) -> tuple[int, float, np.ndarray]:  # fmt: skip
+    """The part set an answer over a union of sets is given in: ``(set index, its share of the
+    probability over the faces, [F, k] the faces' probabilities within it, renormalised)``;
+    the set with the largest total probability (``groups[i]["channels"]``: its channels)."""
+    p = np.asarray(face_probabilities, dtype=np.float64)
+    mass = np.array([p[:, g["channels"]].sum() for g in groups]) / max(1, len(p))
+    best = int(mass.argmax())
+    within = p[:, groups[best]["channels"]]
+    within = within / np.maximum(within.sum(axis=1, keepdims=True), 1e-12)
+    return best, float(mass[best]), within
 
 
 def soft_edge_accuracy(faces: np.ndarray, face_probabilities: np.ndarray, label_ids: Sequence[int],

@@ -82,6 +82,11 @@ class SegmentAnswer:
     #: the out-of-distribution score over its threshold (at most 1: in distribution); what the
     #: routing of a segmentation without ``?model=`` compares; None without a threshold
     ood_ratio: float | None = None
+    #: a model over several part sets (``Manifest.label_groups``): ``{"name", "probability"}``
+    #: of the set the answer is given in (its share of the probability over the faces)
+    part_set: dict[str, Any] | None = None
+    #: offline tools only: ``[F_in, K]`` voted probabilities over every output channel
+    channel_probabilities: np.ndarray | None = None
     #: offline tools only (``Job.raw``): raw logits on the uploaded faces ``[B*R, F_in, K]``
     logits: np.ndarray | None = None
     #: offline tools only: the decoder's features, averaged over the faces ``[B*R, C]``
@@ -155,21 +160,34 @@ def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchie
                   for h, own in zip(hierarchies, per_mesh, strict=True)])  # fmt: skip
     votes = len(z) // manifest.rotations  # remeshings voted over (rotations >= 1)
     face_probs = vote(cal.probabilities(zi, axis=1, votes=votes) for zi in z)  # [F_in, K]
+    every = face_probs
+    names, ids = list(manifest.labels), np.asarray(
+        manifest.label_ids if manifest.label_ids else range(k), dtype=np.int64)
+    part_set = None
+    if manifest.label_groups:  # one part set answers: the most probable one
+        from remesh.metrics import choose_group
+
+        g, share, face_probs = choose_group(face_probs, manifest.label_groups)
+        group = manifest.label_groups[g]
+        names = [manifest.labels[c] for c in group["channels"]]
+        ids = np.asarray(group["label_ids"], dtype=np.int64)
+        part_set = {"name": group["name"], "probability": round(share, 6)}
     channel = face_probs.argmax(axis=1)  # [F_in]
-    ids = np.asarray(manifest.label_ids if manifest.label_ids else range(k), dtype=np.int64)
     mesh = None
     if fmt in ("ply", "glb"):
         from remesh.io import export_bytes
 
-        mesh = export_bytes(vertices, faces, fmt, part_colors(k)[channel])  # colours [F_in, 4]
+        mesh = export_bytes(vertices, faces, fmt, part_colors(len(names))[channel])  # [F_in, 4]
     return SegmentAnswer(
         labels=ids[channel].tolist(),
-        label_names={str(int(ids[i])): name for i, name in enumerate(manifest.labels)},
+        label_names={str(int(ids[i])): name for i, name in enumerate(names)},
         probabilities=np.round(face_probs, 5).tolist() if probabilities else None,
         mesh=mesh,
         confidence=float(face_probs.max(axis=1).mean()),
         in_distribution=cal.in_distribution(z, pooled),
         ood_ratio=cal.ood_ratio(z, pooled),
+        part_set=part_set,
+        channel_probabilities=every.astype(np.float32) if raw else None,
         logits=z.astype(np.float32) if raw else None,
         features=None if pooled is None or not raw else pooled.astype(np.float32),
     )

@@ -14,15 +14,25 @@ from remesh.manifest import Manifest
 
 from .answers import part_colors
 
-__all__ = ["legend", "face_shares", "glb_with_extras"]
+__all__ = ["legend", "legends", "face_shares", "glb_with_extras"]
 
 
-def legend(manifest: Manifest) -> list[dict[str, Any]]:
-    """``[{"id", "name", "color": "#rrggbb"}]`` in the model's label order."""
-    k = len(manifest.labels)
-    ids = list(manifest.label_ids) if manifest.label_ids else list(range(k))
+def legend(manifest: Manifest, part_set: str | None = None) -> list[dict[str, Any]]:
+    """``[{"id", "name", "color": "#rrggbb"}]`` in the model's label order; for a model over
+    several part sets (``label_groups``) those of ``part_set`` (default: the first)."""
+    names, ids = list(manifest.labels), (list(manifest.label_ids) if manifest.label_ids
+                                         else list(range(len(manifest.labels))))
+    if manifest.label_groups:
+        g = next((g for g in manifest.label_groups if g["name"] == part_set),
+                 manifest.label_groups[0])
+        names, ids = [manifest.labels[c] for c in g["channels"]], list(g["label_ids"])
     return [{"id": int(i), "name": name, "color": "#" + "".join(f"{int(c):02x}" for c in rgb)}
-            for i, name, rgb in zip(ids, manifest.labels, part_colors(k)[:, :3], strict=True)]
+            for i, name, rgb in zip(ids, names, part_colors(len(names))[:, :3], strict=True)]
+
+
+def legends(manifest: Manifest) -> dict[str, list[dict[str, Any]]]:
+    """A model over several part sets: each set's :func:`legend`, by its name."""
+    return {g["name"]: legend(manifest, g["name"]) for g in manifest.label_groups}
 
 
 def face_shares(labels: list[int], entries: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -22,7 +22,7 @@ from remesh.metrics import Calibration
 
 from .errors import BadParameterError, ModelNotFoundError
 from .inference import open_session
-from .legend import legend
+from .legend import legend, legends
 
 __all__ = ["ModelEntry", "ModelRegistry", "feature_version"]
 
@@ -86,6 +86,7 @@ class ModelEntry:
             "sha256": m.sha256,
             "evaluation": self.evaluation(),
             **({"legend": legend(m)} if m.task == "segment" else {}),
+            **({"legends": legends(m)} if m.label_groups else {}),
         }
 
     def evaluation(self) -> dict[str, Any]:

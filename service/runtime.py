@@ -124,8 +124,9 @@ class Runtime:
                               probabilities=probabilities, seeds=tuple(range(votes)),
                               candidates=candidates)
         entry = self.registry.entries[out["model"]]
+        part_set = (out.get("part_set") or {}).get("name")
+        out["legend"] = face_shares(out["labels"], legend(entry.manifest, part_set))
         if "mesh" in out:  # a coloured mesh: its legend goes with it
-            out["legend"] = face_shares(out["labels"], legend(entry.manifest))
             if fmt == "glb":
                 out["mesh"] = glb_with_extras(out["mesh"], {"legend": out["legend"],
                                                             "model": entry.name})

@@ -94,6 +94,12 @@ class SegmentResponse(_Answer):
     routing: dict[str, Any] | None = Field(
         default=None, description="without ?model=: the rule, the chosen model and every "
         "candidate's ood_ratio")
+    part_set: dict[str, Any] | None = Field(
+        default=None, description="a model over several part sets (psb-parts: one a class): "
+        "{name, probability} of the set the labels are in")
+    legend: list[dict[str, Any]] | None = Field(
+        default=None, description="[{id, name, color, faces}]: each part's colour (as in the "
+        "coloured mesh) and share of the uploaded faces")
 
 
 #: the out-of-distribution flag of an embedder's answer

@@ -174,6 +174,40 @@ def test_segmentation_per_part_soft_edges_and_classes(service_models_dir, coseg_
     assert res["mean_class_accuracy_voted"] == pytest.approx(np.mean(list(per_mesh.values())))
 
 
+def test_segmentation_over_part_sets_scores_a_face_in_its_class_set(service_models_dir,
+                                                                   coseg_folder, tmp_path):
+    """A model over part sets (``label_groups``): a face is right when the answer's set is the
+    shape's class and its label id within the set is the file's (worked out here from the
+    service's answers over every channel)."""
+    import dataclasses
+    import shutil
+
+    from remesh.manifest import Manifest
+    from remesh.metrics import choose_group
+
+    groups = [{"name": "Ball", "channels": [0, 1], "label_ids": [1, 2]},
+              {"name": "Orb", "channels": [2], "label_ids": [1]}]
+    root = tmp_path / "models"
+    shutil.copytree(service_models_dir / "tiny_segment", root / "tiny_parts")
+    m = Manifest.load(root / "tiny_parts" / "manifest.json")
+    dataclasses.replace(m, name="tiny_parts", label_groups=groups).save(
+        root / "tiny_parts" / "manifest.json")
+    res = evaluate(root / "tiny_parts", coseg_folder, votes=1, workers=1, progress=False)
+    _, per = _by_hand(service_models_dir, "tiny_segment", coseg_folder, ["0", "1"], 1,
+                      lambda e, a: np.asarray(a.probabilities))  # the same weights, ungrouped
+    right = {}
+    for stem, cls in (("0", "Ball"), ("1", "Orb")):
+        truth = np.loadtxt(coseg_folder / "face_labels" / f"{stem}.txt", dtype=np.int64)
+        g, _, within = choose_group(per[stem][0], groups)
+        chan = np.asarray(groups[g]["channels"])[within.argmax(1)]
+        own = next(x for x in groups if x["name"] == cls)
+        col = dict(zip(own["label_ids"], own["channels"], strict=True))
+        want = np.array([col.get(t, -1) for t in truth])
+        right[cls] = (chan == want).mean()
+    assert res["per_class_accuracy_voted"] == pytest.approx(right, abs=1e-3)
+    assert "Ball/head" in res["labels"] and "soft_edge_accuracy" not in res
+
+
 def test_retrieval_cli_writes_json(service_models_dir, psb_folder, tmp_path):
     split = tmp_path / "split.json"
     split.write_text(json.dumps({"train": ["0", "10"], "val": ["1", "2", "11", "12"]}))
