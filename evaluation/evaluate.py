@@ -92,6 +92,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=None, help="write results JSON (+ PNG) here")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="run on a Ray cluster (auto | local | ray://host:10001), --workers actors")
+    p.add_argument("--route", action="store_true",
+                   help="segment, --votes 1: score the answer without ?model= (routed between "
+                   "the segmentation models beside MODEL); shapes routed elsewhere count wrong")
     p.set_defaults(handler=_main)
     r = sub.add_parser("replay-calibration",
                        help="fit a calibration again from answers saved by evaluate --calibrate")
@@ -132,23 +135,38 @@ def read_dataset(folder: Path, faces: bool = False) -> tuple[str, list[Sample]]:
     raise FileNotFoundError(f"{folder} has neither labels.csv nor face_labels/")
 
 
-def _predict(entry: Any, sample: Sample, votes: int, turn: str = "none") -> dict:
+def _predict(entry: Any, sample: Sample, votes: int, turn: str = "none",
+             candidates: tuple = ()) -> dict:
     """Worker: one answer per seed for one shape (never raises: errors are returned), with the
-    raw logits of every model input (classify / segment) for calibration."""
-    from remesh.errors import MeshError
+    raw logits of every model input (classify / segment) for calibration. ``candidates``
+    (segment, ``--route``): the answer is the routed default's (``service.jobs.RouteCandidate``);
+    a seed answered by another model than ``entry`` or by none (``no-part-model``) is recorded
+    in ``routed_to`` and scored as all wrong."""
+    from remesh.errors import MeshError, NoPartModelError
     from service.jobs import make_job, run_job
 
     from .calibration import turned_upload
 
     m, task = entry.manifest, entry.task
-    per_seed, logits, ood, feats = [], [], [], []
+    per_seed, logits, ood, feats, routed = [], [], [], [], []
     t0 = time.monotonic()
     try:
         data, ext = turned_upload(sample.path, turn, sample.id)
         for seed in range(votes):
             job = make_job(entry, task, data, ext, seeds=(seed,), top_k=len(m.labels) or 1,
-                           probabilities=task == "segment", raw=True)
-            ans = run_job(job).answer
+                           probabilities=task == "segment", raw=True, candidates=candidates)
+            try:
+                result = run_job(job)
+            except NoPartModelError:
+                if not candidates:
+                    raise
+                routed.append(None)
+                continue
+            if candidates:
+                routed.append(result.model)
+                if result.model != entry.name:
+                    continue
+            ans = result.answer
             if task == "classify":
                 scores = {s["label"]: s["score"] for s in ans.scores}
                 per_seed.append([scores.get(name, 0.0) for name in m.labels])
@@ -165,6 +183,8 @@ def _predict(entry: Any, sample: Sample, votes: int, turn: str = "none") -> dict
         return {"id": sample.id, "error": f"{type(e).__name__}: {e}"}
     out = {"id": sample.id, "outputs": per_seed, "seconds": time.monotonic() - t0,
            "in_distribution": ood}
+    if candidates:
+        out["routed_to"] = routed
     if logits:
         out["logits"] = np.concatenate(logits)  # [votes * R, K] or [votes * R, F_in, K]
     if feats and all(f is not None for f in feats):
@@ -237,6 +257,12 @@ def _segmentation(samples, results, label_ids: list[int], labels: list[str],
         if r is None or "outputs" not in r:
             continue
         truth = np.loadtxt(s.face_labels, dtype=np.int64).reshape(-1)
+        if not r["outputs"]:  # --route: answered by another model or none: every face wrong
+            total += len(truth)
+            per_mesh[s.id] = 0.0
+            if s.label is not None:
+                by_class.setdefault(s.label, []).append(0.0)
+            continue
         probs = np.stack(r["outputs"])  # [votes, F_in, K]
         voted_p = vote(probs)
         if len(truth) != probs.shape[1]:
@@ -329,21 +355,36 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
              rotations: int | None = None, turn: str = "none",
              calibrate: bool = False, train_ids: set[str] | None = None,
              ray: str | None = None, temperature_score: str = "nll",
-             save_answers: Path | None = None) -> dict[str, Any]:
+             save_answers: Path | None = None, route: bool = False) -> dict[str, Any]:
     """Run the model on the folder; returns the figures (see the module docstring).
     ``rotations`` overrides the manifest's test-time rotations (``Manifest.rotations``);
     ``turn`` turns the inputs; ``calibrate`` fits and writes the manifest's calibration (the
     feature statistics on ``train_ids``, temperature and threshold on the evaluated shapes;
     the temperatures minimise ``temperature_score``, ``brier`` or ``nll``; ``save_answers``:
     keep the answers fitted on there, :mod:`evaluation.answers`).
-    ``ray``: a Ray cluster address to run the shapes on (``evaluation/ray_backend.py``)."""
+    ``ray``: a Ray cluster address to run the shapes on (``evaluation/ray_backend.py``).
+    ``route`` (segment, one vote): score the default answer of a request without ``?model=``,
+    routed between the segmentation models beside ``model_dir``
+    (``ModelRegistry.segment_candidates``): a shape routed to another model or refused
+    (``no-part-model``) counts all its faces wrong; ``routing`` says where each went."""
     import dataclasses
 
     from service.registry import ModelRegistry
 
-    entry = ModelRegistry.load(model_dir.parent).resolve(
-        _task_of(model_dir), name=model_dir.name
-    )
+    registry = ModelRegistry.load(model_dir.parent)
+    entry = registry.resolve(_task_of(model_dir), name=model_dir.name)
+    candidates: tuple = ()
+    if route:
+        from service.jobs import RouteCandidate
+
+        if entry.task != "segment" or votes != 1 or calibrate:
+            raise ValueError("--route scores a segmentation's default answer: one vote, "
+                             "no --calibrate")
+        candidates = tuple(RouteCandidate(e.name, str(e.path), e.manifest)
+                           for e in registry.segment_candidates())
+        if entry.name not in {c.model for c in candidates}:
+            raise ValueError(f"{entry.name} is not among the routed segmentation models "
+                             f"{[c.model for c in candidates]}")
     manifest = entry.manifest
     if rotations is not None:
         manifest = dataclasses.replace(manifest, rotations=rotations)  # validated there
@@ -362,10 +403,15 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     # retrieval: the database is the whole folder; classify / segment: only the queries
     todo = samples if task == "embed" and limit is None else queries
     run_entry = dataclasses.replace(entry, manifest=manifest)
-    results = _run(run_entry, todo, votes, turn, workers, progress, ray)
+    results = _run(run_entry, todo, votes, turn, workers, progress, ray, candidates)
     out: dict[str, Any] = {"model": entry.name, "task": task, "data": str(data_dir),
                            "votes": votes, "rotations": manifest.rotations, "turn": turn,
                            "shapes": len(queries)}
+    if route:
+        went = [str(r["routed_to"][0]) for r in results.values() if r.get("routed_to")]
+        out["routing"] = {"candidates": [c.model for c in candidates],
+                          "routed_to": {k: went.count(k) for k in sorted(set(went))},
+                          "accuracy": went.count(entry.name) / len(went) if went else None}
     if task == "classify":
         out.update(_classification(queries, results, entry.manifest.labels))
     elif task == "segment":
@@ -398,23 +444,24 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
 
 
 def _run(entry: Any, samples: list[Sample], votes: int, turn: str, workers: int,
-         progress: bool, ray: str | None = None) -> dict[str, dict]:
+         progress: bool, ray: str | None = None, candidates: tuple = ()) -> dict[str, dict]:
     """``_predict`` on every sample in a spawned worker pool, or on a Ray cluster (``ray``):
     ``{id: result}``."""
     results: dict[str, dict] = {}
-    for r in _predictions(entry, samples, votes, turn, workers, progress, ray):
+    for r in _predictions(entry, samples, votes, turn, workers, progress, ray, candidates):
         r["label_ids"] = list(entry.manifest.label_ids)
         results[r["id"]] = r
     return results
 
 
 def _predictions(entry: Any, samples: list[Sample], votes: int, turn: str, workers: int,
-                 progress: bool, ray: str | None) -> Iterator[dict]:
+                 progress: bool, ray: str | None, candidates: tuple = ()) -> Iterator[dict]:
     """One :func:`_predict` row per shape, as each finishes."""
     if ray is not None:
         from .ray_backend import predict_on_ray
 
-        yield from predict_on_ray(entry, samples, votes, turn, workers, ray, progress)
+        yield from predict_on_ray(entry, samples, votes, turn, workers, ray, progress,
+                                  candidates)
         return
     from tqdm import tqdm
 
@@ -423,7 +470,7 @@ def _predictions(entry: Any, samples: list[Sample], votes: int, turn: str, worke
     ctx = get_context("spawn")
     with ProcessPoolExecutor(max(1, workers), mp_context=ctx, initializer=init_worker,
                              initargs=(1, {entry.name: str(entry.path)}, True)) as pool:
-        futs = [pool.submit(_predict, entry, s, votes, turn) for s in samples]
+        futs = [pool.submit(_predict, entry, s, votes, turn, candidates) for s in samples]
         for fut in tqdm(as_completed(futs), total=len(futs), desc=f"evaluate {entry.name}",
                         disable=not progress):
             yield fut.result()
@@ -595,7 +642,8 @@ def _main(args: argparse.Namespace) -> int:
         res = evaluate(args.model, args.data, args.votes, subset, args.limit, args.workers,
                        rotations=args.rotations, turn=args.turn, calibrate=args.calibrate,
                        train_ids=train_ids, ray=args.ray,
-                       temperature_score=args.temperature_score, save_answers=args.save_answers)
+                       temperature_score=args.temperature_score, save_answers=args.save_answers,
+                       route=args.route)
     except (BatchSetupError, ValueError) as e:  # --ray: no cluster there; bad options
         log.error("%s", e)
         return 2
@@ -606,7 +654,8 @@ def _main(args: argparse.Namespace) -> int:
     print(json.dumps(summary, indent=1))  # noqa: T201 - the command's output
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
-        tag = "" if args.turn == "none" else f"_turn-{args.turn}"
+        tag = ("" if args.turn == "none" else f"_turn-{args.turn}") + (
+            "_routed" if args.route else "")
         (args.out / f"{res['model']}_eval{tag}.json").write_text(json.dumps(res, indent=1))
         if res["task"] == "classify":
             _confusion_png(res["confusion_matrix"], res["labels"],

@@ -15,7 +15,8 @@ __all__ = ["predict_on_ray"]
 
 
 def predict_on_ray(entry: Any, samples: list, votes: int, turn: str, workers: int,
-                   address: str, progress: bool = True) -> Iterator[dict]:
+                   address: str, progress: bool = True, candidates: tuple = ()
+                   ) -> Iterator[dict]:  # fmt: skip
     """Yield one ``_predict`` row per sample as each finishes (``{"id", "error"}`` for a shape
     that crashed or hung its worker twice)."""
     from service.jobs import OFFLINE_REMESH_TIMEOUT_S
@@ -27,7 +28,7 @@ def predict_on_ray(entry: Any, samples: list, votes: int, turn: str, workers: in
     with RayPool(address, workers, init=init_worker,
                  initargs=(1, {entry.name: str(entry.path)}, True), timeout_s=timeout_s,
                  name="evaluate") as pool:
-        jobs = ((s.id, (entry, s, votes, turn)) for s in samples)
+        jobs = ((s.id, (entry, s, votes, turn, candidates)) for s in samples)
         for sid, row in pool.imap(_predict, jobs, progress=f"evaluate {entry.name}"
                                   if progress else None, total=len(samples)):
             if isinstance(row, TaskFailure):

@@ -103,3 +103,32 @@ def test_a_configured_default_turns_routing_off(service_models_dir, tmp_path_fac
         assert c.get("/v1/models").json()["routing"] == {}
         body = _segment(c, "sphere").json()
         assert body["model"] == "tiny_seg_torus" and "routing" not in body
+
+
+def test_evaluate_route_scores_the_default_answer(service_models_dir, tmp_path):
+    """``subdivnet evaluate --route``: a shape the routing sends to another part model counts
+    all its faces wrong; one it keeps scores as the model named."""
+    import numpy as np
+    import trimesh
+
+    from evaluation.evaluate import evaluate
+
+    root = routed_segmenters(service_models_dir, tmp_path / "models")
+    data = tmp_path / "data"
+    (data / "meshes").mkdir(parents=True)
+    (data / "face_labels").mkdir()
+    for kind in ("sphere", "torus"):
+        (data / "meshes" / f"{kind}.obj").write_bytes(mesh_bytes("obj", kind))
+        m = trimesh.load(data / "meshes" / f"{kind}.obj", process=False)
+        np.savetxt(data / "face_labels" / f"{kind}.txt",
+                   np.where(m.triangles_center[:, 2] > 0, 1, 2), fmt="%d")
+    plain = evaluate(root / "tiny_seg_sphere", data, votes=1, workers=1, progress=False)
+    routed = evaluate(root / "tiny_seg_sphere", data, votes=1, workers=1, progress=False,
+                      route=True)
+    assert routed["routing"]["routed_to"] == {"tiny_seg_sphere": 1, "tiny_seg_torus": 1}
+    assert routed["routing"]["accuracy"] == 0.5
+    assert routed["per_mesh_accuracy_voted"] == {
+        "sphere": plain["per_mesh_accuracy_voted"]["sphere"], "torus": 0.0}
+    assert routed["faces"] == plain["faces"]
+    with pytest.raises(ValueError, match="one vote"):
+        evaluate(root / "tiny_seg_sphere", data, votes=2, workers=1, progress=False, route=True)
