@@ -92,6 +92,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=None, help="write results JSON (+ PNG) here")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="run on a Ray cluster (auto | local | ray://host:10001), --workers actors")
+    p.add_argument("--baseline", action="store_true",
+                   help="classify / embed, with --split: also the classic descriptors' figures "
+                   "(random forest on the split's train shapes; retrieval by distance) beside")
+    p.add_argument("--baseline-extra", type=Path, action="append", default=[], metavar="DIR",
+                   help="--baseline: more psb-style folders the forest trains on "
+                   "(e.g. ../shared/data/shapedb_extra)")
     p.add_argument("--route", action="store_true",
                    help="segment, --votes 1: score the answer without ?model= (routed between "
                    "the segmentation models beside MODEL); shapes routed elsewhere count wrong")
@@ -355,7 +361,8 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
              rotations: int | None = None, turn: str = "none",
              calibrate: bool = False, train_ids: set[str] | None = None,
              ray: str | None = None, temperature_score: str = "nll",
-             save_answers: Path | None = None, route: bool = False) -> dict[str, Any]:
+             save_answers: Path | None = None, route: bool = False, baseline: bool = False,
+             baseline_extra: list[Path] | None = None) -> dict[str, Any]:
     """Run the model on the folder; returns the figures (see the module docstring).
     ``rotations`` overrides the manifest's test-time rotations (``Manifest.rotations``);
     ``turn`` turns the inputs; ``calibrate`` fits and writes the manifest's calibration (the
@@ -366,7 +373,10 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     ``route`` (segment, one vote): score the default answer of a request without ``?model=``,
     routed between the segmentation models beside ``model_dir``
     (``ModelRegistry.segment_candidates``): a shape routed to another model or refused
-    (``no-part-model``) counts all its faces wrong; ``routing`` says where each went."""
+    (``no-part-model``) counts all its faces wrong; ``routing`` says where each went.
+    ``baseline`` (classify / embed, with ``train_ids``): also the classic descriptors' figures
+    (:mod:`evaluation.baseline`) on the same uploads, the forest trained on ``train_ids`` and
+    the psb-style folders ``baseline_extra``."""
     import dataclasses
 
     from service.registry import ModelRegistry
@@ -437,6 +447,15 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
                     by_turn[other] = _run(run_entry, queries, votes, other, workers, progress, ray)
             out["calibration"] = _calibrate(model_dir, run_entry, queries, by_turn, train, fit,
                                             temperature_score, save_answers)
+    if baseline:
+        if task == "segment" or not train_ids:
+            raise ValueError("--baseline is for classify / embed models, with --split")
+        from .baseline import baseline_figures, descriptors_of
+
+        extra = [s for folder in baseline_extra or [] for s in read_dataset(folder)[1]]
+        train = [s for s in samples if s.id in train_ids] + extra
+        desc = descriptors_of(list({s.id: s for s in samples + extra}.values()), turn, workers)
+        out["baseline"] = baseline_figures(desc, samples, queries, train, workers)
     out["failed"] = {i: r["error"] for i, r in results.items() if "error" in r}
     secs = [r["seconds"] for r in results.values() if "seconds" in r]
     out["median_seconds_per_shape"] = float(np.median(secs)) if secs else None
@@ -634,7 +653,7 @@ def _main(args: argparse.Namespace) -> int:
     if args.split is not None:
         subset = {str(i) for i in json.loads(args.split.read_text())[args.subset]}
     train_ids = None
-    if args.calibrate and args.split is not None:
+    if (args.calibrate or args.baseline) and args.split is not None:
         train_ids = {str(i) for i in json.loads(args.split.read_text())["train"]}
     from batch.ray_runner import BatchSetupError
 
@@ -643,7 +662,8 @@ def _main(args: argparse.Namespace) -> int:
                        rotations=args.rotations, turn=args.turn, calibrate=args.calibrate,
                        train_ids=train_ids, ray=args.ray,
                        temperature_score=args.temperature_score, save_answers=args.save_answers,
-                       route=args.route)
+                       route=args.route, baseline=args.baseline,
+                       baseline_extra=args.baseline_extra)
     except (BatchSetupError, ValueError) as e:  # --ray: no cluster there; bad options
         log.error("%s", e)
         return 2
@@ -651,6 +671,10 @@ def _main(args: argparse.Namespace) -> int:
                if k not in ("confusion_matrix", "per_mesh_accuracy_voted",
                             "per_class_accuracy_voted", "labels", "label_ids")
                and not (k == "per_part_accuracy_voted" and len(v) > 12)}
+    if "baseline" in summary:  # beside the model's figures, without its per-class table
+        summary["baseline"] = {k: ({kk: vv for kk, vv in v.items() if kk != "per_class_accuracy"}
+                                   if isinstance(v, dict) else v)
+                               for k, v in summary["baseline"].items()}
     print(json.dumps(summary, indent=1))  # noqa: T201 - the command's output
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)

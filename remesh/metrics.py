@@ -396,8 +396,11 @@ def save_stats(path: Any, mean: np.ndarray, precision: np.ndarray) -> None:
 
 
 def retrieval_metrics(embeddings: np.ndarray, labels: Sequence[int],
-                      queries: Sequence[int] | None = None) -> dict[str, float]:
-    """Retrieval figures with cosine similarity; ``queries`` (indices) default to every shape.
+                      queries: Sequence[int] | None = None, metric: str = "cosine"
+                      ) -> dict[str, float]:  # fmt: skip
+    """Retrieval figures with cosine similarity (or ``metric="euclidean"``: the nearest by
+    distance, for descriptors that are not directions); ``queries`` (indices) default to every
+    shape.
 
     Each query ranks all other shapes. With ``C`` the number of other shapes of its class:
     NN = top-1 relevant; first tier = relevant share in the top ``C``; second tier = in the top
@@ -405,10 +408,16 @@ def retrieval_metrics(embeddings: np.ndarray, labels: Sequence[int],
     normalised by its ideal value; mAP = mean of the average precision.
     """
     x = np.asarray(embeddings, dtype=np.float64)
-    x = x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
     y = np.asarray(labels)
     q_idx = np.arange(len(x)) if queries is None else np.asarray(queries, dtype=np.int64)
-    sims = x[q_idx] @ x.T
+    if metric == "euclidean":
+        sq = (x ** 2).sum(axis=1)
+        sims = -np.sqrt(np.maximum(sq[q_idx, None] + sq[None] - 2.0 * x[q_idx] @ x.T, 0.0))
+    elif metric == "cosine":
+        x = x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
+        sims = x[q_idx] @ x.T
+    else:
+        raise ValueError(f"metric must be cosine or euclidean, got {metric!r}")
     out = {"nn": [], "first_tier": [], "second_tier": [], "dcg": [], "map": []}
     for row, q in enumerate(q_idx):
         s = sims[row].copy()

@@ -208,6 +208,43 @@ def test_segmentation_over_part_sets_scores_a_face_in_its_class_set(service_mode
     assert "Ball/head" in res["labels"] and "soft_edge_accuracy" not in res
 
 
+def test_baseline_beside_the_model(service_models_dir, psb_folder, tmp_path):
+    """``--baseline``: the classic descriptors tell spheres from tori at once (the forest trained
+    on one of each, retrieval with no training), in the same run as the model's figures."""
+    split = tmp_path / "split.json"
+    split.write_text(json.dumps({"train": ["0", "10"], "val": ["1", "2", "11", "12"]}))
+    rc = main(["evaluate", str(service_models_dir / "tiny_classify"), str(psb_folder),
+               "--votes", "1", "--workers", "1", "--split", str(split), "--out", str(tmp_path),
+               "--baseline"])
+    assert rc == 0
+    res = json.loads((tmp_path / "tiny_classify_eval.json").read_text())
+    assert "accuracy_voted" in res
+    base = res["baseline"]
+    assert base["classification"]["trained_on"] == 2 and base["classification"]["evaluated"] == 4
+    assert base["classification"]["accuracy"] == 1.0 and base["classification"]["top5"] == 1.0
+    assert base["retrieval"]["queries"] == 4
+    assert base["retrieval"]["database"] == 6  # 99.off is unreadable: no descriptors
+    assert base["retrieval"]["nn"] == 1.0 and base["retrieval"]["map"] == 1.0
+
+
+def test_descriptors_are_invariant_to_pose_and_scale():
+    import trimesh
+    from scipy.spatial.transform import Rotation
+
+    from remesh.descriptors import DESCRIPTOR_NAMES, shape_descriptors
+
+    pts = np.random.default_rng(0).normal(size=(60, 3)) * [3.0, 1.5, 0.5]  # no symmetry
+    m = trimesh.Trimesh(pts).convex_hull
+    d = shape_descriptors(m.vertices, m.faces)
+    assert d.shape == (len(DESCRIPTOR_NAMES()),) == (106,)
+    turned = m.vertices @ Rotation.random(random_state=3).as_matrix().T * 7.0 + 2.0
+    assert np.allclose(shape_descriptors(turned, m.faces), d, atol=1e-6)
+    box = trimesh.creation.box(extents=(1.0, 2.0, 4.0))  # distinct moments: axes are the box's
+    b = shape_descriptors(box.vertices, box.faces)
+    assert b[3] == pytest.approx(1.0) and b[4] == pytest.approx(1.0)  # a box fills its box, hull
+    assert np.allclose(b[6:].reshape(5, 20).sum(axis=1), 1.0)  # histograms sum to 1
+
+
 def test_retrieval_cli_writes_json(service_models_dir, psb_folder, tmp_path):
     split = tmp_path / "split.json"
     split.write_text(json.dumps({"train": ["0", "10"], "val": ["1", "2", "11", "12"]}))
