@@ -47,7 +47,8 @@ class Settings(BaseSettings):
     """default classification model (empty: ``shapedb-classifier`` when loaded, else the first
     classify model by name)"""
     default_segment_model: str = ""
-    """default segmentation model (empty: the first segment model, by name)"""
+    """default segmentation model (empty: routed by the upload between the segment models with an
+    out-of-distribution threshold, when two or more are loaded; else the first by name)"""
     default_embed_model: str = ""
     """default embedding model of new galleries and ``/v1/embed`` (empty: ``shapedb-posterior``
     when loaded, else ``shapedb-embedder``, else the first embed model by name)"""
