@@ -26,6 +26,7 @@ __all__ = [
     "holey_plate",
     "routed_segmenters",
     "sleep_then_pid",
+    "wait_ready",
     "FORMATS",
 ]
 
@@ -317,3 +318,15 @@ def sleep_then_pid(seconds: float) -> int:
 
     time.sleep(seconds)
     return os.getpid()
+
+
+def wait_ready(client, timeout: float = 180.0) -> None:
+    """Until ``/readyz`` of a ``TestClient`` answers 200 (workers warm)."""
+    import time
+
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if client.get("/readyz").status_code == 200:
+            return
+        time.sleep(0.2)
+    raise AssertionError("service did not become ready")

@@ -10,6 +10,7 @@ import json
 import pytest
 from fastapi.testclient import TestClient
 from service_fixtures import mesh_bytes, routed_segmenters
+from service_fixtures import wait_ready as _wait_ready
 
 from service.app import create_app
 from service.config import Settings
@@ -19,16 +20,6 @@ def _client(models, gallery, **kw):
     settings = Settings(models_dir=models, gallery_dir=gallery, workers=1, max_queue=4,
                         request_timeout_s=60, **kw)
     return TestClient(create_app(settings))
-
-
-def _wait_ready(c):
-    import time
-
-    for _ in range(600):
-        if c.get("/readyz").status_code == 200:
-            return
-        time.sleep(0.1)
-    raise AssertionError("service not ready")
 
 
 @pytest.fixture(scope="module")

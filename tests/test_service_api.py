@@ -4,7 +4,6 @@ pipeline (generated meshes, tiny ONNX models on the real input contract)."""
 from __future__ import annotations
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -19,6 +18,7 @@ from service_fixtures import (
     mesh_bytes,
     quad_obj,
 )
+from service_fixtures import wait_ready as _wait_ready
 
 from remesh.io import load
 from service.answers import part_colors
@@ -26,15 +26,6 @@ from service.app import create_app
 from service.config import Settings
 
 PROBLEM = "application/problem+json"
-
-
-def _wait_ready(client: TestClient, timeout: float = 180.0) -> None:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if client.get("/readyz").status_code == 200:
-            return
-        time.sleep(0.2)
-    raise AssertionError("service did not become ready")
 
 
 @pytest.fixture(scope="module")

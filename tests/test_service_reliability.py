@@ -10,7 +10,7 @@ import time
 
 import trimesh
 from fastapi.testclient import TestClient
-from service_fixtures import mesh_bytes
+from service_fixtures import mesh_bytes, wait_ready
 
 from service.app import create_app
 from service.config import Settings
@@ -30,10 +30,7 @@ def test_a_hung_upload_beside_ordinary_ones(service_models_dir, tmp_path):
     settings = Settings(models_dir=service_models_dir, gallery_dir=tmp_path / "g", workers=2,
                         max_queue=4, request_timeout_s=3.0, max_faces=2_000_000)
     with TestClient(create_app(settings)) as c:
-        for _ in range(1200):  # both workers warm (spawn + numba on a busy box: minutes)
-            if c.get("/readyz").status_code == 200:
-                break
-            time.sleep(0.1)
+        wait_ready(c, timeout=600.0)  # both workers warm (spawn + numba: slow on a busy box)
         assert c.post("/v1/classify", files={"file": ("s.obj", small)}).status_code == 200
         hung: dict = {}
 
