@@ -32,6 +32,7 @@ DATA = ROOT.parent / "shared" / "data"
 BODY = DATA / "human_seg" / "meshes" / "MIT_animation__meshes_bouncing__meshes__mesh_0000.obj"
 PSB = DATA / "psb"
 GALLERY_SHAPES = ("102", "103", "100")  # two chairs and an ant
+CHAIR = "0013"  # a validation chair of splits/coseg_chairs.json
 #: where the README's screenshot comes from (copied by hand into docs/ when the page changes)
 SCREENSHOT = "viewer.png"
 
@@ -167,7 +168,8 @@ def test_segment_a_20k_face_upload_is_coloured_by_part(page, server, body_20k):
     print(f"\nviewer: 24,000-face upload -> coloured render in {ms:.0f} ms")  # reported only
 
     legend = httpx.get(f"{url}/v1/models").json()["models"]
-    legend = next(m for m in legend if m["task"] == "segment")["legend"]
+    legend = next(m for m in legend if m["name"] == "human-seg")["legend"]
+    assert "human-seg" in page.inner_text("#routing")  # the default segmentation chose it
     rows = page.locator("#legend tr[data-part]")
     assert rows.count() == len(legend) == 8
     assert [rows.nth(i).locator("td").nth(1).inner_text() for i in range(8)] == \
@@ -185,6 +187,41 @@ def test_segment_a_20k_face_upload_is_coloured_by_part(page, server, body_20k):
     page.wait_for_selector("#tip:not([hidden])", timeout=5000)
     assert page.inner_text("#tip").split(" (face")[0] in {e["name"] for e in legend}
     assert not page.errors and not page.outside
+
+
+def test_a_chair_shows_its_parts_by_name(page, server):
+    """Without ?model=, a chair goes to the COSEG chair model: its legend names the back, seat
+    and legs in their colours, which the drawing shows, and the page says why that model."""
+    url, _ = server
+    chair = DATA / "coseg" / "chairs" / "meshes" / f"{CHAIR}.obj"
+    _open(page, url)
+    _choose(page, chair)
+    assert page.get_attribute("body", "data-state") == "done", page.inner_text("#error")
+    assert "coseg-chairs" in page.inner_text("#routing")
+    legend = next(m for m in httpx.get(f"{url}/v1/models").json()["models"]
+                  if m["name"] == "coseg-chairs")["legend"]
+    rows = page.locator("#legend tr[data-part]")
+    assert [rows.nth(i).locator("td").nth(1).inner_text() for i in range(rows.count())] == \
+        [e["name"] for e in legend] == ["back", "seat", "legs"]
+    seen = _part_colours_seen(page.locator("#view").screenshot(), legend)
+    assert len(seen) >= 2, seen
+    assert not page.errors and not page.outside
+
+
+def test_a_shape_no_part_model_knows_is_said_plainly(page, server):
+    """A plain sphere is no kind of shape any part model knows: the page says so, with how far
+    it is from each, instead of painting parts on it."""
+    import trimesh
+
+    url, tmp = server
+    path = tmp / "ball.obj"
+    trimesh.creation.icosphere(4).export(path)
+    _open(page, url)
+    _choose(page, path)
+    assert page.get_attribute("body", "data-state") == "error"
+    text = page.inner_text("#error")
+    assert "no-part-model" in text and "human-seg" in text and "coseg-chairs" in text
+    assert not page.outside
 
 
 def test_classify_shows_the_top_classes(page, server):

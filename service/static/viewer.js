@@ -248,7 +248,8 @@ function badges(out) {
 
 function presentSegment(out) {
   const model = state.models[out.model] || {};
-  const legend = model.legend || Object.entries(out.label_names).map(([id, name], i) => ({
+  // the answer's own legend (a model over part sets answers in one of them), else the model's
+  const legend = out.legend || model.legend || Object.entries(out.label_names).map(([id, name], i) => ({
     id: Number(id), name, color: `hsl(${(i * 222.5) % 360} 65% 50%)` }));
   state.labels = Int32Array.from(out.labels);
   state.legend = Object.fromEntries(legend.map((e) => [e.id, e.name]));
