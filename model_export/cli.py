@@ -75,6 +75,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "first gives the remesh settings)")
     e.add_argument("outdir", help="output folder")
     e.add_argument("--name", default=None, help="model name in the manifest")
+    e.add_argument("--label-names", default=None,
+                   help="comma-separated class / part names in output order for the manifest, "
+                   "replacing the checkpoint's (e.g. parts named after training)")
     e.add_argument(
         "--rotations",
         type=int,
@@ -118,8 +121,10 @@ def _export(args: argparse.Namespace) -> int:
     from .export import export_checkpoint, export_ensemble
 
     if len(args.checkpoint) == 1 and not args.posterior_embedding:
+        names = ([n.strip() for n in args.label_names.split(",")]
+                 if args.label_names else None)
         m = export_checkpoint(args.checkpoint[0], args.outdir, name=args.name,
-                              rotations=args.rotations)
+                              rotations=args.rotations, label_names=names)
     else:
         m = export_ensemble(args.checkpoint, args.outdir, name=args.name,
                             rotations=args.rotations,

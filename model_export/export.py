@@ -246,13 +246,20 @@ def checkpoint_metrics(ckpt: dict[str, Any]) -> dict[str, Any]:
 
 
 def export_checkpoint(
-    checkpoint: str | Path, out_dir: str | Path, name: str | None = None, rotations: int = 1
+    checkpoint: str | Path, out_dir: str | Path, name: str | None = None, rotations: int = 1,
+    label_names: list[str] | None = None,
 ) -> Manifest:
     """``subdivnet export``: ``OUT/model.onnx`` + ``OUT/manifest.json`` from a checkpoint.
 
     ``rotations > 1`` (test-time voting over cube rotations, see ``Manifest.rotations``) is only
-    meaningful for a model trained with ``--rotate``, and is refused otherwise."""
+    meaningful for a model trained with ``--rotate``, and is refused otherwise.
+    ``label_names`` replace the checkpoint's names (as many, in output order)."""
     net, ckpt = load_checkpoint_model(checkpoint)
+    if label_names is not None:
+        if len(label_names) != len(ckpt["labels"]):
+            raise ValueError(f"{len(label_names)} label names for the checkpoint's "
+                             f"{len(ckpt['labels'])} outputs")
+        ckpt = {**ckpt, "labels": list(label_names)}
     return _export(net, ckpt, out_dir, name, rotations, checkpoint_metrics(ckpt))
 
 

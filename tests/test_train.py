@@ -447,6 +447,13 @@ def test_export_of_last_checkpoint_states_its_own_epoch(ds2, tmp_path) -> None:
     assert main(["export", str(out / "last.pt"), str(tmp_path / "onnx")]) == 0
     m = Manifest.load(tmp_path / "onnx" / "manifest.json")
     assert m.metrics["epoch"] == 2 and m.metrics["step"] == last["step"]
+    # names given at export (parts named after training) replace the checkpoint's, as many
+    names = [f"kind {i}" for i in range(len(m.labels))]
+    assert main(["export", str(out / "last.pt"), str(tmp_path / "named"),
+                 "--label-names", ",".join(names)]) == 0
+    assert Manifest.load(tmp_path / "named" / "manifest.json").labels == names
+    with pytest.raises(ValueError, match="label names"):
+        main(["export", str(out / "last.pt"), str(tmp_path / "bad"), "--label-names", "one"])
 
 
 def test_pca_frame_is_trained_in_and_exported_into_the_manifest(ds2, tmp_path) -> None:
