@@ -23,11 +23,13 @@ from service.registry import ModelRegistry
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "models"
+COSEG = ("coseg-aliens", "coseg-chairs", "coseg-vases")
 SHIPPED = {"psb-classifier": "classify", "human-seg": "segment", "psb-embedder": "embed",
            "shapedb-classifier": "classify", "shapedb-embedder": "embed",
-           "shapedb-posterior": "embed"}
-#: what a request without ``?model=`` gets (``service.registry.PREFERRED_DEFAULTS``)
-DEFAULTS = {"classify": "shapedb-classifier", "segment": "human-seg", "embed": "shapedb-posterior"}
+           "shapedb-posterior": "embed", **{n: "segment" for n in COSEG}}
+#: what a request without ``?model=`` gets (``service.registry.PREFERRED_DEFAULTS``; segment:
+#: routed by the upload between the part models)
+DEFAULTS = {"classify": "shapedb-classifier", "segment": "route", "embed": "shapedb-posterior"}
 N_CLASSES = {"psb-classifier": 18, "shapedb-classifier": 69}
 DATA = ROOT.parent / "shared" / "data"
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"{DATA} (shared data) is absent")
@@ -40,6 +42,10 @@ def registry() -> ModelRegistry:
 
 def test_the_everyday_object_models_are_served_by_default(registry) -> None:
     for task, name in DEFAULTS.items():
+        if name == "route":
+            assert [e.name for e in registry.segment_candidates()] == sorted(
+                n for n, t in SHIPPED.items() if t == task)
+            continue
         entry = registry.resolve(task)
         assert entry.name == name and entry.task == task
     assert registry.defaults() == DEFAULTS  # what GET /v1/models says under `defaults`
@@ -64,7 +70,7 @@ def test_answers_through_the_service_pipeline(registry, name) -> None:
         from remesh.io import load
 
         assert len(out.labels) == len(load(data, "obj")[1])
-        assert set(out.labels) <= set(m.label_ids) == set(range(1, 9))
+        assert set(out.labels) <= set(m.label_ids) == set(range(1, len(m.labels) + 1))
     else:
         emb = np.asarray(out.embedding)
         assert emb.shape == (m.embedding_dim,) and abs(np.linalg.norm(emb) - 1.0) < 1e-5
@@ -79,6 +85,7 @@ SERVED_WITH = {
     "psb-embedder": {"fold_retry", "tiny_edge_chart", "input_fold_retry"},
     "shapedb-embedder": {"fold_retry", "tiny_edge_chart", "input_fold_retry"},
     "shapedb-posterior": {"fold_retry", "tiny_edge_chart", "input_fold_retry"},
+    **{n: {"fold_retry", "tiny_edge_chart", "input_fold_retry"} for n in COSEG},
 }
 
 
@@ -285,6 +292,28 @@ def test_segmenter_known_answers_in_any_orientation(registry, name, seed) -> Non
     assert set(labels.tolist()) == set(truth.tolist()) == set(range(1, 9))  # every part found
 
 
+#: COSEG validation meshes (``splits/coseg_<set>.json``) and the least share of their faces
+#: labelled right by one remeshing, as uploaded and turned (when written: vases 0153 0.982 /
+#: 0.982, 0044 0.990 / 0.990; aliens 66 0.985 / 0.937, 147 0.987 / 0.861)
+COSEG_KNOWN = {("coseg-vases", "0153"): 0.95, ("coseg-vases", "0044"): 0.95,
+               ("coseg-aliens", "66"): 0.90, ("coseg-aliens", "147"): 0.82}
+
+
+@needs_data
+@pytest.mark.parametrize(("name", "stem"), sorted(COSEG_KNOWN))
+@pytest.mark.parametrize("seed", [None, 7])
+def test_coseg_known_answers_in_any_orientation(registry, name, stem, seed) -> None:
+    folder = DATA / "coseg" / name.removeprefix("coseg-")
+    path = folder / "meshes" / f"{stem}.obj"
+    data, kind = (path.read_bytes(), "obj") if seed is None else _turned(path, seed)
+    e = registry.resolve("segment", name)
+    ans = run_job(make_job(e, "segment", data, kind)).answer
+    truth = np.loadtxt(folder / "face_labels" / f"{stem}.txt", dtype=np.int64)
+    assert (np.asarray(ans.labels) == truth).mean() >= COSEG_KNOWN[name, stem]
+    assert ans.label_names == {str(i): n for i, n in zip(e.manifest.label_ids,
+                                                        e.manifest.labels, strict=True)}
+
+
 def _degenerate() -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Inputs that mean nothing to a model trained on real shapes."""
     import trimesh
@@ -302,10 +331,11 @@ def _degenerate() -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 
 #: cross-fitted ECE of each calibrated model's default answers (issue bar 0.05)
-ECE_BAR = {"psb-classifier": 0.05, "human-seg": 0.05, "shapedb-classifier": 0.05}
+ECE_BAR = {"psb-classifier": 0.05, "human-seg": 0.05, "shapedb-classifier": 0.05,
+           **{n: 0.05 for n in COSEG}}
 
 
-@pytest.mark.parametrize("name", ["psb-classifier", "human-seg", "shapedb-classifier"])
+@pytest.mark.parametrize("name", ["psb-classifier", "human-seg", "shapedb-classifier", *COSEG])
 def test_degenerate_inputs_are_flagged_and_real_shapes_are_not(registry, name) -> None:
     """Calibrated models say when an upload is unlike what they know: a lone triangle, a plain
     sphere or box and a noise blob come back ``in_distribution: false``."""
@@ -325,6 +355,43 @@ def test_degenerate_inputs_are_flagged_and_real_shapes_are_not(registry, name) -
         ans = run_job(make_job(e, e.task, data, "ply", seeds=(0, 1))).answer
         assert ans.in_distribution is False, (name, what)
         assert 0.0 < ans.confidence <= 1.0
+
+
+def _soup(seed: int) -> bytes:
+    """500 random triangles on 300 Gaussian points (a triangle soup), as PLY."""
+    from remesh.io import export_bytes
+
+    rng = np.random.default_rng(seed)
+    v, f = rng.normal(size=(300, 3)), rng.integers(0, 300, size=(500, 3))
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    return export_bytes(v, f, "ply")
+
+
+@pytest.mark.parametrize("name", ["human-seg", *COSEG])
+def test_part_models_flag_triangle_soups(registry, name) -> None:
+    e = registry.resolve("segment", name)
+    for seed in range(3):
+        assert run_job(make_job(e, "segment", _soup(seed), "ply")).answer.in_distribution is False
+
+
+def test_no_part_model_for_what_none_of_them_knows(registry) -> None:
+    """The default segmentation gives no parts to a lone triangle, a sphere, a box, a noise
+    blob or a triangle soup: 422 no-part-model, every candidate's score beyond its threshold."""
+    from remesh.errors import NoPartModelError
+    from remesh.io import export_bytes
+    from service.jobs import RouteCandidate
+
+    cands = tuple(RouteCandidate(e.name, str(e.path), e.manifest)
+                  for e in registry.segment_candidates())
+    inputs = {k: export_bytes(v.astype(np.float64), f, "ply") for k, (v, f) in
+              _degenerate().items()} | {"soup": _soup(0)}
+    for what, data in inputs.items():
+        job = make_job(registry.entries[cands[0].model], "segment", data, "ply",
+                       candidates=cands)
+        with pytest.raises(NoPartModelError) as err:
+            run_job(job)
+        ratios = [c["ood_ratio"] for c in err.value.routing["candidates"]]
+        assert min(ratios) > 1.0 and ratios == sorted(ratios), what
 
 
 @needs_data

@@ -60,9 +60,12 @@ def test_model_figures_match_what_the_service_serves():
         assert f"{_pct(cls['accuracy'])} with one remeshing" in rows[name]
     top5 = reg.entries["shapedb-classifier"].evaluation()["top5_voted"]
     assert f"top-5 {_pct(top5)}" in rows["shapedb-classifier"]
-    seg = reg.entries["human-seg"].evaluation()
-    assert f"{_pct(seg['face_accuracy_voted'])} per-face accuracy" in rows["human-seg"]
-    assert f"({seg['votes']} votes)" in rows["human-seg"]
+    for name in ("human-seg", "coseg-aliens", "coseg-chairs", "coseg-vases"):
+        seg = reg.entries[name].evaluation()
+        assert f"{_pct(seg['face_accuracy_voted'])} per-face accuracy" in rows[name], name
+        assert f"({seg['votes']} votes)" in rows[name], name
+        turned = json.loads((ROOT / "models" / name / "evaluation_so3.json").read_text())
+        assert f"{_pct(turned['face_accuracy_voted'])} under random SO(3) turns" in rows[name]
     emb = reg.entries["psb-embedder"].evaluation()
     one, two = emb["single"], emb["voted"]
     assert f"NN {one['nn']:.2f}, mAP {one['map']:.2f} with one remeshing" in rows["psb-embedder"]
@@ -80,7 +83,8 @@ def test_calibration_figures_match_the_manifests():
     reg = ModelRegistry.load(ROOT / "models")
     rows = {m: line for line in README.splitlines()
             if (m := (re.match(r"^\| `([\w-]+)` \|", line) or [None, None])[1])}
-    for name in ("psb-classifier", "human-seg", "shapedb-classifier"):
+    for name in ("psb-classifier", "human-seg", "shapedb-classifier", "coseg-aliens",
+                 "coseg-chairs", "coseg-vases"):
         cal = reg.entries[name].manifest.calibration
         # the honest figure: each half of the shapes scored with the T fitted on the other half
         assert f"ECE {cal['ece_after_cross_fitted']:.3f} after scaling" in rows[name], name
