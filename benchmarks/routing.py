@@ -6,7 +6,8 @@ where the folder has a ``labels.csv``, through the service's own job path (``run
     python -m benchmarks.routing [--models models] [--turn none|so3] [--workers 2] \\
         FOLDER[:SPLIT.json] ...
 
-``FOLDER:SPLIT.json`` takes the split's ``val`` shapes only. Each row also gives the median of
+``FOLDER`` holds ``meshes/`` (or the mesh files themselves); ``FOLDER:SPLIT.json`` takes the
+split's ``val`` shapes only. Each row also gives the median of
 every candidate's ``ood_ratio`` (score over threshold: at most 1 is in its distribution).
 """
 
@@ -49,7 +50,8 @@ def _route_one(models: str, path: str, turn: str) -> dict:
 def _shapes(spec: str) -> tuple[str, list[Path], dict[str, str]]:
     folder, _, split = spec.partition(":")
     root = Path(folder)
-    meshes = sorted(p for p in (root / "meshes").iterdir() if p.is_file())
+    where = root / "meshes" if (root / "meshes").is_dir() else root  # test_meshes: files in it
+    meshes = sorted(p for p in where.iterdir() if p.is_file() and p.suffix != ".csv")
     if split:
         keep = {str(i) for i in json.loads(Path(split).read_text())["val"]}
         meshes = [p for p in meshes if p.stem in keep]

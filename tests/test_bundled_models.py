@@ -294,9 +294,11 @@ def test_segmenter_known_answers_in_any_orientation(registry, name, seed) -> Non
 
 #: COSEG validation meshes (``splits/coseg_<set>.json``) and the least share of their faces
 #: labelled right by one remeshing, as uploaded and turned (when written: vases 0153 0.982 /
-#: 0.982, 0044 0.990 / 0.990; aliens 66 0.985 / 0.937, 147 0.987 / 0.861)
+#: 0.982, 0044 0.990 / 0.990; aliens 66 0.985 / 0.937, 147 0.987 / 0.861; chairs 0154 0.998 /
+#: 0.996, 0209 0.988 / 0.988)
 COSEG_KNOWN = {("coseg-vases", "0153"): 0.95, ("coseg-vases", "0044"): 0.95,
-               ("coseg-aliens", "66"): 0.90, ("coseg-aliens", "147"): 0.82}
+               ("coseg-aliens", "66"): 0.90, ("coseg-aliens", "147"): 0.82,
+               ("coseg-chairs", "0154"): 0.96, ("coseg-chairs", "0209"): 0.95}
 
 
 @needs_data
