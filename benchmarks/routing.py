@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import os
 import platform
@@ -25,15 +26,23 @@ from multiprocessing import get_context
 from pathlib import Path
 
 
-def _route_one(models: str, path: str, turn: str) -> dict:
-    from evaluation.calibration import turned_upload
-    from remesh.errors import MeshError, NoPartModelError
-    from service.jobs import RouteCandidate, make_job, run_job
+@functools.cache
+def _candidates(models: str) -> tuple:
+    """The registry's routing candidates, loaded (and validated) once per worker process."""
+    from service.jobs import RouteCandidate
     from service.registry import ModelRegistry
 
     reg = ModelRegistry.load(models)
-    cands = tuple(RouteCandidate(e.name, str(e.path), e.manifest)
-                  for e in reg.segment_candidates())
+    return reg, tuple(RouteCandidate(e.name, str(e.path), e.manifest)
+                      for e in reg.segment_candidates())
+
+
+def _route_one(models: str, path: str, turn: str) -> dict:
+    from evaluation.calibration import turned_upload
+    from remesh.errors import MeshError, NoPartModelError
+    from service.jobs import make_job, run_job
+
+    reg, cands = _candidates(models)
     data, ext = turned_upload(Path(path), turn, Path(path).stem)
     job = make_job(reg.entries[cands[0].model], "segment", data, ext, candidates=cands)
     try:
