@@ -54,5 +54,6 @@ def test_plain_install_serves_the_bundled_models(wheel, tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     where, names = r.stdout.splitlines()[-2:]
     assert Path(where) == target / "subdivnet" / "models"
-    assert names == ("['human-seg', 'psb-classifier', 'psb-embedder', 'shapedb-classifier', "
+    assert names == ("['coseg-aliens', 'coseg-chairs', 'coseg-vases', 'human-seg', "
+                     "'psb-classifier', 'psb-embedder', 'shapedb-classifier', "
                      "'shapedb-embedder', 'shapedb-posterior']")
