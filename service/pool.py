@@ -19,6 +19,7 @@ replacement too. ``on_restart(reason)`` is told why a worker was replaced: ``"ti
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import multiprocessing as mp
 import os
@@ -119,6 +120,8 @@ class WorkerPool:
         if ex is not None:
             ex.stop()
             ex.join()
+            del ex
+            gc.collect()  # the pool's channel locks go now, before the resource tracker looks
         self.ready = False
 
     # --- jobs ---------------------------------------------------------------------------------
