@@ -479,8 +479,8 @@ def _predictions(entry: Any, samples: list[Sample], votes: int, turn: str, worke
     if ray is not None:
         from .ray_backend import predict_on_ray
 
-        yield from predict_on_ray(entry, samples, votes, turn, workers, ray, progress,
-                                  candidates)
+        yield from predict_on_ray(_predict, entry, samples, votes, turn, workers, ray,
+                                  progress, candidates)
         return
     from tqdm import tqdm
 

@@ -29,7 +29,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from .config import Settings
     from .registry import ModelEntry
 
-__all__ = ["Job", "JobReport", "JobResult", "OFFLINE_REMESH_TIMEOUT_S", "ROUTING_RULE",
+__all__ = ["Job", "JobReport", "JobResult", "OFFLINE_REMESH_TIMEOUT_S",
            "RouteCandidate", "make_job", "run_job"]
 
 log = logging.getLogger(__name__)
@@ -37,12 +37,6 @@ log = logging.getLogger(__name__)
 #: the remesher's budget where no request waits (evaluation, warm-up: a cold numba cache
 #: compiles inside the first job); a served request gets ``Settings.remesh_timeout_s``
 OFFLINE_REMESH_TIMEOUT_S = 120.0
-
-
-#: how a segmentation without ``?model=`` picks its model (``Job.candidates``)
-ROUTING_RULE = ("every segmentation model with an out-of-distribution threshold judges the "
-                "upload; the one whose score is lowest relative to its threshold answers, "
-                "when that is at most 1 (in its distribution); else no part model fits")
 
 
 @dataclass(frozen=True)
@@ -78,8 +72,8 @@ class Job:
     raw: bool = False
     #: also return a preview mesh of at most this many faces (gallery adds; 0: none)
     preview_faces: int = 0
-    #: segment without ``?model=``: the models the upload is routed between (ROUTING_RULE);
-    #: the job's own model is then the first of them
+    #: segment without ``?model=``: the models the upload is routed between
+    #: (``registry.ROUTING_RULE``); the job's own model is then the first of them
     candidates: tuple[RouteCandidate, ...] = ()
 
 
@@ -183,6 +177,8 @@ class _Run:
     outputs: Any
     per_input: list[Any]
     summaries: list[Any]
+    #: a routed candidate's plain (JSON, no probabilities) answer, computed while routing
+    answer: Any = None
 
     def segment(self, vertices: Any, faces: Any, job: Job, fmt: str = "json",
                 probabilities: bool = False) -> answers.SegmentAnswer:
@@ -222,15 +218,19 @@ def _run_model(job: Job, m: Manifest, onnx_path: str, vertices: Any, faces: Any,
 
 def _route(job: Job, vertices: Any, faces: Any, timings: dict[str, float],
            remeshed: dict[str, Any], deadline: float) -> tuple[_Run, str, dict[str, Any]]:
-    """Every candidate's out-of-distribution ratio; the lowest answers (ROUTING_RULE), or
-    :class:`remesh.errors.NoPartModelError` when no candidate takes the upload as its own."""
+    """Every candidate's out-of-distribution ratio; the lowest answers
+    (``registry.ROUTING_RULE``), or :class:`remesh.errors.NoPartModelError` when no candidate
+    takes the upload as its own."""
     from remesh.errors import NoPartModelError
+
+    from .registry import ROUTING_RULE
 
     scored = []
     for c in job.candidates:
         run = _run_model(job, c.manifest, c.onnx_path, vertices, faces, timings, remeshed,
                          deadline)
-        ratio = run.segment(vertices, faces, job).ood_ratio
+        run.answer = run.segment(vertices, faces, job)  # json: the answer if this one is chosen
+        ratio = run.answer.ood_ratio
         scored.append((float("inf") if ratio is None else ratio, c.model, run))
     scored.sort(key=lambda t: t[0])
     table = [{"model": name, "ood_ratio": round(r, 4), "in_distribution": bool(r <= 1.0)}
@@ -273,7 +273,9 @@ def _run_job(job: Job) -> JobResult:
                                   features=feats_out, model_dir=model_dir)
     elif job.task == "segment":
         t3 = time.perf_counter()
-        answer = run.segment(vertices, faces, job, job.fmt, job.probabilities)
+        plain = job.fmt == "json" and not job.probabilities
+        answer = (run.answer if plain and run.answer is not None
+                  else run.segment(vertices, faces, job, job.fmt, job.probabilities))
         timings["export"] = time.perf_counter() - t3
     else:
         answer = answers.embed(run.outputs.outputs[job.embedding_output or m.outputs[0].name],

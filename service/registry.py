@@ -24,7 +24,7 @@ from .errors import BadParameterError, ModelNotFoundError
 from .inference import open_session
 from .legend import legend, legends
 
-__all__ = ["ModelEntry", "ModelRegistry", "feature_version"]
+__all__ = ["ModelEntry", "ModelRegistry", "ROUTING_RULE", "feature_version"]
 
 log = logging.getLogger(__name__)
 
@@ -146,6 +146,12 @@ def _validate(name: str, manifest: Manifest, onnx_path: Path, expected_fv: int) 
         raise ManifestError(f"model {name!r}: label_ids and labels differ in length")
 
 
+#: how a segmentation without ``?model=`` picks its model (``Job.candidates``)
+ROUTING_RULE = ("every segmentation model with an out-of-distribution threshold judges the "
+                "upload; the one whose score is lowest relative to its threshold answers, "
+                "when that is at most 1 (in its distribution); else no part model fits")
+
+
 #: the bundled models a task falls back to, the first of them loaded, when no default is
 #: configured (``SUBDIVNET_DEFAULT_*_MODEL``): the everyday-object models, before the first
 #: model of the task by name
@@ -223,7 +229,7 @@ class ModelRegistry:
 
     def segment_candidates(self) -> list[ModelEntry]:
         """The segmentation models a request without ``?model=`` is routed between
-        (``service.jobs.ROUTING_RULE``): every segment model with a mahalanobis
+        (:data:`ROUTING_RULE`): every segment model with a mahalanobis
         out-of-distribution threshold, by name; none (no routing) when a default segment model
         is configured or fewer than two such models are loaded."""
         if "segment" in self._defaults:
@@ -235,8 +241,6 @@ class ModelRegistry:
 
     def routing(self) -> dict[str, Any]:
         """``{task: {"rule", "candidates"}}`` for the tasks routed by the upload (segment)."""
-        from .jobs import ROUTING_RULE
-
         found = self.segment_candidates()
         return {"segment": {"rule": ROUTING_RULE, "candidates": [e.name for e in found]}
                 } if found else {}
