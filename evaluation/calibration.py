@@ -59,7 +59,7 @@ from remesh.metrics import (
     gaussian_fit,
     load_stats,
     mahalanobis,
-    match_probability,
+    ranked_match_probabilities,
     save_stats,
     softmax,
     vote,
@@ -281,7 +281,7 @@ def fit_embed_calibration(queries: np.ndarray, query_labels: Sequence[Any],
     crossed = np.full(s_top.shape, np.nan)  # each answer's hits scored by the other half's fit
     for k in (0, 1):
         other = fit_match(s_top[fold != k], ranks[fold != k], y_top[fold != k])
-        crossed[fold == k] = match_probability(s_top[fold == k], ranks[fold == k], *other)
+        crossed[fold == k] = ranked_match_probabilities(s_top[fold == k], *other)
     shape_of = np.array([names.index(g) for g in groups])
     questions = shape_of[:, None] * len(db) + top  # (shape, hit): the same hit under a turn
     figures: dict[str, Any] = {}

@@ -70,16 +70,17 @@ class Sample:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("evaluate", help="evaluate a model on a labelled folder of meshes")
+    p = sub.add_parser("evaluate", help="evaluate a model on a labelled folder of meshes",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("model", type=Path, help="model folder (model.onnx + manifest.json)")
     p.add_argument("data", type=Path, help="psb-style or human_seg-style folder")
     p.add_argument("--votes", type=int, default=4, help="remeshings per shape (seeds 0..N-1)")
     p.add_argument("--split", type=Path, default=None, help="split JSON (e.g. splits/psb.json)")
     p.add_argument("--subset", default="val", help="key of the split to evaluate (train|val)")
     p.add_argument("--limit", type=int, default=None, help="evaluate at most N shapes")
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--workers", type=int, default=2, help="processes (with --ray: actors)")
     p.add_argument("--rotations", type=int, default=None,
-                   help="test-time rotations per remeshing (default: the manifest's)")
+                   help="test-time rotations per remeshing (None: the manifest's)")
     p.add_argument("--turn", default="none", choices=("none", "axis", "so3"),
                    help="turn each input by a random rotation (seeded by its id) before upload")
     p.add_argument("--calibrate", action="store_true",
@@ -103,9 +104,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "the segmentation models beside MODEL); shapes routed elsewhere count wrong")
     p.set_defaults(handler=_main)
     r = sub.add_parser("replay-calibration",
-                       help="fit a calibration again from answers saved by evaluate --calibrate")
+                       help="fit a calibration again from answers saved by evaluate --calibrate",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     r.add_argument("answers", type=Path, help="the .npz of evaluate --save-answers")
-    r.add_argument("--temperature-score", default=TEMPERATURE_SCORES[0], choices=TEMPERATURE_SCORES)
+    r.add_argument("--temperature-score", default=TEMPERATURE_SCORES[0], choices=TEMPERATURE_SCORES,
+                   help="what the temperatures are fitted by")
     r.add_argument("--write", type=Path, default=None, metavar="MODEL_DIR",
                    help="write the fit into this model's manifest (and its ood.npz)")
     r.set_defaults(handler=_replay_main)

@@ -24,21 +24,30 @@ from pathlib import Path
 from typing import Any
 
 from .config import LATER_FEATURES, RemeshConfig
-from .io import SUPPORTED_FORMATS
 
 __all__ = ["register", "remesh_dataset", "expand_inputs", "remesh_one"]
 
 log = logging.getLogger(__name__)
-_SUFFIXES = tuple(f".{ext}" for ext in SUPPORTED_FORMATS)
+
+
+def _suffixes() -> tuple[str, ...]:
+    from .io import SUPPORTED_FORMATS  # (trimesh: loaded when a command runs, not for --help)
+
+    return tuple(f".{ext}" for ext in SUPPORTED_FORMATS)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("remesh", help="remesh meshes to Loop subdivision sequence connectivity")
+    p = sub.add_parser("remesh", help="remesh meshes to Loop subdivision sequence connectivity",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                       description="Remesh every mesh given (files, folders of meshes) with "
+                       "each seed; exit status 0 all remeshed, 1 some failed (each reason "
+                       "printed, and in OUT/report.json), 2 nothing to do (a missing path).")
     p.add_argument("inputs", nargs="+", help="mesh files or folders of meshes")
     p.add_argument("--base", type=int, default=RemeshConfig.base_faces, help="base faces F_0")
     p.add_argument("--depth", type=int, default=RemeshConfig.depth, help="subdivision depth D")
     p.add_argument("--seeds", type=int, default=1, help="remeshings per input (seeds 0..N-1)")
-    p.add_argument("--work-faces", type=int, default=RemeshConfig.work_faces)
+    p.add_argument("--work-faces", type=int, default=RemeshConfig.work_faces,
+                   help="faces the input is simplified to before the base mesh is made")
     p.add_argument("--timeout", type=float, default=RemeshConfig.timeout_s,
                    help="seconds per remesh")
     p.add_argument("--no-fold-retry", action="store_true",
@@ -51,7 +60,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="trigger and choose the fold retry by the remesher's own check only, "
                         "one retry (RemeshConfig.input_fold_retry; the remesher before it)")
     p.add_argument("--out", required=True, type=Path, help="output folder")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="processes (this machine's cores)")
     p.add_argument("--save-mesh", action="store_true", help="also write the finest level as OBJ")
     p.add_argument("--ray", default=None, metavar="ADDRESS",
                    help="run on a Ray cluster (auto | local | ray://host:10001); inputs may "
@@ -63,16 +73,19 @@ def expand_inputs(inputs: list[str]) -> list[Path | str]:
     """Files as given, folders expanded to their mesh files (sorted by name); a URI
     (``s3://...``, ``file://...``: :mod:`batch.uris`) stays a string."""
     out: list[Path | str] = []
+    suffixes = _suffixes()
     for item in inputs:
         if "://" in str(item):
             from batch.uris import list_files
 
             suffix = Path(str(item)).suffix.lower()
-            out += [item] if suffix in _SUFFIXES else list_files(item, _SUFFIXES)
+            out += [item] if suffix in suffixes else list_files(item, suffixes)
             continue
         p = Path(item)
+        if not p.exists():
+            raise FileNotFoundError(f"no such file or folder: {p}")
         if p.is_dir():
-            out += sorted(q for q in p.iterdir() if q.suffix.lower() in _SUFFIXES)
+            out += sorted(q for q in p.iterdir() if q.suffix.lower() in suffixes)
         else:
             out.append(p)
     return out
@@ -246,5 +259,10 @@ def _main(args: argparse.Namespace) -> int:
         log.error("%s", e)
         return 2
     ok = sum(r["status"] == "ok" for r in rows)
+    for r in rows:  # each failure's reason, not only a count (also in OUT/report.json)
+        if r["status"] != "ok":
+            err = r.get("error") or {}
+            log.error("failed: %s seed %s: %s: %s", r["input"], r["seed"], err.get("type"),
+                      err.get("message"))
     log.info("remeshed %d/%d (%s)", ok, len(rows), json.dumps(asdict(config)))
     return 0 if ok == len(rows) else 1

@@ -182,9 +182,13 @@ def _validated(vertices: np.ndarray, faces: np.ndarray, ft: str) -> tuple[np.nda
         raise MeshParseError(f"{bad} vertices have NaN or infinite coordinates")
     lo, hi = int(faces.min()), int(faces.max())
     if lo < 0 or hi >= len(vertices):
+        # in the file's own numbering: OBJ counts vertices from 1, the other formats from 0
+        first = 1 if ft == "obj" else 0
+        bad = lo if lo < 0 else hi
         raise MeshParseError(
-            f"face index out of range: expected [0, {len(vertices)}), got [{lo}, {hi}]"
-        )
+            f"face index out of range: the {ft.upper()} file has {len(vertices)} vertices, "
+            f"numbered {first}..{len(vertices) - 1 + first}, and a face uses vertex "
+            f"{bad + first}")
     return vertices, faces
 
 

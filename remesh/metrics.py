@@ -26,6 +26,7 @@ __all__ = [
     "gaussian_fit",
     "fit_match",
     "match_probability",
+    "ranked_match_probabilities",
     "MATCH_TERMS",
     "Calibration",
     "load_stats",
@@ -241,6 +242,19 @@ def match_probability(similarities: Any, ranks: Any, slope: float, intercept: fl
     return expit(slope * s + intercept + rank * np.log(np.maximum(r, 1.0)))
 
 
+def ranked_match_probabilities(similarities: Any, slope: float, intercept: float,
+                               rank: float = 0.0) -> np.ndarray:
+    """:func:`match_probability` of hits listed best first (``similarities [..., K]``, ranks
+    1..K along the last axis), made non-increasing down the list by a running minimum. The
+    fitted rank term is positive on the shipped embedders (at one cosine, a later hit sits in
+    a denser, more often same-class neighbourhood), so two hits of nearly equal cosine came out
+    surer the lower they ranked; a list a user reads top down must not promise more further
+    down, and the minimum only ever lowers a probability, to its better-ranked neighbour's."""
+    s = np.asarray(similarities, dtype=np.float64)
+    ranks = np.arange(1, s.shape[-1] + 1) if s.ndim else np.ones(())
+    return np.minimum.accumulate(match_probability(s, ranks, slope, intercept, rank), axis=-1)
+
+
 def fit_match(similarities: np.ndarray, ranks: np.ndarray, same: np.ndarray
               ) -> tuple[float, float, float]:  # fmt: skip
     """Platt scaling (Platt 1999) of search hits: ``(slope, intercept, rank)`` of the logistic
@@ -359,11 +373,11 @@ class Calibration:
 
     def match_probabilities(self, similarities: Sequence[float]) -> list[float] | None:
         """Search hits' cosines, best first -> the probability of each that it is of the
-        query's class; None for a model without a match calibration."""
+        query's class (:func:`ranked_match_probabilities`); None for a model without a match
+        calibration."""
         if self.match is None:
             return None
-        s = list(similarities)
-        return [float(p) for p in match_probability(s, np.arange(1, len(s) + 1), *self.match)]
+        return [float(p) for p in ranked_match_probabilities(list(similarities), *self.match)]
 
     def in_distribution(self, logits: np.ndarray | None, features: np.ndarray | None = None
                         ) -> bool | None:  # fmt: skip

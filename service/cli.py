@@ -105,7 +105,8 @@ def index_folder(folder: Path | list[Path], gallery: str, model: str | None = No
     """Embed every mesh of ``folder`` (a folder, a file, or a list of them: :func:`mesh_files`)
     and upsert it with a preview into ``gallery`` (id: the file stem), created if missing
     (only once the paths hold meshes). Uses the settings' store and models; returns counts
-    ``{"added", "failed", "out_of_distribution"}`` (the last: added shapes whose answer says
+    ``{"added", "failed", "failures", "out_of_distribution"}`` (``gallery.base.fill_counts``;
+    the last: added shapes whose answer says
     ``in_distribution: false``, each logged by id). ``ray``: the same job on a Ray cluster at
     that address (``service.gallery_ray``; ``folder`` one folder or URI)."""
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
@@ -115,7 +116,7 @@ def index_folder(folder: Path | list[Path], gallery: str, model: str | None = No
 
     from remesh.errors import MeshError
 
-    from .gallery.base import check_name, count_unlike
+    from .gallery.base import check_name, count_failure, count_unlike, fill_counts
     from .gallery.commands import gallery_entry, mesh_files, open_all
     from .gallery.previews import PREVIEW_FACES
     from .jobs import Job, make_job, run_job
@@ -136,7 +137,7 @@ def index_folder(folder: Path | list[Path], gallery: str, model: str | None = No
 
             return add_on_ray(str(paths[0]), store, gallery, entry, settings, metadata, workers,
                               ray)
-        counts = {"added": 0, "failed": 0, "out_of_distribution": 0}
+        counts = fill_counts()
         n = workers or settings.workers
 
         def job(p: Path) -> Job | None:
@@ -148,8 +149,7 @@ def index_folder(folder: Path | list[Path], gallery: str, model: str | None = No
                 return None
 
         def failed(p: Path, e: Exception) -> None:  # one bad file does not stop the run
-            log.warning("%s: %s", p, e)
-            counts["failed"] += 1
+            count_failure(counts, p.stem, str(p), type(e).__name__, str(e))
 
         def collect(fut: Future, p: Path) -> None:
             try:

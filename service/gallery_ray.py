@@ -20,7 +20,7 @@ from batch.ray_runner import RayPool, TaskFailure
 from batch.uris import list_files, name_of, read_bytes
 
 from .errors import ShapeNotFoundError
-from .gallery.base import count_unlike
+from .gallery.base import count_failure, count_unlike, fill_counts
 
 if TYPE_CHECKING:  # pragma: no cover
     from .config import Settings
@@ -66,7 +66,7 @@ def add_on_ray(location: str, store: GalleryStore, gallery: str, entry: ModelEnt
                address: str, batch_size: int = BATCH_SIZE) -> dict[str, int]:
     """Embed every mesh under ``location`` not yet in ``gallery`` on the Ray cluster at
     ``address``; returns counts ``{"added", "failed", "out_of_distribution", "skipped",
-    "retried"}`` (``gallery.base.count_unlike``). The remesher
+    "retried"}`` (``gallery.base.fill_counts``). The remesher
     stops itself after ``settings.remesh_timeout_s``; a job still running after twice the
     request timeout + 30 s is a hang: its worker is killed and the mesh retried."""
     from .upload import FORMATS
@@ -74,8 +74,7 @@ def add_on_ray(location: str, store: GalleryStore, gallery: str, entry: ModelEnt
 
     files = list_files(str(location), tuple(f".{f}" for f in FORMATS), recursive=True)
     todo = [f for f in files if not _stored(store, gallery, PurePosixPath(f).stem)]
-    counts = {"added": 0, "failed": 0, "out_of_distribution": 0,
-              "skipped": len(files) - len(todo), "retried": 0}
+    counts = {**fill_counts(), "skipped": len(files) - len(todo), "retried": 0}
     batch: list[tuple[str, list[float], dict[str, Any]]] = []
 
     def flush() -> None:
@@ -92,12 +91,11 @@ def add_on_ray(location: str, store: GalleryStore, gallery: str, entry: ModelEnt
                                     total=len(todo)):
                 if isinstance(out, TaskFailure):
                     out = {"error": {"type": out.type, "message": out.message}}
-                if "error" in out:  # one bad file does not stop the run
-                    log.warning("%s: %s: %s", name_of(f), out["error"]["type"],
-                                out["error"]["message"])
-                    counts["failed"] += 1
-                    continue
                 sid = PurePosixPath(f).stem
+                if "error" in out:  # one bad file does not stop the run
+                    count_failure(counts, sid, name_of(f), out["error"]["type"],
+                                  out["error"]["message"])
+                    continue
                 batch.append((sid, out["embedding"], {"file": name_of(f), **metadata.get(sid, {})}))
                 count_unlike(counts, sid, out.get("in_distribution"))
                 if len(batch) >= batch_size:

@@ -108,7 +108,9 @@ class WorkerPool:
         if errors:
             log.error("worker warm-up failed: %r", errors[0])
             return
-        log.info("%d workers warm in %.1f s (pids %s)", len(set(results)),
+        # every worker warms itself in its initializer (init_worker); the warm-up jobs only wait
+        # for that, and two of them may land on the same worker: the count is the pool's size
+        log.info("%d workers warm in %.1f s (warm-up answered by pids %s)", self.workers,
                  time.monotonic() - t0, sorted(set(results)))
         self.ready = True
 

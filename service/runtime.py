@@ -15,7 +15,7 @@ from typing import Any
 from .config import Settings
 from .errors import BadParameterError
 from .gallery import GalleryStore
-from .gallery.base import hit_dicts
+from .gallery.base import hit_dicts, search_excluding
 from .gallery.previews import PREVIEW_FACES, PreviewStore
 from .jobs import JobResult, RouteCandidate, make_job, run_job
 from .legend import face_shares, glb_with_extras, legend
@@ -105,14 +105,13 @@ class Runtime:
     async def classify(self, data: bytes, file_type: str, model: str | None, votes: int = 1,
                        top_k: int = 5) -> dict[str, Any]:
         self._check_votes(votes)
-        top_k = max(1, min(top_k, self.settings.max_top_k))
+        _check_range("top_k", top_k, 1, self.settings.max_top_k)
         entry = self.registry.resolve("classify", model)
         return await self._run("classify", entry, data, file_type,
                                seeds=tuple(range(votes)), top_k=top_k)
 
     def _check_votes(self, votes: int) -> None:
-        if not 1 <= votes <= self.settings.max_votes:
-            raise BadParameterError(f"votes must be in [1, {self.settings.max_votes}], got {votes}")
+        _check_range("votes", votes, 1, self.settings.max_votes)
 
     async def segment(self, data: bytes, file_type: str, model: str | None, fmt: str = "json",
                       probabilities: bool = False, votes: int = 1) -> dict[str, Any]:
@@ -150,13 +149,10 @@ class Runtime:
                                         entry.manifest.output_version))
 
     def _gallery_model(self, info: Any) -> str:
-        """The embedding model for ``info``, refused when the gallery was filled by another
-        model or another version of it (``gallery.base.check_model``)."""
-        from .gallery.base import check_model
+        """The embedding model for ``info`` (``gallery.base.gallery_model``)."""
+        from .gallery.base import gallery_model
 
-        entry = self.registry.resolve("embed", info.model or None)
-        check_model(info, entry.name, entry.manifest.output_version)
-        return entry.name
+        return gallery_model(self.registry, info).name
 
     async def list_galleries(self) -> list[dict[str, Any]]:
         return [asdict(g) for g in await self._store("list_galleries")]
@@ -205,7 +201,7 @@ class Runtime:
         """Top-k by an uploaded mesh (embedded with the gallery's model) or a stored id; a
         search by id is one store call (one thread hop) and leaves the query shape itself out
         of the hits unless ``include_query``."""
-        k = max(0, min(k, self.settings.max_top_k))
+        _check_range("k", k, 0, self.settings.max_top_k)
         query: list[float] | None = None
         extra: dict[str, Any] = {}
         if data is not None and file_type is not None:
@@ -221,11 +217,9 @@ class Runtime:
             g = self.store.get_gallery(gallery)
             q = query if query is not None else self.store.get(gallery, str(shape_id)).embedding
             t0 = time.perf_counter()  # the search alone
-            if query is not None or include_query:
-                found = self.store.search(gallery, q, k, flt)
-            else:  # one more, then the query shape itself left out
-                found = [h for h in self.store.search(gallery, q, k + 1, flt)
-                         if h.id != shape_id][:k]
+            own = query is not None or include_query  # else the query shape itself left out
+            found = search_excluding(self.store, gallery, q, k, flt,
+                                     None if own else str(shape_id))
             return g, found, time.perf_counter() - t0
 
         loop = asyncio.get_running_loop()
@@ -233,3 +227,11 @@ class Runtime:
         self.metrics.search.observe(dt)
         out = hit_dicts(hits, self.registry.gallery_calibration(info))
         return {"hits": out, "model": info.model, "search_ms": 1000.0 * dt, **extra}
+
+
+def _check_range(name: str, value: int, low: int, high: int) -> None:
+    """The one rule for a request's counts (``votes``, ``top_k``, ``k``): a value outside
+    ``[low, high]`` (``high`` from the settings, ``SUBDIVNET_MAX_*``) is a 422 that says the
+    range, never silently cut."""
+    if not low <= value <= high:
+        raise BadParameterError(f"{name} must be in [{low}, {high}], got {value}")

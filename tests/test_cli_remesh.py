@@ -81,3 +81,40 @@ def test_remesh_cli_without_the_later_features_records_it(tmp_path):
     assert cfg["input_fold_retry"] is False
     rows = json.loads((out / "report.json").read_text())
     assert [r["status"] for r in rows] == ["ok"]
+
+
+def test_remesh_of_a_missing_path_is_one_line_and_creates_nothing(tmp_path, caplog):
+    out = tmp_path / "out"
+    assert main(["remesh", str(tmp_path / "nonexistent.obj"), "--out", str(out)]) == 2
+    assert not out.exists()
+    (msg,) = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+    assert "no such file or folder" in msg and "nonexistent.obj" in msg
+    assert not any(r.exc_info for r in caplog.records)  # no traceback
+
+
+def test_remesh_prints_each_failure_with_its_reason(tmp_path, caplog):
+    src = tmp_path / "in"
+    src.mkdir()
+    (src / "junk.stl").write_bytes(b"solid nothing\nthis is not an stl\n")
+    trimesh.creation.icosphere(2).export(src / "ball.obj")
+    assert main(["remesh", str(src), "--base", "32", "--depth", "1", "--out",
+                 str(tmp_path / "out"), "--workers", "1"]) == 1
+    (line,) = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+    row = next(r for r in json.loads((tmp_path / "out" / "report.json").read_text())
+               if r["status"] != "ok")
+    assert "junk.stl" in line and row["error"]["type"] in line
+    assert row["error"]["message"] in line
+
+
+def test_help_of_remesh_and_evaluate_shows_the_defaults(capsys):
+    import pytest
+
+    for command, flags in (("remesh", ("--base", "--depth", "--seeds", "--timeout",
+                                       "--work-faces", "--workers")),
+                           ("evaluate", ("--votes", "--subset", "--workers", "--turn"))):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        blocks = capsys.readouterr().out.split("\n  -")  # one per option, after the usage
+        for flag in flags:
+            (block,) = [b for b in blocks if b.startswith(f"{flag[1:]} ")]
+            assert "(default:" in " ".join(block.split()), (command, flag)

@@ -244,6 +244,19 @@ def test_fuzz_only_mesh_errors(ft: str) -> None:
         assert ff.min() >= 0 and ff.max() < len(vv) and np.isfinite(vv).all()
 
 
+@pytest.mark.parametrize(("ft", "data", "said"), [
+    ("obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n", "numbered 1..3, and a face uses vertex 9"),
+    ("off", b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 8\n",
+     "numbered 0..2, and a face uses vertex 8"),
+])
+def test_a_bad_face_index_is_said_in_the_files_own_numbering(ft: str, data: bytes,
+                                                             said: str) -> None:
+    """OBJ counts vertices from 1 (``f 1 2 9`` names vertex 9, not 8), OFF from 0."""
+    with pytest.raises(MeshParseError, match="face index out of range") as e:
+        load(data, ft)
+    assert said in str(e.value)
+
+
 def test_save_obj_exact(tmp_path: Path) -> None:
     v, f = meshgen.duplicated_vertices(1)  # duplicated positions must not be merged
     v = v + np.random.default_rng(0).normal(scale=1e-3, size=v.shape)

@@ -157,6 +157,26 @@ def test_match_calibration_recovers_the_logistic_it_was_drawn_from() -> None:
         fit_match(s[:10], r[:10], np.zeros(10, dtype=bool))
 
 
+def test_match_probabilities_never_rise_down_the_hit_list() -> None:
+    """With the rank term positive (as fitted on the shipped embedders), two hits of nearly
+    equal cosine (1.000, 0.998) came out 0.72 then 0.84: the list is made non-increasing by a
+    running minimum, which only lowers a probability to its better-ranked neighbour's."""
+    from remesh.metrics import Calibration, match_probability, ranked_match_probabilities
+
+    w = (11.0, -9.4, 0.36)  # shapedb-embedder's fit
+    s = [1.0, 0.999, 0.998, 0.997, 0.5]
+    raw = match_probability(s, np.arange(1, 6), *w)
+    assert raw[1] > raw[0]  # the defect: as fitted, a later near-tie is surer
+    got = Calibration.from_manifest({"match": dict(zip(("slope", "intercept", "rank"), w,
+                                                       strict=True))}).match_probabilities(s)
+    assert all(a >= b for a, b in zip(got, got[1:], strict=False))
+    assert got[0] == pytest.approx(raw[0]) and got[-1] == pytest.approx(raw[-1])
+    assert np.all(np.asarray(got) <= raw + 1e-12)
+    batch = ranked_match_probabilities(np.array([s, s[::-1]]), *w)  # rows of hit lists
+    np.testing.assert_allclose(batch[0], got)
+    assert np.all(np.diff(batch, axis=1) <= 0)
+
+
 @pytest.mark.parametrize("bad", [{"slope": -1.0, "intercept": 0.0}, {"slope": 2.0},
                                  {"slope": "2", "intercept": 0.0}, [2.0, 0.0],
                                  {"slope": float("nan"), "intercept": 0.0},

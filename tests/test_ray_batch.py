@@ -159,7 +159,9 @@ def test_gallery_add_on_ray_with_a_killed_worker_matches_local(service_models_di
     monkeypatch.setenv("SUBDIVNET_GALLERY_DIR", str(tmp_path / "gallery"))
     meta = {"m1": {"class": "Torus"}}
     local = index_folder(folder, "local", metadata=meta, workers=2)
+    failures = local.pop("failures")
     assert local == {"added": 11, "failed": 1, "out_of_distribution": 0}
+    assert [f["id"] for f in failures] == ["broken"] and failures[0]["message"]
 
     done = threading.Event()
     killer = threading.Thread(target=_kill_one_worker, args=("gallery-", done), daemon=True)
@@ -172,15 +174,17 @@ def test_gallery_add_on_ray_with_a_killed_worker_matches_local(service_models_di
     assert counts["retried"] >= 1, "the worker was not killed during a job"
     assert {k: counts[k] for k in ("added", "failed", "skipped")} == {
         "added": 11, "failed": 1, "skipped": 0}
+    assert [f["id"] for f in counts["failures"]] == ["broken"]
     ids = [f"m{i}" for i in range(10)] + ["ring"]
     n_local, want = _gallery("local", ids)
     n_ray, got = _gallery("onray", ids)  # every id is there (none lost) ...
     assert n_local == n_ray == 11  # ... and none twice
     for sid, shape in want.items():
         assert got[sid].embedding == shape.embedding and got[sid].metadata == shape.metadata
-    assert index_folder(str(folder), "onray", workers=2, ray="auto") == {
-        "added": 0, "failed": 1, "out_of_distribution": 0, "skipped": 11,
-        "retried": 0}  # a rerun skips what is stored
+    again = index_folder(str(folder), "onray", workers=2, ray="auto")
+    assert [f["id"] for f in again.pop("failures")] == ["broken"]
+    assert again == {"added": 0, "failed": 1, "out_of_distribution": 0, "skipped": 11,
+                     "retried": 0}  # a rerun skips what is stored
 
 
 def test_gallery_add_bad_locations_are_clear_errors(service_models_dir, tmp_path, monkeypatch,

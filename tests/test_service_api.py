@@ -308,6 +308,25 @@ def test_422_votes_limit(strict):
              "bad-parameter")
 
 
+def test_counts_over_their_limit_are_one_rule_a_422_that_says_the_range(strict):
+    """``votes``, ``top_k`` and ``k`` over the settings' limit are each refused with the range
+    (``k=1000`` used to be cut to 100 silently while ``votes=1000`` was a 422), and the API
+    schema says so."""
+    up = _up(mesh_bytes("obj", subdivisions=1), "s.obj")
+    for url, what in (("/v1/classify?votes=1000", "votes must be in [1, 3], got 1000"),
+                      ("/v1/classify?top_k=1000", "top_k must be in [1, 100], got 1000")):
+        assert _problem(strict.post(url, files=up), 422, "bad-parameter")["detail"] == what
+    assert strict.post("/v1/galleries", json={"name": "lim"},
+                       headers={"X-API-Key": "s3cret"}).status_code == 201
+    body = _problem(strict.post("/v1/galleries/lim/search?id=x&k=1000",
+                                headers={"X-API-Key": "s3cret"}), 422, "bad-parameter")
+    assert body["detail"] == "k must be in [0, 100], got 1000"
+    params = {p["name"]: p for op in strict.get("/openapi.json").json()["paths"].values()
+              for m in op.values() for p in m.get("parameters", [])}
+    for name in ("votes", "top_k", "k"):
+        assert "more is a 422" in params[name]["description"], name
+
+
 def test_504_remesh_budget(strict):
     data = mesh_bytes("obj", subdivisions=2)  # 320 faces, under the face limit
     _problem(strict.post("/v1/classify", files=_up(data, "s.obj")), 504, "remesh-timeout")

@@ -148,13 +148,36 @@ def test_gallery_add_refuses_bad_paths_and_creates_nothing(cli_env, capsys):
     assert _cli(capsys, "list") == (0, [])
 
 
+def test_gallery_add_names_each_failed_file_and_why(cli_env, capsys):
+    """A failed file is listed by id with its reason in the JSON answer, not only counted."""
+    (cli_env / "ring.obj").write_bytes(mesh_bytes("obj", "torus"))
+    (cli_env / "broken.off").write_bytes(b"OFF\n3 1 0\n0 0 0\n")
+    rc, out = _cli(capsys, "add", str(cli_env / "ring.obj"), str(cli_env / "broken.off"),
+                   "--gallery", "g", "--workers", "1")
+    assert rc == 0 and out["added"] == 1 and out["failed"] == 1
+    (bad,) = out["failures"]
+    assert bad["id"] == "broken" and bad["file"].endswith("broken.off")
+    assert bad["type"].endswith("Error") and bad["message"]
+
+
+def test_gallery_list_loads_no_model(cli_env, capsys, caplog, monkeypatch):
+    """Listing (and removing, deleting) reads the store only: with the models folder gone it
+    still answers, and no model is loaded (no registry log line)."""
+    monkeypatch.setenv("SUBDIVNET_MODELS_DIR", str(cli_env / "no_models_here"))
+    caplog.set_level("INFO")
+    assert _cli(capsys, "list") == (0, [])
+    assert "service.registry" not in {r.name for r in caplog.records}
+    assert _cli(capsys, "delete", "nothing") == (2, None)  # unknown gallery, not a model error
+
+
 def test_gallery_list_add_search_remove_delete(cli_env, capsys):
     files = []
     for name, kind in (("ball", "icosphere"), ("ring", "torus"), ("egg", "ellipsoid")):
         (cli_env / f"{name}.obj").write_bytes(mesh_bytes("obj", kind))
         files.append(str(cli_env / f"{name}.obj"))
     rc, out = _cli(capsys, "add", *files, "--gallery", "g", "--workers", "1")
-    assert (rc, out) == (0, {"gallery": "g", "added": 3, "failed": 0, "out_of_distribution": 0})
+    assert (rc, out) == (0, {"gallery": "g", "added": 3, "failed": 0, "failures": [],
+                             "out_of_distribution": 0})
     rc, out = _cli(capsys, "list")
     assert rc == 0
     assert [(g["name"], g["count"], g["model"]) for g in out] == [("g", 3, "tiny_embed")]
@@ -195,7 +218,8 @@ def test_gallery_add_counts_the_shapes_unlike_the_training_data(service_models_d
         (tmp_path / f"{name}.obj").write_bytes(mesh_bytes("obj", kind))
         files.append(str(tmp_path / f"{name}.obj"))
     rc, out = _cli(capsys, "add", *files, "--gallery", "g", "--workers", "1")
-    assert (rc, out) == (0, {"gallery": "g", "added": 2, "failed": 0, "out_of_distribution": 1})
+    assert (rc, out) == (0, {"gallery": "g", "added": 2, "failed": 0, "failures": [],
+                             "out_of_distribution": 1})
     assert "ball: unlike the embedding model's training shapes" in caplog.text
     rc, hits = _cli(capsys, "search", files[1], "--gallery", "g", "-k", "2")
     assert rc == 0 and [h["id"] for h in hits] == ["ring", "ball"]

@@ -217,6 +217,23 @@ def test_pool_runs_admits_and_refuses():
     asyncio.run(main())
 
 
+def test_pool_warm_log_counts_the_pool_not_the_pids_that_answered(caplog):
+    """Two workers warm themselves in their initializer; the two warm-up jobs may both land on
+    the faster one, and the log said "1 workers warm" with 2 workers."""
+    async def main():
+        pool = _pool(workers=2)
+        pool.start()
+        try:
+            await pool.warm()
+            assert pool.ready
+        finally:
+            pool.close()
+
+    caplog.set_level("INFO", logger="service.pool")
+    asyncio.run(main())
+    assert any(r.getMessage().startswith("2 workers warm in ") for r in caplog.records)
+
+
 def test_pool_queue_wait_counts_toward_the_deadline():
     """A 1 s request queued behind a 3 s job is refused (503) when its 1 s have passed in the
     queue, not answered after 3 s; the running job is not disturbed."""

@@ -101,6 +101,27 @@ class GalleryStore(Protocol):
     def close(self) -> None: ...
 
 
+def gallery_model(registry: Any, info: GalleryInfo) -> Any:
+    """The served embedding model (``ModelEntry``) of the gallery ``info``: the one it was
+    filled by (the default model for a gallery that names none), refused by
+    :func:`check_model` when that model is now served at another version. The HTTP runtime and
+    ``subdivnet gallery`` both resolve a gallery's model here."""
+    entry = registry.resolve("embed", info.model or None)
+    check_model(info, entry.name, entry.manifest.output_version)
+    return entry
+
+
+def search_excluding(store: GalleryStore, gallery: str, query: Sequence[float], k: int,
+                     filter: dict[str, Any] | None = None, exclude: str | None = None
+                     ) -> list[Hit]:  # fmt: skip
+    """Top-``k`` of ``gallery`` by ``query``; with ``exclude`` (a search by a stored shape's
+    id) one more is asked for and that shape itself left out, so a search by id still gives
+    ``k`` other shapes."""
+    if exclude is None:
+        return store.search(gallery, query, k, filter)
+    return [h for h in store.search(gallery, query, k + 1, filter) if h.id != exclude][:k]
+
+
 def hit_dicts(hits: Sequence[Hit], calibration: Any) -> list[dict[str, Any]]:
     """Search hits as answered (HTTP and ``subdivnet gallery search``): ``id``, ``score``,
     ``metadata`` and ``match_probability``, the probability that the hit is of the query's class
@@ -117,6 +138,22 @@ def count_unlike(counts: dict[str, int], shape_id: str, in_distribution: bool | 
         counts["out_of_distribution"] += 1
         log.warning("%s: unlike the embedding model's training shapes (in_distribution: false)",
                     shape_id)
+
+
+def fill_counts() -> dict[str, Any]:
+    """A gallery fill's answer before its first shape: ``added``, ``failed`` (how many) with
+    ``failures`` (which and why: ``{"id", "file", "type", "message"}`` each, in the order they
+    came) and ``out_of_distribution`` (:func:`count_unlike`)."""
+    return {"added": 0, "failed": 0, "failures": [], "out_of_distribution": 0}
+
+
+def count_failure(counts: dict[str, Any], shape_id: str, file: str, kind: str,
+                  message: str) -> None:
+    """One file of a gallery fill that could not be added: logged, counted and listed with its
+    reason; the run goes on."""
+    log.warning("%s: %s: %s", file, kind, message)
+    counts["failed"] += 1
+    counts["failures"].append({"id": shape_id, "file": file, "type": kind, "message": message})
 
 
 def check_name(name: str) -> str:

@@ -53,15 +53,17 @@ def read_metadata(path: Path | None) -> dict[str, dict[str, Any]]:
         return {row.pop("id"): dict(row) for row in csv.DictReader(fh)}
 
 
-def open_all() -> tuple[Any, Any, Any, Any]:
-    """``(settings, registry, store, previews)`` of the environment's settings."""
+def open_all(models: bool = True) -> tuple[Any, Any, Any, Any]:
+    """``(settings, registry, store, previews)`` of the environment's settings; without
+    ``models`` the registry is None (listing and removing never load a model)."""
     from ..config import Settings
     from ..registry import ModelRegistry
     from . import open_store
     from .previews import PreviewStore
 
     settings = Settings()
-    return (settings, ModelRegistry.load(settings.models_dir), open_store(settings),
+    registry = ModelRegistry.load(settings.models_dir) if models else None
+    return (settings, registry, open_store(settings),
             PreviewStore(settings.gallery_dir / "previews"))
 
 
@@ -70,7 +72,7 @@ def gallery_entry(store: Any, registry: Any, gallery: str, model: str | None,
     """The embedding model of ``gallery`` (refused when it was filled by another model or
     version); with ``create``, a missing gallery is created for ``model``."""
     from ..errors import GalleryNotFoundError
-    from .base import check_model
+    from .base import check_model, gallery_model
 
     try:
         info = store.get_gallery(gallery)
@@ -81,7 +83,9 @@ def gallery_entry(store: Any, registry: Any, gallery: str, model: str | None,
         store.create_gallery(gallery, entry.embedding_dim, entry.name,
                              entry.manifest.output_version)
         return entry
-    entry = registry.resolve("embed", model or info.model or None)
+    if model is None:
+        return gallery_model(registry, info)
+    entry = registry.resolve("embed", model)
     check_model(info, entry.name, entry.manifest.output_version)
     return entry
 
@@ -122,7 +126,7 @@ def gallery_add(args: argparse.Namespace) -> int:
 
 @_guarded
 def gallery_list(args: argparse.Namespace) -> int:
-    _, _, store, _ = open_all()
+    _, _, store, _ = open_all(models=False)
     try:
         _out([dataclasses.asdict(g) for g in store.list_galleries()])
     finally:
@@ -132,7 +136,7 @@ def gallery_list(args: argparse.Namespace) -> int:
 
 @_guarded
 def gallery_remove(args: argparse.Namespace) -> int:
-    _, _, store, previews = open_all()
+    _, _, store, previews = open_all(models=False)
     try:
         for sid in args.ids:  # all known first: nothing is removed when one id is wrong
             store.get(args.gallery, sid)
@@ -147,7 +151,7 @@ def gallery_remove(args: argparse.Namespace) -> int:
 
 @_guarded
 def gallery_delete(args: argparse.Namespace) -> int:
-    _, _, store, previews = open_all()
+    _, _, store, previews = open_all(models=False)
     try:
         store.delete_gallery(args.name)
         previews.drop(args.name)
@@ -160,15 +164,15 @@ def gallery_delete(args: argparse.Namespace) -> int:
 @_guarded
 def gallery_search(args: argparse.Namespace) -> int:
     from ..jobs import make_job, run_job
-    from .base import hit_dicts
+    from .base import hit_dicts, search_excluding
 
     settings, registry, store, _ = open_all()
     try:
         entry = gallery_entry(store, registry, args.gallery, None)
         k = max(0, args.k)
         if args.id is not None:
-            q = store.get(args.gallery, args.id).embedding
-            hits = [h for h in store.search(args.gallery, q, k + 1) if h.id != args.id][:k]
+            hits = search_excluding(store, args.gallery, store.get(args.gallery, args.id).embedding,
+                                    k, exclude=args.id)
         else:
             mesh_files([args.file])
             job = make_job(entry, "embed", args.file.read_bytes(),

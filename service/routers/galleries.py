@@ -95,7 +95,8 @@ async def search(
     file: UploadFile | None = _QUERY_FILE,
     file_type: str | None = Form(None),
     id: str | None = Query(None, description="query by a stored shape's id"),
-    k: int = Query(10, ge=0, description="hits to return"),
+    k: int = Query(10, ge=0, description="hits to return, at most SUBDIVNET_MAX_TOP_K "
+                   "(default 100; more is a 422)"),
     filter: str | None = Query(None, description='metadata filter, JSON: {"class": "Chair"}'),
     include_query: bool = Query(False, description="by id: keep the query shape in the hits"),
 ) -> dict:

@@ -28,8 +28,10 @@ async def classify(
     file: UploadFile = _UPLOAD,
     file_type: str | None = _TYPE,
     model: str | None = _MODEL,
-    votes: int = Query(1, ge=1, description="remeshings with different seeds, voted"),
-    top_k: int = Query(5, ge=1, description="how many scores to return"),
+    votes: int = Query(1, ge=1, description="remeshings with different seeds, voted; at most "
+                       "SUBDIVNET_MAX_VOTES (default 8; more is a 422)"),
+    top_k: int = Query(5, ge=1, description="how many scores to return, at most "
+                       "SUBDIVNET_MAX_TOP_K (default 100; more is a 422)"),
 ) -> dict:
     """Class of the uploaded mesh, top-k scores with names; ``votes=N`` votes over N remeshings."""
     data, ft = await read_upload(request, file, file_type)
@@ -50,7 +52,8 @@ async def segment(
     model: str | None = _MODEL,
     format: Literal["json", "ply", "glb"] = Query("json", description="answer format"),
     probabilities: bool = Query(False, description="include [F_in, K] per-face probabilities"),
-    votes: int = Query(1, ge=1, description="remeshings with different seeds, averaged"),
+    votes: int = Query(1, ge=1, description="remeshings with different seeds, averaged; at "
+                       "most SUBDIVNET_MAX_VOTES (default 8; more is a 422)"),
 ) -> dict | Response:
     """A part label for every face of the uploaded mesh, in its face order (polygons
     fan-triangulated in place); or that mesh coloured by part (PLY per-face, GLB crisp), its
