@@ -12,16 +12,19 @@
         ◀─ (key, result | TaskFailure) as each finishes (or in input order: ``ordered=True``)
 
 Why actors, not plain tasks: a worker's set-up (compiled kernels, model sessions: 1-5 s) is
-paid once per worker, not once per mesh, exactly as the local ``ProcessPoolExecutor``
-initializer does. ``fn`` and ``init`` are importable module-level functions (cloudpickle
-sends them by reference), so a Ray worker runs the very code the local pool runs.
+paid once per worker, not once per mesh, exactly as the local pool's initializer does
+(:class:`batch.executor.LocalPool`). ``fn`` and ``init`` are importable module-level
+functions (cloudpickle sends them by reference), so a Ray worker runs the very code the
+local pool runs.
 
-Failures: a job whose worker dies (killed, out of memory, a crash in native code) or that runs
-past ``timeout_s`` (its actor is killed) is retried on a fresh actor, ``retries`` times (1 by
-default); when it fails again its row is a :class:`TaskFailure` (``WorkerCrashedError`` or
-``BatchTimeoutError``). An exception raised by ``fn`` itself is deterministic: it becomes a
-``TaskFailure`` at once, without a retry. Jobs of this project return their own error rows
-and do not raise.
+The rules (and :meth:`imap`, the retry rule, the failure rows) are
+:class:`batch.executor.Pool`'s, shared with the local pool; :func:`batch.executor.executor`
+picks one. Failures: a job whose worker dies (killed, out of memory, a crash in native
+code) or that runs past ``timeout_s`` (its actor is killed) is retried on a fresh actor,
+``retries`` times (1 by default); when it fails again its row is a :class:`TaskFailure`
+(``WorkerCrashedError`` or ``BatchTimeoutError``). An exception raised by ``fn`` itself is
+deterministic: it becomes a ``TaskFailure`` at once, without a retry. Jobs of this project
+return their own error rows and do not raise.
 
 ``ray`` is imported when a pool is made, never at module import.
 """
@@ -33,9 +36,10 @@ import os
 import re
 import time
 import uuid
-from collections.abc import Callable, Hashable, Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Hashable, Iterator
 from typing import Any
+
+from .executor import BatchSetupError, Pool, PoolStats, TaskFailure
 
 __all__ = ["RayPool", "TaskFailure", "BatchSetupError", "connect", "NAMESPACE"]
 
@@ -43,36 +47,6 @@ log = logging.getLogger(__name__)
 
 #: Ray namespace of the pool's actors (named ``<pool name>-<run id>-<i>``)
 NAMESPACE = "subdivnet"
-
-
-class BatchSetupError(RuntimeError):
-    """The cluster cannot be reached, or a worker cannot be set up (its ``init`` failed)."""
-
-
-@dataclass(frozen=True)
-class TaskFailure:
-    """The typed error row of a job that failed: ``type`` is ``WorkerCrashedError`` (the
-    worker died on it on every attempt), ``BatchTimeoutError`` (it ran past the time limit on
-    every attempt) or the name of the exception the job raised."""
-
-    type: str
-    message: str
-    attempts: int
-
-
-@dataclass
-class PoolStats:
-    done: int = 0
-    failed: int = 0
-    #: jobs started again after their worker died or they timed out
-    retried: int = 0
-    crashed: int = 0
-    timed_out: int = 0
-    #: actors made to replace dead or killed ones
-    replaced: int = 0
-    #: wall seconds of imap calls, and the sum of finished jobs' dispatch-to-result seconds
-    seconds: float = 0.0
-    job_seconds: float = 0.0
 
 
 class _Worker:
@@ -114,7 +88,7 @@ def connect(address: str, workers: int | None = None, temp_dir: str | None = Non
         raise BatchSetupError(f"cannot reach a Ray cluster at {address!r}: {e}") from e
 
 
-class RayPool:
+class RayPool(Pool):
     """``workers`` Ray actors, each set up once by ``init(*initargs)``; see the module doc.
 
     ``address``: see :func:`connect`. ``workers``: actors, at most the cluster's CPUs /
@@ -168,40 +142,7 @@ class RayPool:
             self._ray.kill(a, no_restart=True)
         self._actors = []
 
-    def __enter__(self) -> RayPool:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     # --- jobs ----------------------------------------------------------------------------
-    def imap(self, fn: Callable[..., Any], items: Iterable[tuple[Hashable, tuple]], *,
-             ordered: bool = False, progress: str | None = None, total: int | None = None
-             ) -> Iterator[tuple[Hashable, Any]]:
-        """Run ``fn(*args)`` for every ``(key, args)`` of ``items`` (consumed lazily: at most
-        one job per worker in flight); yield ``(key, result or TaskFailure)`` as each job
-        finishes, or in input order with ``ordered``. ``progress``: a progress-bar label."""
-        from tqdm import tqdm
-
-        bar = tqdm(total=total, desc=progress, unit="mesh", disable=progress is None)
-        done: dict[int, tuple[Hashable, Any]] = {}
-        next_out = 0
-        t0 = time.monotonic()
-        try:
-            for index, key, out in self._run(fn, enumerate(items)):
-                bar.update(1)
-                bar.set_postfix(failed=self.stats.failed, retried=self.stats.retried)
-                if not ordered:
-                    yield key, out
-                    continue
-                done[index] = (key, out)
-                while next_out in done:
-                    yield done.pop(next_out)
-                    next_out += 1
-        finally:
-            bar.close()
-            self.stats.seconds += time.monotonic() - t0
-
     def _run(self, fn: Callable[..., Any], items: Iterator[tuple[int, tuple[Hashable, tuple]]]
              ) -> Iterator[tuple[int, Hashable, Any]]:
         ray = self._ray
@@ -290,16 +231,6 @@ class RayPool:
                 self.stats.done += 1
                 self.stats.failed += 1
                 yield index, key, out
-
-    def _again(self, retry: list, index: int, key: Hashable, args: tuple, attempt: int,
-               kind: str, message: str) -> TaskFailure | None:
-        """Queue the job again while it has retries left; else its :class:`TaskFailure`."""
-        if attempt <= self.retries:
-            self.stats.retried += 1
-            retry.append((index, key, args, attempt + 1))
-            return None
-        return TaskFailure(kind, f"{message} ({attempt} attempts)", attempt)
-
 
 def _fit(workers: int, cpus_per_worker: float, resources: dict[str, float]) -> int:
     """At most as many actors as the cluster has CPUs for (more would wait forever)."""

@@ -2,8 +2,8 @@
 
 Fills a fresh gallery from a folder (default: the 252 meshes of ``../shared/data/psb/meshes``)
 with a bundled embedder (``--model``, default ``psb-embedder``), through
-:func:`service.cli.index_folder`: the local pool with 2 processes, Ray with 2 actors and with
-1 actor (a private local cluster of 2 CPUs, started once and not timed: a cluster is
+:func:`service.gallery.fill.index_folder`: the local pool with 2 processes, Ray with 2
+actors and with 1 actor (a private local cluster of 2 CPUs, started once and not timed: a cluster is
 long-lived; each run's worker set-up is timed, for both). Runs alternate (local, ray 2, local,
 ray 2, ..., then ray 1) so a changing machine load hits both alike; the 1-minute load average
 is printed beside each run. The embeddings of the Ray runs are checked to equal the local
@@ -52,7 +52,7 @@ def _folder(src: Path, limit: int | None, tmp: Path) -> Path:
 
 def _run(folder: Path, gallery: str, workers: int, ray: str | None,
          model: str) -> tuple[float, dict, float]:
-    from service.cli import index_folder
+    from service.gallery.fill import index_folder
 
     load = os.getloadavg()[0]
     t0 = time.perf_counter()

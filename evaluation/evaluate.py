@@ -34,14 +34,8 @@ fits again from them without running the model (``--temperature-score``, ``--wri
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import logging
-import time
-from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -49,25 +43,18 @@ import numpy as np
 
 from remesh.metrics import TEMPERATURE_SCORES
 
+from .fit import (
+    CALIBRATION_TURNS,
+    calibrate_answers,
+    calibrate_embedder,
+    replay_calibration,
+    replay_main,
+)
+from .predict import Sample, read_dataset, run_samples
+
 __all__ = ["register", "evaluate", "read_dataset", "replay_calibration", "Sample"]
 
 log = logging.getLogger(__name__)
-
-#: the turns whose answers ``--calibrate`` pools (those of the run's ``--turn`` are reused)
-CALIBRATION_TURNS = ("none", "so3")
-
-
-@dataclass(frozen=True)
-class Sample:
-    id: str
-    path: Path
-    #: class name (psb-style) or None
-    label: str | None = None
-    #: per-face label file (human_seg-style) or None
-    face_labels: Path | None = None
-    #: MeshCNN's soft per-edge labels (``edge_labels/<id>.seseg``) or None
-    soft_edge_labels: Path | None = None
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="evaluate a model on a labelled folder of meshes",
@@ -111,94 +98,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="what the temperatures are fitted by")
     r.add_argument("--write", type=Path, default=None, metavar="MODEL_DIR",
                    help="write the fit into this model's manifest (and its ood.npz)")
-    r.set_defaults(handler=_replay_main)
-
-
-def read_dataset(folder: Path, faces: bool = False) -> tuple[str, list[Sample]]:
-    """``("classes", samples)`` for a psb-style folder, ``("faces", samples)`` for human_seg, or
-    with ``faces`` for a folder that has both (psb: the class of each shape kept beside its
-    face labels)."""
-    meshes = folder / "meshes"
-    if not meshes.is_dir():
-        raise FileNotFoundError(f"{folder} has no meshes/ folder")
-    from remesh.io import SUPPORTED_FORMATS
-
-    files = {p.stem: p for p in sorted(meshes.iterdir())
-             if p.suffix.lower().lstrip(".") in SUPPORTED_FORMATS}
-    labels: dict[str, str] = {}
-    if (folder / "labels.csv").is_file():
-        with open(folder / "labels.csv", newline="") as f:
-            labels = {row["id"]: row["class"] for row in csv.DictReader(f)}
-    if (folder / "face_labels").is_dir() and (faces or not labels):
-        soft = folder / "edge_labels"
-        return "faces", [
-            Sample(stem, path, label=labels.get(stem),
-                   face_labels=folder / "face_labels" / f"{stem}.txt",
-                   soft_edge_labels=(soft / f"{stem}.seseg"
-                                     if (soft / f"{stem}.seseg").is_file() else None))
-            for stem, path in files.items()
-            if (folder / "face_labels" / f"{stem}.txt").is_file()
-        ]
-    if labels:
-        return "classes", [Sample(i, files[i], label=c) for i, c in labels.items() if i in files]
-    raise FileNotFoundError(f"{folder} has neither labels.csv nor face_labels/")
-
-
-def _predict(entry: Any, sample: Sample, votes: int, turn: str = "none",
-             candidates: tuple = ()) -> dict:
-    """Worker: one answer per seed for one shape (never raises: errors are returned), with the
-    raw logits of every model input (classify / segment) for calibration. ``candidates``
-    (segment, ``--route``): the answer is the routed default's (``service.jobs.RouteCandidate``);
-    a seed answered by another model than ``entry`` or by none (``no-part-model``) is recorded
-    in ``routed_to`` and scored as all wrong."""
-    from remesh.errors import MeshError, NoPartModelError
-    from service.jobs import make_job, run_job
-
-    from .calibration import turned_upload
-
-    m, task = entry.manifest, entry.task
-    per_seed, logits, ood, feats, routed = [], [], [], [], []
-    t0 = time.monotonic()
-    try:
-        data, ext = turned_upload(sample.path, turn, sample.id)
-        for seed in range(votes):
-            job = make_job(entry, task, data, ext, seeds=(seed,), top_k=len(m.labels) or 1,
-                           probabilities=task == "segment", raw=True, candidates=candidates)
-            try:
-                result = run_job(job)
-            except NoPartModelError:
-                if not candidates:
-                    raise
-                routed.append(None)
-                continue
-            if candidates:
-                routed.append(result.model)
-                if result.model != entry.name:
-                    continue
-            ans = result.answer
-            if task == "classify":
-                scores = {s["label"]: s["score"] for s in ans.scores}
-                per_seed.append([scores.get(name, 0.0) for name in m.labels])
-            elif task == "segment":  # a model over part sets: every channel, the set chosen later
-                per_seed.append(np.asarray(ans.channel_probabilities if m.label_groups
-                                           else ans.probabilities, dtype=np.float32))
-            else:
-                per_seed.append(np.asarray(ans.embedding, dtype=np.float32))
-            if task != "embed":
-                logits.append(ans.logits)
-            ood.append(ans.in_distribution)
-            feats.append(ans.features)
-    except MeshError as e:
-        return {"id": sample.id, "error": f"{type(e).__name__}: {e}"}
-    out = {"id": sample.id, "outputs": per_seed, "seconds": time.monotonic() - t0,
-           "in_distribution": ood}
-    if candidates:
-        out["routed_to"] = routed
-    if logits:
-        out["logits"] = np.concatenate(logits)  # [votes * R, K] or [votes * R, F_in, K]
-    if feats and all(f is not None for f in feats):
-        out["features"] = np.concatenate(feats)  # [votes * R, C]
-    return out
+    r.set_defaults(handler=replay_main)
 
 
 def _classification(samples, results, labels) -> dict[str, Any]:
@@ -372,7 +272,7 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     feature statistics on ``train_ids``, temperature and threshold on the evaluated shapes;
     the temperatures minimise ``temperature_score``, ``brier`` or ``nll``; ``save_answers``:
     keep the answers fitted on there, :mod:`evaluation.answers`).
-    ``ray``: a Ray cluster address to run the shapes on (``evaluation/ray_backend.py``).
+    ``ray``: a Ray cluster address to run the shapes on (``batch.executor``).
     ``route`` (segment, one vote): score the default answer of a request without ``?model=``,
     routed between the segmentation models beside ``model_dir``
     (``ModelRegistry.segment_candidates``): a shape routed to another model or refused
@@ -416,7 +316,7 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     # retrieval: the database is the whole folder; classify / segment: only the queries
     todo = samples if task == "embed" and limit is None else queries
     run_entry = dataclasses.replace(entry, manifest=manifest)
-    results = _run(run_entry, todo, votes, turn, workers, progress, ray, candidates)
+    results = run_samples(run_entry, todo, votes, turn, workers, progress, ray, candidates)
     out: dict[str, Any] = {"model": entry.name, "task": task, "data": str(data_dir),
                            "votes": votes, "rotations": manifest.rotations, "turn": turn,
                            "shapes": len(queries)}
@@ -434,7 +334,7 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     else:
         out.update(_retrieval(todo, results, {s.id for s in queries}))
         if calibrate:
-            out["calibration"] = _calibrate_embedder(model_dir, run_entry, samples, queries,
+            out["calibration"] = calibrate_embedder(model_dir, run_entry, samples, queries,
                                                      results, votes, turn, train_ids, workers,
                                                      progress, ray, save_answers)  # fmt: skip
     flags = [f for s in queries for f in results.get(s.id, {}).get("in_distribution", [])]
@@ -443,13 +343,14 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     if task != "embed":
         if calibrate:
             train = [s for s in samples if s.id in train_ids]
-            fit = _run(run_entry, train, 1, "none", workers, progress, ray)
+            fit = run_samples(run_entry, train, 1, "none", workers, progress, ray)
             by_turn = {turn: results}
             for other in CALIBRATION_TURNS:  # uploads come as they are and turned
                 if other not in by_turn:
-                    by_turn[other] = _run(run_entry, queries, votes, other, workers, progress, ray)
-            out["calibration"] = _calibrate(model_dir, run_entry, queries, by_turn, train, fit,
-                                            temperature_score, save_answers)
+                    by_turn[other] = run_samples(run_entry, queries, votes, other, workers,
+                                                 progress, ray)
+            out["calibration"] = calibrate_answers(model_dir, run_entry, queries, by_turn, train,
+                                                   fit, temperature_score, save_answers)
     if baseline:
         if task == "segment" or not train_ids:
             raise ValueError("--baseline is for classify / embed models, with --split")
@@ -463,183 +364,6 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     secs = [r["seconds"] for r in results.values() if "seconds" in r]
     out["median_seconds_per_shape"] = float(np.median(secs)) if secs else None
     return out
-
-
-def _run(entry: Any, samples: list[Sample], votes: int, turn: str, workers: int,
-         progress: bool, ray: str | None = None, candidates: tuple = ()) -> dict[str, dict]:
-    """``_predict`` on every sample in a spawned worker pool, or on a Ray cluster (``ray``):
-    ``{id: result}``."""
-    results: dict[str, dict] = {}
-    for r in _predictions(entry, samples, votes, turn, workers, progress, ray, candidates):
-        r["label_ids"] = list(entry.manifest.label_ids)
-        results[r["id"]] = r
-    return results
-
-
-def _predictions(entry: Any, samples: list[Sample], votes: int, turn: str, workers: int,
-                 progress: bool, ray: str | None, candidates: tuple = ()) -> Iterator[dict]:
-    """One :func:`_predict` row per shape, as each finishes."""
-    if ray is not None:
-        from .ray_backend import predict_on_ray
-
-        yield from predict_on_ray(_predict, entry, samples, votes, turn, workers, ray,
-                                  progress, candidates)
-        return
-    from tqdm import tqdm
-
-    from service.worker import init_worker
-
-    ctx = get_context("spawn")
-    with ProcessPoolExecutor(max(1, workers), mp_context=ctx, initializer=init_worker,
-                             initargs=(1, {entry.name: str(entry.path)}, True)) as pool:
-        futs = [pool.submit(_predict, entry, s, votes, turn, candidates) for s in samples]
-        for fut in tqdm(as_completed(futs), total=len(futs), desc=f"evaluate {entry.name}",
-                        disable=not progress):
-            yield fut.result()
-
-
-def _calibrate(model_dir: Path, entry: Any, queries: list[Sample], by_turn: dict[str, dict],
-               train: list[Sample], train_results: dict, score: str,
-               save_answers: Path | None = None) -> dict:
-    """Fit the calibration (feature statistics on ``train``, temperature and threshold on the
-    evaluated ``queries``' answers under every turn of ``by_turn``, ``{turn: results}``) and
-    write it into the model's manifest and ``ood.npz``; ``save_answers``: keep the answers."""
-    from .calibration import fit_calibration
-
-    m = entry.manifest
-    logits, targets, features, groups = [], [], [], []
-    index = {name: i for i, name in enumerate(m.labels)}
-    channel = {int(lid): i for i, lid in enumerate(m.label_ids)}
-    for s in queries:
-        if entry.task == "classify":
-            if s.label not in index:
-                continue
-            target = index[s.label]
-        else:
-            truth = np.loadtxt(s.face_labels, dtype=np.int64).reshape(-1)
-            target = np.array([channel.get(int(t), -1) for t in truth])
-        for results in by_turn.values():
-            r = results.get(s.id, {})
-            if "logits" in r:
-                targets.append(target)
-                logits.append(r["logits"])
-                features.append(r.get("features"))
-                groups.append(s.id)
-    train_features = [r["features"] for s in train
-                      if (r := train_results.get(s.id, {})).get("features") is not None]
-    if save_answers is not None:
-        from .answers import save_answers as _save
-
-        _save(save_answers, entry.task, logits, targets, features, train_features, groups,
-              m.rotations, sorted(by_turn))  # fmt: skip
-        log.info("answers kept in %s", save_answers)
-    cal = fit_calibration(entry.task, logits, targets, features, train_features, model_dir,
-                          groups=groups, rotations=m.rotations, score=score)
-    cal["turns"] = sorted(by_turn)
-    _write_calibration(model_dir, cal)
-    return cal
-
-
-def _calibrate_embedder(model_dir: Path, entry: Any, samples: list[Sample],
-                        queries: list[Sample], results: dict, votes: int, turn: str,
-                        train_ids: set[str] | None, workers: int, progress: bool,
-                        ray: str | None, save_answers: Path | None = None) -> dict:
-    """Fit an embedder's calibration (:func:`evaluation.calibration.fit_embed_calibration`):
-    the database is every shape of the folder as uploaded (this run's results when it did
-    not turn them), the answers are the queries' remeshings under every turn of
-    ``CALIBRATION_TURNS``; write it into the manifest and ``ood.npz``; ``save_answers``: keep
-    what it was fitted on."""
-    from .calibration import fit_embed_calibration
-
-    by_turn = {turn: results}
-    if "none" not in by_turn:
-        by_turn["none"] = _run(entry, samples, 1, "none", workers, progress, ray)
-    for other in CALIBRATION_TURNS:
-        if other not in by_turn:
-            by_turn[other] = _run(entry, queries, votes, other, workers, progress, ray)
-    stored = [s for s in samples if "outputs" in by_turn["none"].get(s.id, {})]
-    row = {s.id: i for i, s in enumerate(stored)}
-    database = np.stack([by_turn["none"][s.id]["outputs"][0] for s in stored])
-    r = max(1, int(entry.manifest.rotations))
-    turns = sorted(t for t in by_turn if t in CALIBRATION_TURNS)
-    answers, labels, rows, groups, features = [], [], [], [], []
-    for s in queries:
-        if s.id not in row:
-            continue
-        for t in turns:
-            res = by_turn[t].get(s.id, {})
-            for k, emb in enumerate(res.get("outputs", [])):  # one remeshing: r model inputs
-                answers.append(emb)
-                features.append(res["features"][k * r:(k + 1) * r])
-                labels.append(s.label)
-                rows.append(row[s.id])
-                groups.append(s.id)
-    train = [by_turn["none"][s.id]["features"] for s in stored if s.id in (train_ids or ())]
-    args = (np.stack(answers), labels, rows, groups, database, [s.label for s in stored],
-            features, train)
-    if save_answers is not None:
-        from .answers import save_embed_answers
-
-        save_embed_answers(save_answers, r, turns, *args)
-        log.info("answers kept in %s", save_answers)
-    cal = fit_embed_calibration(*args, model_dir)
-    cal["turns"] = turns
-    _write_calibration(model_dir, cal)
-    return cal
-
-
-def _write_calibration(model_dir: Path, cal: dict) -> None:
-    import dataclasses
-
-    from remesh.manifest import Manifest
-
-    path = model_dir / "manifest.json"
-    dataclasses.replace(Manifest.load(path), calibration=cal).save(path)  # valid before we touch it
-    log.info("calibration written to %s: %s", path, cal)
-
-
-def replay_calibration(answers: Path, score: str = TEMPERATURE_SCORES[0],
-                       model_dir: Path | None = None) -> dict:
-    """Fit the calibration again from answers saved by ``evaluate(save_answers=)``; with
-    ``model_dir`` write it there (manifest and ``ood.npz``; the model must have the answers'
-    task), else only return it (the feature statistics go to a scratch folder)."""
-    import tempfile
-
-    from remesh.manifest import Manifest
-
-    from .answers import load_answers
-    from .calibration import fit_calibration, fit_embed_calibration
-
-    a = load_answers(answers)
-    if model_dir is not None:
-        m = Manifest.load(model_dir / "manifest.json")
-        if m.task != a["task"] or m.rotations != a["rotations"]:
-            raise ValueError(f"{model_dir} is a {m.task} model with {m.rotations} rotations; "
-                             f"the answers are {a['task']} with {a['rotations']}")  # fmt: skip
-    with tempfile.TemporaryDirectory() as scratch:
-        if a["task"] == "embed":
-            cal = fit_embed_calibration(a["queries"], a["query_labels"], a["query_rows"],
-                                        a["groups"], a["database"], a["database_labels"],
-                                        a["features"], a["train_features"],
-                                        model_dir or Path(scratch))  # fmt: skip
-        else:
-            cal = fit_calibration(a["task"], a["logits"], a["targets"], a["features"],
-                                  a["train_features"], model_dir or Path(scratch),
-                                  groups=a["groups"], rotations=a["rotations"], score=score)
-    cal["turns"] = a["turns"]
-    if model_dir is not None:
-        _write_calibration(model_dir, cal)
-    return cal
-
-
-def _replay_main(args: argparse.Namespace) -> int:
-    try:
-        cal = replay_calibration(args.answers, args.temperature_score, args.write)
-    except (OSError, ValueError) as e:
-        log.error("%s", e)
-        return 2
-    print(json.dumps(cal, indent=1))  # noqa: T201 - the command's output
-    return 0
 
 
 def _task_of(model_dir: Path) -> str:
@@ -658,7 +382,7 @@ def _main(args: argparse.Namespace) -> int:
     train_ids = None
     if (args.calibrate or args.baseline) and args.split is not None:
         train_ids = {str(i) for i in json.loads(args.split.read_text())["train"]}
-    from batch.ray_runner import BatchSetupError
+    from batch.executor import BatchSetupError
 
     try:
         res = evaluate(args.model, args.data, args.votes, subset, args.limit, args.workers,

@@ -17,8 +17,6 @@ import json
 import logging
 import os
 import time
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -96,7 +94,25 @@ def _out_stem(path: Path, seed: int) -> str:
 
 
 def remesh_one(path: str, seed: int, config: RemeshConfig, out: str, save_mesh: bool) -> dict:
-    """Remesh one file with one seed and write its outputs; never raises (errors are reported)."""
+    """Remesh one input with one seed and write its outputs under ``out``: the per-item job of
+    ``subdivnet remesh``, local or on Ray (:func:`batch.executor.executor`). ``path`` may be a
+    URI (:mod:`batch.uris`): it is copied here first and the outputs put back under ``out``
+    (a folder every Ray node sees). Never raises: errors are the entry's."""
+    from batch.uris import is_uri, local_copy, put_file
+
+    if not is_uri(path):
+        return _remesh_file(path, seed, config, out, save_mesh)
+    import tempfile
+
+    with local_copy(path) as local, tempfile.TemporaryDirectory(prefix="subdivnet-") as tmp:
+        entry = _remesh_file(local, seed, config, tmp, save_mesh)
+        entry["input"] = path
+        for f in sorted(Path(tmp).glob(f"{_out_stem(Path(local), seed)}.*")):
+            put_file(str(f), str(Path(out) / f.name))
+    return entry
+
+
+def _remesh_file(path: str, seed: int, config: RemeshConfig, out: str, save_mesh: bool) -> dict:
     from dataclasses import replace
 
     from .errors import MeshError
@@ -168,65 +184,40 @@ def remesh_dataset(
 ) -> list[dict]:
     """Remesh every (input, seed) not already done; returns the full report. ``ray``: a Ray
     cluster address (``auto``, ``local``, ...) to run the jobs on instead of local processes
-    (``workers`` actors)."""
-    from tqdm import tqdm
-
+    (``workers`` actors). A job that crashes or hangs its worker is tried once more, then its
+    entry is the executor's typed failure (``WorkerCrashedError`` / ``BatchTimeoutError``)."""
     out.mkdir(parents=True, exist_ok=True)
     # the settings every file of this folder was made with (training records them in its model)
     settings = {**asdict(config), "seeds": seeds}
     (out / "remesh_config.json").write_text(json.dumps(settings, indent=1))
     report_path = out / "report.json"
     entries = _load_report(report_path)
-    todo: dict[tuple[str, int], None] = {}  # insertion-ordered; O(1) removal
+    todo: list[tuple[str, int]] = []
     for path in inputs:
         for seed in range(seeds):
             key = (str(path), seed)
             done = entries.get(key, {}).get("status") == "ok"
             if done and (out / f"{_out_stem(Path(path), seed)}.npz").exists():
                 continue
-            todo[key] = None
-    bar = tqdm(total=len(todo), desc="remesh", unit="mesh", disable=not progress)
-    failed = 0
+            todo.append(key)
+    from batch.executor import executor, hard_limit_s
+
+    from .pipeline import warmup
+
     last_write = time.monotonic()
-
-    def record(key: tuple[str, int], entry: dict) -> None:
-        nonlocal failed, last_write
-        entries[key] = entry
-        del todo[key]
-        failed += entry["status"] != "ok"
-        bar.update(1)
-        bar.set_postfix(failed=failed)
-        if time.monotonic() - last_write > 2.0:
-            _write_report(report_path, entries)
-            last_write = time.monotonic()
-
-    if ray is not None:  # the same remesh_one on a Ray cluster (remesh/ray_backend.py)
-        from .ray_backend import remesh_on_ray
-
-        for key, entry in remesh_on_ray(list(todo), config, str(out), save_mesh, ray, workers):
-            record(key, entry)
-    while todo:
-        try:
-            with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
-                futures: dict[Future, tuple[str, int]] = {
-                    pool.submit(remesh_one, p, s, config, str(out), save_mesh): (p, s)
-                    for p, s in todo
-                }
-                for fut in as_completed(futures):
-                    record(futures[fut], fut.result())
-        except BrokenProcessPool:
-            # A worker died (out of memory, a crash in native code). Blame the oldest unfinished
-            # item, record it, and go on with a fresh pool.
-            key = next(iter(todo))
-            del todo[key]
-            entries[key] = {
-                "input": key[0], "seed": key[1], "status": "error",
-                "error": {"type": "WorkerCrashed", "message": "the worker process died"},
-                "seconds": None, "base_faces": None, "faces": None, "steps": [],
-            }
-            failed += 1
-            bar.update(1)
-    bar.close()
+    jobs = ((key, (key[0], key[1], config, str(out), save_mesh)) for key in todo)
+    limit = None if config.timeout_s is None else hard_limit_s(config.timeout_s)
+    with executor(ray, workers, init=warmup, timeout_s=limit, name="remesh") as pool:
+        for key, entry in pool.imap(remesh_one, jobs, progress="remesh" if progress else None,
+                                    total=len(todo)):
+            if not isinstance(entry, dict):  # a TaskFailure: crashed or hung its worker twice
+                entry = {"input": key[0], "seed": key[1], "status": "error",
+                         "error": entry.row(), "seconds": None, "base_faces": None,
+                         "faces": None, "steps": []}
+            entries[key] = entry
+            if time.monotonic() - last_write > 2.0:
+                _write_report(report_path, entries)
+                last_write = time.monotonic()
     _write_report(report_path, entries)
     return sorted(entries.values(), key=lambda e: (e["input"], e["seed"]))
 
@@ -250,7 +241,7 @@ def _main(args: argparse.Namespace) -> int:
     if not inputs:
         log.error("no mesh files found in %s", args.inputs)
         return 2
-    from batch.ray_runner import BatchSetupError
+    from batch.executor import BatchSetupError
 
     try:
         rows = remesh_dataset(inputs, args.out, config, args.seeds, args.workers,

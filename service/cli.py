@@ -6,9 +6,8 @@ from __future__ import annotations
 import argparse
 import logging
 from pathlib import Path
-from typing import Any
 
-__all__ = ["register", "index_folder"]
+__all__ = ["register"]
 
 log = logging.getLogger(__name__)
 
@@ -97,92 +96,3 @@ def _serve(args: argparse.Namespace) -> int:
     uvicorn.run(app, host=args.host, port=args.port, log_level=level,
                 access_log=False, timeout_graceful_shutdown=10)
     return 0
-
-
-def index_folder(folder: Path | list[Path], gallery: str, model: str | None = None,
-                 metadata: dict[str, dict[str, Any]] | None = None,
-                 workers: int | None = None, ray: str | None = None) -> dict[str, int]:
-    """Embed every mesh of ``folder`` (a folder, a file, or a list of them: :func:`mesh_files`)
-    and upsert it with a preview into ``gallery`` (id: the file stem), created if missing
-    (only once the paths hold meshes). Uses the settings' store and models; returns counts
-    ``{"added", "failed", "failures", "out_of_distribution"}`` (``gallery.base.fill_counts``;
-    the last: added shapes whose answer says
-    ``in_distribution: false``, each logged by id). ``ray``: the same job on a Ray cluster at
-    that address (``service.gallery_ray``; ``folder`` one folder or URI)."""
-    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, as_completed, wait
-    from multiprocessing import get_context
-
-    from tqdm import tqdm
-
-    from remesh.errors import MeshError
-
-    from .gallery.base import check_name, count_failure, count_unlike, fill_counts
-    from .gallery.commands import gallery_entry, mesh_files, open_all
-    from .gallery.previews import PREVIEW_FACES
-    from .jobs import Job, make_job, run_job
-    from .worker import init_worker
-
-    paths = folder if isinstance(folder, list) else [folder]
-    if ray is None:
-        files = mesh_files([Path(p) for p in paths])
-    elif len(paths) != 1:
-        raise ValueError("--ray takes one folder or URI")
-    check_name(gallery)
-    settings, registry, store, previews = open_all()
-    metadata = metadata or {}
-    try:
-        entry = gallery_entry(store, registry, gallery, model, create=True)
-        if ray is not None:  # the same job on a Ray cluster
-            from .gallery_ray import add_on_ray
-
-            return add_on_ray(str(paths[0]), store, gallery, entry, settings, metadata, workers,
-                              ray)
-        counts = fill_counts()
-        n = workers or settings.workers
-
-        def job(p: Path) -> Job | None:
-            try:
-                return make_job(entry, "embed", p.read_bytes(), p.suffix.lower().lstrip("."),
-                                settings, preview_faces=PREVIEW_FACES)
-            except MeshError as e:  # over a limit: refused before any work
-                failed(p, e)
-                return None
-
-        def failed(p: Path, e: Exception) -> None:  # one bad file does not stop the run
-            count_failure(counts, p.stem, str(p), type(e).__name__, str(e))
-
-        def collect(fut: Future, p: Path) -> None:
-            try:
-                res = fut.result()
-            except Exception as e:
-                failed(p, e)
-                return
-            store.add(gallery, p.stem, res.answer.embedding,
-                      {"file": p.name, **metadata.get(p.stem, {})})
-            if res.preview is not None:
-                previews.put(gallery, p.stem, res.preview)
-            counts["added"] += 1
-            count_unlike(counts, p.stem, res.answer.in_distribution)
-
-        with ProcessPoolExecutor(n, mp_context=get_context(settings.start_method),
-                                 initializer=init_worker,
-                                 initargs=(settings.ort_threads, {entry.name: str(entry.path)})
-                                 ) as ex, tqdm(total=len(files), desc=f"gallery {gallery}",
-                                               unit="mesh") as bar:
-            pending: dict[Future, Path] = {}
-            for p in files:  # at most 2 jobs per worker in flight: bounded memory
-                if (j := job(p)) is None:
-                    bar.update()
-                    continue
-                pending[ex.submit(run_job, j)] = p
-                while len(pending) >= 2 * n:
-                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in done:
-                        collect(fut, pending.pop(fut))
-                        bar.update()
-            for fut in as_completed(list(pending)):
-                collect(fut, pending.pop(fut))
-                bar.update()
-        return counts
-    finally:
-        store.close()

@@ -110,7 +110,9 @@ class Settings(BaseSettings):
     @model_validator(mode="after")
     def _derived(self) -> Settings:
         if self.remesh_timeout_s is None:
-            self.remesh_timeout_s = 0.8 * self.request_timeout_s
+            from batch.executor import remesh_budget_s
+
+            self.remesh_timeout_s = remesh_budget_s(self.request_timeout_s)
         if self.remesh_timeout_s > self.request_timeout_s:
             raise ValueError(
                 f"remesh_timeout_s ({self.remesh_timeout_s}) must not exceed "

@@ -12,6 +12,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from typing import Any
 
+from batch.executor import remesh_budget_s
+
 from .config import Settings
 from .errors import BadParameterError
 from .gallery import GalleryStore
@@ -87,7 +89,7 @@ class Runtime:
         job = make_job(entry, task, data, file_type, self.settings, **kw)  # limits checked
         # the remesher's budget shrinks by the time the job waited for a worker
         result = await self.pool.run(run_job, job, fit=lambda left: (dataclasses.replace(
-            job, remesh_timeout_s=min(job.remesh_timeout_s, 0.8 * left)),))
+            job, remesh_timeout_s=min(job.remesh_timeout_s, remesh_budget_s(left))),))
         self.metrics.observe_stages(result.timings)
         return result
 

@@ -146,7 +146,7 @@ def _kill_one_worker(prefix: str, done: threading.Event) -> None:
 
 def test_gallery_add_on_ray_with_a_killed_worker_matches_local(service_models_dir, tmp_path,
                                                                monkeypatch):
-    from service.cli import index_folder
+    from service.gallery.fill import index_folder
 
     folder = tmp_path / "meshes"
     (folder / "sub").mkdir(parents=True)

@@ -101,7 +101,7 @@ def _guarded(fn: Any) -> Any:
 
     @functools.wraps(fn)
     def run(args: argparse.Namespace) -> int:
-        from batch.ray_runner import BatchSetupError
+        from batch.executor import BatchSetupError
 
         from ..errors import ServiceError
 
@@ -116,7 +116,7 @@ def _guarded(fn: Any) -> Any:
 
 @_guarded
 def gallery_add(args: argparse.Namespace) -> int:
-    from ..cli import index_folder
+    from .fill import index_folder
 
     counts = index_folder(list(args.paths), args.gallery, args.model,
                           read_metadata(args.metadata), args.workers, getattr(args, "ray", None))
