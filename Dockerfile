@@ -13,6 +13,7 @@ COPY pyproject.toml README.md ./
 COPY remesh ./remesh
 COPY service ./service
 COPY batch ./batch
+COPY onnxsession ./onnxsession
 COPY subdivnet ./subdivnet
 # the bundled models go into the package (subdivnet/models links to models/)
 COPY models ./models

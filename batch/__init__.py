@@ -1,5 +1,6 @@
-"""Batch runs past one machine: a Ray actor pool (:mod:`batch.ray_runner`) and fsspec-style
-input / output locations (:mod:`batch.uris`).
+"""Batch runs, on this machine or past it: one executor (:mod:`batch.executor`: a local
+process pool or a Ray actor pool, :mod:`batch.ray_runner`, behind one ``imap``) and
+fsspec-style input / output locations (:mod:`batch.uris`).
 
 This package is a bottom layer, like ``remesh/``: it imports none of ``remesh``, ``service``,
 ``model_export``, ``evaluation``, torch, fastapi or onnxruntime. The per-mesh job and the
@@ -10,4 +11,4 @@ extra).
 
 from __future__ import annotations
 
-__all__ = ["ray_runner", "uris"]
+__all__ = ["base", "executor", "ray_runner", "uris"]

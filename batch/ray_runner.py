@@ -18,7 +18,7 @@ functions (cloudpickle sends them by reference), so a Ray worker runs the very c
 local pool runs.
 
 The rules (and :meth:`imap`, the retry rule, the failure rows) are
-:class:`batch.executor.Pool`'s, shared with the local pool; :func:`batch.executor.executor`
+:class:`batch.base.Pool`'s, shared with the local pool; :func:`batch.executor.executor`
 picks one. Failures: a job whose worker dies (killed, out of memory, a crash in native
 code) or that runs past ``timeout_s`` (its actor is killed) is retried on a fresh actor,
 ``retries`` times (1 by default); when it fails again its row is a :class:`TaskFailure`
@@ -39,7 +39,7 @@ import uuid
 from collections.abc import Callable, Hashable, Iterator
 from typing import Any
 
-from .executor import BatchSetupError, Pool, PoolStats, TaskFailure
+from .base import BatchSetupError, Pool, PoolStats, TaskFailure
 
 __all__ = ["RayPool", "TaskFailure", "BatchSetupError", "connect", "NAMESPACE"]
 

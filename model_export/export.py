@@ -179,9 +179,9 @@ def export_onnx(net: MeshNetwork, path: str | Path) -> Path:
 
 
 def make_session(path: str | Path, threads: int = 1) -> Any:
-    """The onnxruntime session the service would open (``service.inference.open_session``:
-    the same options), so the parity check runs the model as served."""
-    from service.inference import open_session
+    """The onnxruntime session the service would open (``onnxsession.open_session``: the
+    same options), so the parity check runs the model as served."""
+    from onnxsession import open_session
 
     return open_session(path, threads)
 

@@ -62,7 +62,7 @@ def add_features_output(onnx_path: str | Path, task: str) -> list[str | int]:
     import onnx
     from onnx import TensorProto, helper
 
-    from .export import make_session
+    from onnxsession import open_session as make_session
 
     path = Path(onnx_path)
     model = onnx.load(str(path))

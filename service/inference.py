@@ -1,7 +1,8 @@
 """Stage 3, inference: hierarchies -> features -> one or a few onnxruntime calls -> outputs.
 
-* Sessions: :func:`session_options` is the one set of onnxruntime options (the export's parity
-  check opens its session with :func:`open_session` too, so it runs as served); each process
+* Sessions: ``onnxsession.session_options`` is the one set of onnxruntime options (the
+  export's parity check opens its session with ``onnxsession.open_session`` too, so it runs
+  as served; that module sits below both, so training never imports the service); each process
   keeps one session per model (:func:`session`), its thread count set once (:func:`set_threads`).
 * Inputs: one model input per (remeshing, rotation), remeshing-major ``[seed0 r0, seed0 r1, ...]``
   (:func:`model_features`).
@@ -20,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from onnxsession import open_session, session_options
 from remesh.manifest import Manifest
 
 __all__ = [
@@ -40,31 +42,6 @@ MAX_BATCH = 8
 # per-process state: one session per model path, the intra-op threads they are opened with
 _SESSIONS: dict[str, Any] = {}
 _THREADS = 1
-
-
-def session_options(threads: int = 1) -> Any:
-    """The onnxruntime options of every session (serving and the export parity check):
-    ``threads`` intra-op threads, one inter-op thread, no spinning, sequential (DESIGN.md: on 2
-    cores, one thread per worker and ``allow_spinning=0`` beat every other setting)."""
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
-    opts.log_severity_level = 3
-    return opts
-
-
-def open_session(path: str | Path, threads: int = 1) -> Any:
-    """A new CPU ``InferenceSession`` on :func:`session_options`."""
-    import onnxruntime as ort
-
-    return ort.InferenceSession(str(path), sess_options=session_options(threads),
-                                providers=["CPUExecutionProvider"])
 
 
 def set_threads(threads: int) -> None:

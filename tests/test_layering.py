@@ -7,6 +7,9 @@
 * ``evaluation/`` never imports torch or ``model_export``;
 * ``batch/`` (the Ray pool, URIs: a bottom layer every other may use) imports none of this
   project's other packages, torch, fastapi or onnxruntime;
+* ``onnxsession/`` (the one onnxruntime session factory) imports nothing of this project, and
+  ``model_export/`` never imports ``service`` or ``evaluation`` (its parity check opens the
+  model through ``onnxsession``, as the service does);
 * torch lives in ``model_export/`` only; ``ray`` and ``fsspec`` (the ``ray`` extra) are imported
   lazily, by a ``--ray`` run only.
 
@@ -36,6 +39,9 @@ FORBIDDEN = {
     "batch": {"torch", "fastapi", "starlette", "onnxruntime", "matplotlib", "remesh",
               "model_export", "service", "evaluation"},
     "subdivnet": {"torch"},
+    "onnxsession": {"torch", "fastapi", "starlette", "matplotlib", "remesh", "model_export",
+                    "service", "evaluation", "batch"},
+    "model_export": {"service", "evaluation", "fastapi", "starlette"},
 }
 
 #: optional packages no module may pull in at import time
@@ -105,3 +111,80 @@ def test_no_service_module_over_300_lines():
     sizes = {str(p.relative_to(ROOT)): len(p.read_text().splitlines())
              for p in (ROOT / "service").rglob("*.py")}
     assert len(sizes) > 10 and {k: n for k, n in sizes.items() if n > 300} == {}
+
+
+def _module_graph() -> dict[str, set[str]]:
+    """Every module of this project -> the project modules it imports (every statement, lazy
+    ones included; ``from pkg import name`` resolved to ``pkg.name`` where that is a module)."""
+    mods: dict[str, Path] = {}
+    for pkg in [*FORBIDDEN, "batch"]:
+        for p in (ROOT / pkg).rglob("*.py"):
+            parts = list(p.relative_to(ROOT).with_suffix("").parts)
+            mods[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = p
+
+    def resolve(name: str) -> str | None:
+        while name and name not in mods:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    graph: dict[str, set[str]] = {}
+    for m, p in mods.items():
+        base = m if p.name == "__init__.py" else m.rpartition(".")[0]
+        deps: set[str] = set()
+        for node in ast.walk(ast.parse(p.read_text(), filename=str(p))):
+            if isinstance(node, ast.Import):
+                deps |= {r for a in node.names if (r := resolve(a.name))}
+            elif isinstance(node, ast.ImportFrom):
+                full = node.module or ""
+                if node.level:
+                    b = base
+                    for _ in range(node.level - 1):
+                        b = b.rpartition(".")[0]
+                    full = f"{b}.{full}" if full else b
+                for a in node.names:
+                    sub = f"{full}.{a.name}"
+                    if r := (sub if sub in mods else resolve(full)):
+                        deps.add(r)
+        graph[m] = deps - {m}
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_the_modules_imports_form_a_dag():
+    """No import circle anywhere (issue 32: four were left; a circle means two modules that are
+    one, or a helper living in the wrong one)."""
+    graph = _module_graph()
+    assert "batch.executor" in graph and "service.gallery.fill" in graph["service.gallery.commands"]
+    assert _cycles(graph) == []
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]

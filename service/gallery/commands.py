@@ -14,34 +14,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from .fill import NoMeshesError, gallery_entry, mesh_files, open_all
+
 __all__ = [
-    "mesh_files", "read_metadata", "open_all", "gallery_entry", "gallery_list", "gallery_add",
-    "gallery_remove", "gallery_delete", "gallery_search",
+    "read_metadata", "gallery_list", "gallery_add", "gallery_remove", "gallery_delete",
+    "gallery_search",
 ]
 
 log = logging.getLogger(__name__)
-
-
-class _NoMeshes(ValueError):
-    """A path that does not exist, or no mesh file under the paths given."""
-
-
-def mesh_files(paths: list[Path]) -> list[Path]:
-    """The mesh files among ``paths`` (files kept, folders searched recursively), sorted per
-    path; :class:`_NoMeshes` for a missing path or when there is no mesh at all."""
-    from ..upload import FORMATS
-
-    def is_mesh(p: Path) -> bool:
-        return p.is_file() and p.suffix.lower().lstrip(".") in FORMATS
-
-    files: list[Path] = []
-    for path in paths:
-        if not path.exists():
-            raise _NoMeshes(f"no such file or folder: {path}")
-        files += [path] if is_mesh(path) else sorted(p for p in path.rglob("*") if is_mesh(p))
-    if not files:
-        raise _NoMeshes(f"no mesh files ({', '.join(FORMATS)}) in {', '.join(map(str, paths))}")
-    return files
 
 
 def read_metadata(path: Path | None) -> dict[str, dict[str, Any]]:
@@ -51,43 +31,6 @@ def read_metadata(path: Path | None) -> dict[str, dict[str, Any]]:
 
     with open(path, newline="") as fh:
         return {row.pop("id"): dict(row) for row in csv.DictReader(fh)}
-
-
-def open_all(models: bool = True) -> tuple[Any, Any, Any, Any]:
-    """``(settings, registry, store, previews)`` of the environment's settings; without
-    ``models`` the registry is None (listing and removing never load a model)."""
-    from ..config import Settings
-    from ..registry import ModelRegistry
-    from . import open_store
-    from .previews import PreviewStore
-
-    settings = Settings()
-    registry = ModelRegistry.load(settings.models_dir) if models else None
-    return (settings, registry, open_store(settings),
-            PreviewStore(settings.gallery_dir / "previews"))
-
-
-def gallery_entry(store: Any, registry: Any, gallery: str, model: str | None,
-                   create: bool = False) -> Any:
-    """The embedding model of ``gallery`` (refused when it was filled by another model or
-    version); with ``create``, a missing gallery is created for ``model``."""
-    from ..errors import GalleryNotFoundError
-    from .base import check_model, gallery_model
-
-    try:
-        info = store.get_gallery(gallery)
-    except GalleryNotFoundError:
-        if not create:
-            raise
-        entry = registry.resolve("embed", model)
-        store.create_gallery(gallery, entry.embedding_dim, entry.name,
-                             entry.manifest.output_version)
-        return entry
-    if model is None:
-        return gallery_model(registry, info)
-    entry = registry.resolve("embed", model)
-    check_model(info, entry.name, entry.manifest.output_version)
-    return entry
 
 
 def _out(obj: Any) -> None:
@@ -107,7 +50,7 @@ def _guarded(fn: Any) -> Any:
 
         try:
             return fn(args)
-        except (ServiceError, _NoMeshes, OSError, ValueError, BatchSetupError) as e:  # --ray
+        except (ServiceError, NoMeshesError, OSError, ValueError, BatchSetupError) as e:  # --ray
             code = getattr(e, "code", "bad-path")
             log.error("gallery %s: %s (%s)", args.gallery_command, e, code)
             return 2

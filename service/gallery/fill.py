@@ -24,12 +24,72 @@ from batch.uris import list_files, name_of, read_bytes
 from ..errors import ShapeNotFoundError
 from .base import check_name, count_failure, count_unlike, fill_counts
 
-__all__ = ["embed_shape", "index_folder", "BATCH_SIZE"]
+__all__ = ["embed_shape", "index_folder", "mesh_files", "open_all", "gallery_entry",
+           "NoMeshesError", "BATCH_SIZE"]
 
 log = logging.getLogger(__name__)
 
 #: shapes per store write
 BATCH_SIZE = 128
+
+
+class NoMeshesError(ValueError):
+    """A path that does not exist, or no mesh file under the paths given."""
+
+
+def mesh_files(paths: list[Path]) -> list[Path]:
+    """The mesh files among ``paths`` (files kept, folders searched recursively), sorted per
+    path; :class:`NoMeshesError` for a missing path or when there is no mesh at all."""
+    from ..upload import FORMATS
+
+    def is_mesh(p: Path) -> bool:
+        return p.is_file() and p.suffix.lower().lstrip(".") in FORMATS
+
+    files: list[Path] = []
+    for path in paths:
+        if not path.exists():
+            raise NoMeshesError(f"no such file or folder: {path}")
+        files += [path] if is_mesh(path) else sorted(p for p in path.rglob("*") if is_mesh(p))
+    if not files:
+        raise NoMeshesError(f"no mesh files ({', '.join(FORMATS)}) in {', '.join(map(str, paths))}")
+    return files
+
+
+def open_all(models: bool = True) -> tuple[Any, Any, Any, Any]:
+    """``(settings, registry, store, previews)`` of the environment's settings; without
+    ``models`` the registry is None (listing and removing never load a model)."""
+    from ..config import Settings
+    from ..registry import ModelRegistry
+    from . import open_store
+    from .previews import PreviewStore
+
+    settings = Settings()
+    registry = ModelRegistry.load(settings.models_dir) if models else None
+    return (settings, registry, open_store(settings),
+            PreviewStore(settings.gallery_dir / "previews"))
+
+
+def gallery_entry(store: Any, registry: Any, gallery: str, model: str | None,
+                   create: bool = False) -> Any:
+    """The embedding model of ``gallery`` (refused when it was filled by another model or
+    version); with ``create``, a missing gallery is created for ``model``."""
+    from ..errors import GalleryNotFoundError
+    from .base import check_model, gallery_model
+
+    try:
+        info = store.get_gallery(gallery)
+    except GalleryNotFoundError:
+        if not create:
+            raise
+        entry = registry.resolve("embed", model)
+        store.create_gallery(gallery, entry.embedding_dim, entry.name,
+                             entry.manifest.output_version)
+        return entry
+    if model is None:
+        return gallery_model(registry, info)
+    entry = registry.resolve("embed", model)
+    check_model(info, entry.name, entry.manifest.output_version)
+    return entry
 
 
 def embed_shape(entry: Any, location: str, settings: Any, preview_faces: int = 0
@@ -56,7 +116,7 @@ def index_folder(folder: Path | str | list[Path], gallery: str, model: str | Non
                  metadata: dict[str, dict[str, Any]] | None = None,
                  workers: int | None = None, ray: str | None = None) -> dict[str, Any]:
     """Embed every mesh of ``folder`` (a folder, a file, or a list of them:
-    ``commands.mesh_files``; with ``ray`` one folder or URI) and upsert it with a preview into
+    :func:`mesh_files`; with ``ray`` one folder or URI) and upsert it with a preview into
     ``gallery`` (id: the file stem), created if missing (only once the paths hold meshes).
     Uses the settings' store and models; returns :func:`gallery.base.fill_counts` (``added``,
     ``failed`` with each file's reason in ``failures``, ``out_of_distribution``: added shapes
@@ -65,7 +125,6 @@ def index_folder(folder: Path | str | list[Path], gallery: str, model: str | Non
     from batch.executor import executor, hard_limit_s
 
     from ..worker import init_worker
-    from .commands import gallery_entry, mesh_files, open_all
     from .previews import PREVIEW_FACES
 
     paths = folder if isinstance(folder, list) else [folder]
