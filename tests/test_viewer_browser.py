@@ -32,6 +32,15 @@ DATA = ROOT.parent / "shared" / "data"
 BODY = DATA / "human_seg" / "meshes" / "MIT_animation__meshes_bouncing__meshes__mesh_0000.obj"
 PSB = DATA / "psb"
 GALLERY_SHAPES = ("102", "103", "100")  # two chairs and an ant
+#: a second gallery: more shapes (k below its size), long ids and metadata (cards that must fit)
+MORE = "psb-more"
+MORE_SHAPES = {
+    "102": "chair_102_from_the_2024_furniture_catalogue_scan_batch_7.off",
+    "103": "chair-103",
+    "100": "ant_100_" + "_".join(["segment"] * 25),  # longer than three lines: its tooltip tells
+    "105": "chair_105_with_a_rather_long_name",
+    "21": "cup_21",
+}
 CHAIR = "0013"  # a validation chair of splits/coseg_chairs.json
 #: where the README's screenshot comes from (copied by hand into docs/ when the page changes)
 SCREENSHOT = "viewer.png"
@@ -72,6 +81,13 @@ def server(tmp_path_factory):
             for sid in GALLERY_SHAPES:
                 r = c.post("/v1/galleries/psb/shapes", data={
                     "id": sid, "metadata": json.dumps({"class": labels[sid]})},
+                    files={"file": (f"{sid}.off", (PSB / "meshes" / f"{sid}.off").read_bytes())})
+                assert r.status_code == 201, r.text
+            assert c.post("/v1/galleries", json={"name": MORE}).status_code == 201
+            for sid, long_id in MORE_SHAPES.items():
+                meta = {"class": labels[sid], "source": "a-scan-of-the-catalogue-" * 3}
+                r = c.post(f"/v1/galleries/{MORE}/shapes", data={
+                    "id": long_id, "metadata": json.dumps(meta)},
                     files={"file": (f"{sid}.off", (PSB / "meshes" / f"{sid}.off").read_bytes())})
                 assert r.status_code == 201, r.text
         yield url, tmp
@@ -298,3 +314,203 @@ def test_a_dropped_stl_is_shown(page, server):
         3 * len(trimesh.creation.capsule(height=1.0, radius=0.4).faces)
     assert page.locator("#scores tr").count() == 5
     assert not page.errors and not page.outside
+
+
+def _settle(page) -> None:
+    """Wait for the run a changed setting started (it began synchronously in the change)."""
+    page.wait_for_selector("body[data-state=done], body[data-state=error]", timeout=120_000)
+
+
+def _commit(page, selector: str, value: str) -> None:
+    """Type a value into a number input and leave it (its change event)."""
+    page.fill(selector, value)
+    page.locator(selector).blur()
+
+
+@pytest.mark.parametrize("width, height", [(1400, 900), (1920, 1080)])
+def test_hit_cards_fit_the_side_panel(page, server, width, height):
+    """#32: each similar-shape card (preview, id, score, match probability, metadata) lies inside
+    the side panel; its score and match are shown whole, an id or metadata too long to show
+    whole has its full text as its tooltip."""
+    url, _ = server
+    page.set_viewport_size({"width": width, "height": height})
+    _open(page, url)
+    page.click("button[data-task=search]")
+    page.select_option("#gallery", MORE)
+    _choose(page, PSB / "meshes" / "107.off")
+    assert page.get_attribute("body", "data-state") == "done", page.inner_text("#error")
+    hits = page.locator("#hits li")
+    assert hits.count() == len(MORE_SHAPES)
+    assert page.evaluate("(a => a.scrollWidth <= a.clientWidth)(document.querySelector('aside'))")
+    panel = page.locator("aside").bounding_box()
+
+    def inside(box, outer):
+        return (outer["x"] - 0.5 <= box["x"] and box["x"] + box["width"] <= outer["x"] +
+                outer["width"] + 0.5 and outer["y"] - 0.5 <= box["y"] and
+                box["y"] + box["height"] <= outer["y"] + outer["height"] + 0.5)
+
+    clipped = "e => e.scrollWidth > e.clientWidth || e.scrollHeight > e.clientHeight"
+    for i in range(hits.count()):
+        card = hits.nth(i)
+        card.scroll_into_view_if_needed()
+        box = card.bounding_box()
+        assert inside(box, page.locator("aside").bounding_box()), (i, box, panel)
+        sid = card.get_attribute("data-id")
+        assert sid in MORE_SHAPES.values()
+        assert card.locator(".hit-id").get_attribute("title") == sid
+        for sel in (".hit-id", ".score", ".badge.match", ".meta", "img, .noprev"):
+            el = card.locator(sel)
+            assert inside(el.bounding_box(), box), (sid, sel)
+            if sel in (".score", ".badge.match"):
+                assert not el.evaluate(clipped), (sid, sel)
+            elif sel != "img, .noprev" and el.evaluate(clipped):
+                assert el.get_attribute("title") == el.text_content(), (sid, sel)
+    assert not page.errors and not page.outside
+
+
+def test_a_new_gallery_or_votes_asks_again(page, server):
+    """#32: changing the gallery (search) or the votes (classify) asks again about the mesh on
+    screen, without opening it again, and shows the new answer."""
+    url, _ = server
+    _open(page, url)
+    page.click("button[data-task=search]")
+    _choose(page, PSB / "meshes" / "107.off")
+    assert page.locator("#hits li").count() == len(GALLERY_SHAPES)
+    meshes = []
+    page.on("request", lambda r: meshes.append(r.url) if "/v1/mesh" in r.url else None)
+
+    with page.expect_request(lambda r: f"/v1/galleries/{MORE}/search" in r.url, timeout=10_000):
+        page.select_option("#gallery", MORE)
+    _settle(page)
+    assert page.get_attribute("body", "data-state") == "done", page.inner_text("#error")
+    assert MORE in page.inner_text("#result h2")
+    assert page.locator("#hits li").count() == len(MORE_SHAPES)
+
+    page.click("button[data-task=classify]")
+    _settle(page)
+    assert page.get_attribute("body", "data-state") == "done", page.inner_text("#error")
+    bases = page.text_content("#report p")
+    with page.expect_request(lambda r: "/v1/classify" in r.url and "votes=2" in r.url,
+                             timeout=10_000):
+        _commit(page, "#votes", "2")
+    _settle(page)
+    assert page.get_attribute("body", "data-state") == "done", page.inner_text("#error")
+    assert page.locator("#scores tr").count() == 5
+    # two remeshings voted: the report names a base size for each
+    one = bases.split("; base ")[1].split(" faces")[0]
+    two = page.text_content("#report p").split("; base ")[1].split(" faces")[0]
+    assert len(one.split(", ")) == 1 and len(two.split(", ")) == 2, (one, two)
+    assert not meshes  # the mesh on screen was not fetched again
+    assert not page.errors and not page.outside
+
+
+def _busy_share(png: bytes) -> float:
+    """The share of the 3D view's pixels that are not its background (#f3f4f6)."""
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
+    return float((np.abs(img - [243, 244, 246]).max(axis=2) > 24).mean())
+
+
+def test_a_failed_upload_clears_the_old_mesh(page, server):
+    """#32: after an upload the service refuses, the view no longer shows the previous mesh, nor
+    its answer: the error message is all there is."""
+    url, _ = server
+    _open(page, url)
+    page.click("button[data-task=classify]")
+    _choose(page, PSB / "meshes" / "103.off")
+    assert page.get_attribute("body", "data-state") == "done", page.inner_text("#error")
+    faces = page.evaluate("window.viewerState.mesh.geometry.attributes.position.count / 3")
+    drawn = page.get_attribute("#view", "data-faces")  # what the page says it draws
+    assert faces > 1000 and _busy_share(page.locator("#view").screenshot()) > 0.05
+
+    _choose(page, {"name": "broken.obj", "mimeType": "text/plain",
+                   "buffer": b"this is not a mesh\nv 1 2\nf 1 2 9\n"})
+    assert page.get_attribute("body", "data-state") == "error"
+    text = page.inner_text("#error")
+    assert page.is_visible("#error") and "400" in text and "unparsable-mesh" in text
+    assert _busy_share(page.locator("#view").screenshot()) < 0.02  # the "drop a mesh" hint
+    assert page.is_visible("#drop") and page.evaluate("window.viewerState.mesh") is None
+    assert page.inner_text("#result").strip() == "" and page.is_hidden("#report-box")
+    assert (drawn, page.get_attribute("#view", "data-faces")) == (str(faces), "0")
+    assert not page.outside
+
+
+def test_a_model_picker_per_task(page, server):
+    """#32: each task's picker lists the served models of the task from GET /v1/models, the
+    default first (segment: "automatic (routed)"); a chosen model is sent as ?model= (the
+    default is not) and named in the answer; a change asks again about the mesh on screen."""
+    url, _ = server
+    info = httpx.get(f"{url}/v1/models").json()
+    served = {t: {m["name"] for m in info["models"] if m["task"] == t}
+              for t in ("segment", "classify")}
+    assert info["defaults"]["segment"] == "route"
+    _open(page, url)
+    opts = page.locator("#model option")
+    assert opts.first.inner_text() == "automatic (routed)"
+    assert opts.first.get_attribute("value") == ""
+    assert {opts.nth(i).get_attribute("value") for i in range(1, opts.count())} == served["segment"]
+
+    page.click("button[data-task=classify]")
+    default = info["defaults"]["classify"]
+    assert opts.first.inner_text() == f"{default} (default)"
+    assert opts.first.get_attribute("value") == ""
+    assert {opts.nth(i).get_attribute("value") for i in range(1, opts.count())} == \
+        served["classify"] - {default}
+    with page.expect_request(lambda r: "/v1/classify" in r.url) as first:
+        page.set_input_files("#file", str(PSB / "meshes" / "103.off"))
+    _settle(page)
+    assert "model=" not in first.value.url
+    assert page.get_attribute("body", "data-state") == "done", page.inner_text("#error")
+    assert default in page.inner_text("#result")
+    other = sorted(served["classify"] - {default})[0]
+    with page.expect_request(lambda r: "/v1/classify" in r.url and f"model={other}" in r.url,
+                             timeout=10_000):
+        page.select_option("#model", other)
+    _settle(page)
+    assert page.get_attribute("body", "data-state") == "done", page.inner_text("#error")
+    assert f"model {other}" in page.inner_text("#result")
+    assert other in page.inner_text("#status")
+
+    page.click("button[data-task=segment]")  # the chair: routed to coseg-chairs
+    _settle(page)
+    assert page.input_value("#model") == ""
+    assert "coseg-chairs" in page.inner_text("#routing")
+    with page.expect_request(lambda r: "/v1/segment" in r.url and "model=coseg-chairs" in r.url,
+                             timeout=10_000):
+        page.select_option("#model", "coseg-chairs")
+    _settle(page)
+    assert page.get_attribute("body", "data-state") == "done", page.inner_text("#error")
+    assert page.locator("#routing").count() == 0  # chosen, not routed
+    assert "model coseg-chairs" in page.inner_text("#result")
+    page.click("button[data-task=classify]")
+    assert page.input_value("#model") == other  # each task keeps its own choice
+    _settle(page)
+    assert not page.errors and not page.outside
+
+
+def test_k_sets_how_many_similar_shapes(page, server):
+    """#32: the number of similar shapes is the k control's (default 8), sent as k=; over the
+    server's limit (SUBDIVNET_MAX_TOP_K, 100 here) its readable 422 is shown."""
+    url, _ = server
+    _open(page, url)
+    page.click("button[data-task=search]")
+    assert page.input_value("#k") == "8"
+    page.select_option("#gallery", MORE)
+    _commit(page, "#k", "3")
+    with page.expect_request(lambda r: f"/v1/galleries/{MORE}/search" in r.url) as req:
+        page.set_input_files("#file", str(PSB / "meshes" / "107.off"))
+    _settle(page)
+    assert "k=3" in req.value.url.split("?")[1].split("&")
+    assert page.get_attribute("body", "data-state") == "done", page.inner_text("#error")
+    assert page.locator("#hits li").count() == 3 < len(MORE_SHAPES)
+
+    with page.expect_response(lambda r: "k=101" in r.url, timeout=10_000) as res:
+        _commit(page, "#k", "101")
+    assert res.value.status == 422
+    _settle(page)
+    assert page.get_attribute("body", "data-state") == "error"
+    text = page.inner_text("#error")
+    assert "422" in text and "bad-parameter" in text and "k must be in [0, 100], got 101" in text
+    assert page.locator("#hits li").count() == 0
+    assert not page.outside

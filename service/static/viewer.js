@@ -1,114 +1,24 @@
 // The SubdivNet viewer: open or drop a mesh, see it in 3D, its parts (segment), its class
-// (classify) or the most similar shapes of a gallery (search). Plain ES module, no build step;
-// three.js is vendored under /static/vendor/three (see its LICENSE).
+// (classify) or the most similar shapes of a gallery (search). Plain ES modules, no build step;
+// the 3D view is view.js, three.js is vendored under /static/vendor/three (see its LICENSE).
 //
 // The mesh is drawn as the service parsed it (POST /v1/mesh: the face order every per-face
 // answer uses), so face f of the drawing is label f of a segmentation. Geometry and answer are
-// requested at once; the mesh is drawn grey first and coloured when the labels arrive.
+// requested at once; the mesh is drawn grey first and coloured when the labels arrive. A change
+// of model, votes, gallery or k asks again about the mesh on screen; an error clears the view.
 // For tests: <body data-state="idle|busy|shown|done|error">, data-render-ms (file chosen ->
-// coloured frame) and window.viewerState.
-import * as THREE from "three";
-import { OrbitControls } from "three/addons/OrbitControls.js";
+// coloured frame), <canvas data-faces> (view.js) and window.viewerState.
+import { canvas, clear, colour, geometryOf, render, resize, show, thumbnail, unpack, view, faceAt } from "./view.js";
 
 const $ = (id) => document.getElementById(id);
-const GREY = [0.72, 0.74, 0.78];
-const state = { task: "segment", file: null, models: {}, mesh: null, labels: null, legend: {} };
+const state = {
+  task: "segment", file: null, drawn: null, models: {}, defaults: {}, labels: null, legend: {},
+  choice: { segment: "", classify: "" }, // the model picked per task ("": the default)
+  get mesh() { return view.mesh; },
+};
 window.viewerState = state;
 
-// --- 3D view -------------------------------------------------------------------------------
-const canvas = $("view");
-const renderer = new THREE.WebGLRenderer({ canvas, antialias: true, preserveDrawingBuffer: true });
-renderer.setPixelRatio(window.devicePixelRatio || 1);
-const scene = new THREE.Scene();
-scene.background = new THREE.Color(0xf3f4f6);
-const camera = new THREE.PerspectiveCamera(40, 1, 0.01, 1000);
-scene.add(new THREE.HemisphereLight(0xffffff, 0x667788, 1.6));
-const sun = new THREE.DirectionalLight(0xffffff, 1.4);
-sun.position.set(1, 2, 3);
-camera.add(sun);
-scene.add(camera);
-const controls = new OrbitControls(camera, canvas);
-controls.addEventListener("change", render);
-
-function render() {
-  renderer.render(scene, camera);
-}
-
-function resize() {
-  const { clientWidth: w, clientHeight: h } = canvas;
-  if (!w || !h) return;
-  renderer.setSize(w, h, false);
-  camera.aspect = w / h;
-  camera.updateProjectionMatrix();
-  render();
-}
-new ResizeObserver(resize).observe(canvas);
-
-// Packed geometry of /v1/mesh and previews: uint32 V, uint32 F, float32 [V,3], uint32 [F,3].
-function unpack(buf) {
-  const head = new Uint32Array(buf, 0, 2);
-  const [nv, nf] = [head[0], head[1]];
-  return { vertices: new Float32Array(buf, 8, nv * 3), faces: new Uint32Array(buf, 8 + 12 * nv, nf * 3) };
-}
-
-// One triangle soup (3 vertices per face), so a face can have its own colour and
-// raycasting's faceIndex is the uploaded face index.
-function geometryOf({ vertices, faces }) {
-  const pos = new Float32Array(faces.length * 3);
-  for (let i = 0; i < faces.length; i++) {
-    const v = faces[i] * 3;
-    pos[3 * i] = vertices[v]; pos[3 * i + 1] = vertices[v + 1]; pos[3 * i + 2] = vertices[v + 2];
-  }
-  const g = new THREE.BufferGeometry();
-  g.setAttribute("position", new THREE.BufferAttribute(pos, 3));
-  const col = new Float32Array(pos.length);
-  for (let i = 0; i < col.length; i += 3) col.set(GREY, i);
-  g.setAttribute("color", new THREE.BufferAttribute(col, 3));
-  g.computeVertexNormals();
-  g.computeBoundingSphere();
-  return g;
-}
-
-const material = new THREE.MeshStandardMaterial({
-  vertexColors: true, flatShading: true, roughness: 0.8, metalness: 0, side: THREE.DoubleSide,
-});
-
-function show(geom) {
-  if (state.mesh) { scene.remove(state.mesh); state.mesh.geometry.dispose(); }
-  state.mesh = new THREE.Mesh(geom, material);
-  scene.add(state.mesh);
-  $("drop").hidden = true;
-  fit();
-}
-
-function fit() {
-  if (!state.mesh) return;
-  const { center, radius } = state.mesh.geometry.boundingSphere;
-  const d = radius / Math.sin((camera.fov * Math.PI) / 360);
-  camera.near = d / 100; camera.far = d * 100;
-  camera.position.copy(center).add(new THREE.Vector3(0.6, 0.5, 1).normalize().multiplyScalar(d));
-  camera.updateProjectionMatrix();
-  controls.target.copy(center);
-  controls.update();
-  render();
-}
-$("fit").onclick = fit;
-window.addEventListener("keydown", (e) => { if (e.key === "f" || e.key === "F") fit(); });
-
-function colour(labels, legend) {
-  const col = state.mesh.geometry.getAttribute("color");
-  const rgb = {};
-  for (const e of legend) rgb[e.id] = new THREE.Color(e.color).toArray();
-  for (let f = 0; f < labels.length; f++) {
-    const c = rgb[labels[f]] || GREY;
-    for (let k = 0; k < 3; k++) col.array.set(c, 9 * f + 3 * k);
-  }
-  col.needsUpdate = true;
-  render();
-}
-
 // --- hover: the part under the pointer -----------------------------------------------------
-const ray = new THREE.Raycaster();
 let pending = null;
 canvas.addEventListener("pointermove", (e) => {
   pending = e;
@@ -120,19 +30,15 @@ function hover() {
   const e = pending;
   pending = null;
   const tip = $("tip");
-  if (!e || !state.mesh || !state.labels) { tip.hidden = true; return; }
+  const f = e && state.labels ? faceAt(e.clientX, e.clientY) : null;
+  if (f === null) { tip.hidden = true; return; }
   const r = canvas.getBoundingClientRect();
-  ray.setFromCamera(new THREE.Vector2(((e.clientX - r.left) / r.width) * 2 - 1,
-    -((e.clientY - r.top) / r.height) * 2 + 1), camera);
-  const hit = ray.intersectObject(state.mesh)[0];
-  if (!hit) { tip.hidden = true; return; }
-  const id = state.labels[hit.faceIndex];
-  tip.textContent = `${state.legend[id] ?? id} (face ${hit.faceIndex})`;
+  const id = state.labels[f];
+  tip.textContent = `${state.legend[id] ?? id} (face ${f})`;
   tip.style.left = `${e.clientX - r.left + 12}px`;
   tip.style.top = `${e.clientY - r.top + 12}px`;
   tip.hidden = false;
 }
-
 // --- requests ------------------------------------------------------------------------------
 class Problem extends Error {}
 
@@ -175,27 +81,46 @@ function setError(text) {
 const esc = (s) => String(s).replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
 const pct = (x) => `${(100 * x).toFixed(1)}%`;
 
+// A whole number >= 1 from a number input; over the server's limit is the server's 422 to say.
+function count(id, what) {
+  const n = Number($(id).value);
+  if (!Number.isInteger(n) || n < 1) throw new Problem(`${what} must be a whole number from 1 up, got "${$(id).value}".`);
+  return n;
+}
+
+// Each run asks about one file; a newer run (another file, task or setting) makes an older
+// one's answer stale: it is dropped, never drawn.
+let runs = 0;
+
 async function run(file) {
+  const me = ++runs;
+  const current = () => me === runs;
   const t0 = performance.now();
+  const drawn = state.drawn === file && view.mesh; // the same mesh on screen: only ask again
   state.file = file;
   state.labels = null;
-  document.body.dataset.state = "busy";
+  document.body.dataset.state = drawn ? "shown" : "busy";
   delete document.body.dataset.renderMs;
   setError("");
   $("result").innerHTML = "";
   $("report-box").hidden = true;
+  if (drawn) colour(null); // grey until the new answer
   const task = state.task;
-  const ticker = setInterval(() => setStatus(
+  const ticker = setInterval(() => (current() ? setStatus(
     `${file.name}: the server is remeshing and running the model… ` +
-    `${((performance.now() - t0) / 1000).toFixed(1)} s`, true), 200);
+    `${((performance.now() - t0) / 1000).toFixed(1)} s`, true) : clearInterval(ticker)), 200);
   setStatus(`${file.name}: uploading…`, true);
+  let failed = false;
   try {
-    const geometry = call("/v1/mesh", upload(file)).then((r) => r.arrayBuffer()).then((buf) => {
+    const geometry = drawn ? null : call("/v1/mesh", upload(file)).then((r) => r.arrayBuffer()).then((buf) => {
+      if (failed || !current()) return;
       show(geometryOf(unpack(buf)));
+      state.drawn = file;
       if (document.body.dataset.state === "busy") document.body.dataset.state = "shown";
     });
     const answer = ask(task, file);
     const [, out] = await Promise.all([geometry, answer]);
+    if (!current()) return;
     present(task, out);
     render();
     const ms = performance.now() - t0;
@@ -204,6 +129,14 @@ async function run(file) {
     setStatus(`${file.name}: ${task} answered by ${out.model || "the service"} in ` +
       `${(ms / 1000).toFixed(2)} s`);
   } catch (e) {
+    failed = true;
+    if (!current()) return;
+    // the message alone: no mesh, answer, legend or hits of an earlier upload beside it
+    clear();
+    state.drawn = null;
+    state.labels = null;
+    $("result").innerHTML = "";
+    $("report-box").hidden = true;
     document.body.dataset.state = "error";
     setStatus("");
     setError(e instanceof Problem ? e.message : `Unexpected error: ${e.message}`);
@@ -214,17 +147,18 @@ async function run(file) {
 }
 
 async function ask(task, file) {
-  const votes = Math.max(1, parseInt($("votes").value, 10) || 1);
   if (task === "search") {
     const g = $("gallery").value;
     if (!g) throw new Problem("No gallery to search: fill one with `subdivnet gallery add`.");
-    const res = await call(`/v1/galleries/${encodeURIComponent(g)}/search?k=8`, upload(file));
+    const k = count("k", "k (the number of similar shapes)");
+    const res = await call(`/v1/galleries/${encodeURIComponent(g)}/search?k=${k}`, upload(file));
     return { ...(await res.json()), gallery: g };
   }
-  const res = await call(`/v1/${task}?votes=${votes}`, upload(file));
+  const q = new URLSearchParams({ votes: count("votes", "votes") });
+  if (state.choice[task]) q.set("model", state.choice[task]);
+  const res = await call(`/v1/${task}?${q}`, upload(file));
   return res.json();
 }
-
 // --- answers -------------------------------------------------------------------------------
 function present(task, out) {
   if (task === "segment") presentSegment(out);
@@ -278,16 +212,21 @@ function presentClassify(out) {
     `<table id="scores">${rows}</table><p class="meta">scores: ${what}; model ${esc(out.model)}</p>`;
 }
 
+// A card per hit: preview, id (at most three lines; the whole id as its tooltip), score, match
+// probability, metadata (wrapped): all inside the side panel at any window width.
 function presentSearch(out) {
-  const items = out.hits.map((h, i) => `<li class="hit" data-id="${esc(h.id)}">` +
-    `<div class="noprev" id="prev-${i}">no preview</div><div><b>${esc(h.id)}</b>` +
-    ` <span class="num">${h.score.toFixed(3)}</span>` +
-    (typeof h.match_probability === "number" ? ` <span class="badge match" title="calibrated ` +
-      `probability that this shape is of the upload's class">match ${pct(h.match_probability)}</span>` : "") +
-    `<div class="meta">` +
-    `${esc(Object.entries(h.metadata || {}).map(([k, v]) => `${k}: ${v}`).join(", "))}</div></div></li>`).join("");
+  const items = out.hits.map((h, i) => {
+    const meta = Object.entries(h.metadata || {}).map(([k, v]) => `${k}: ${v}`).join(", ");
+    return `<li class="hit" data-id="${esc(h.id)}"><div class="noprev" id="prev-${i}">no preview</div>` +
+      `<div class="info"><b class="hit-id" title="${esc(h.id)}">${esc(h.id)}</b><div class="scores">` +
+      `<span class="num score" title="cosine similarity">${h.score.toFixed(3)}</span>` +
+      (typeof h.match_probability === "number" ? ` <span class="badge match" title="calibrated ` +
+        `probability that this shape is of the upload's class">match ${pct(h.match_probability)}</span>` : "") +
+      `</div><div class="meta" title="${esc(meta)}">${esc(meta)}</div></div></li>`;
+  }).join("");
   $("result").innerHTML = `<h2>Similar in ${esc(out.gallery)}${badges({ in_distribution: out.query_in_distribution })}</h2>` +
-    (out.hits.length ? `<ol class="hits" id="hits">${items}</ol>` : "<p>The gallery is empty.</p>");
+    (out.hits.length ? `<ol class="hits" id="hits">${items}</ol>` : "<p>No shapes found: the gallery is empty.</p>") +
+    `<p class="meta">${out.hits.length} most similar, model ${esc(out.model)}</p>`;
   out.hits.forEach((h, i) => preview(out.gallery, h.id, $(`prev-${i}`)));
 }
 
@@ -303,47 +242,49 @@ function presentReport(rep) {
   $("report-box").hidden = false;
 }
 
-// Hit thumbnails: one small offscreen renderer draws each preview into an <img>.
-let thumbs = null;
 async function preview(gallery, id, slot) {
   try {
     const res = await call(`/v1/galleries/${encodeURIComponent(gallery)}/shapes/${encodeURIComponent(id)}/preview`);
-    const geom = geometryOf(unpack(await res.arrayBuffer()));
-    if (!thumbs) {
-      thumbs = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
-      thumbs.setSize(96, 96);
-    }
-    const s = new THREE.Scene();
-    s.background = new THREE.Color(0xf9fafb);
-    s.add(new THREE.HemisphereLight(0xffffff, 0x667788, 2.0));
-    const cam = new THREE.PerspectiveCamera(40, 1, 0.01, 1000);
-    const { center, radius } = geom.boundingSphere;
-    cam.position.copy(center).add(new THREE.Vector3(0.6, 0.5, 1).normalize().multiplyScalar(radius * 3));
-    cam.lookAt(center);
-    const l = new THREE.DirectionalLight(0xffffff, 1.2);
-    l.position.copy(cam.position);
-    s.add(l, new THREE.Mesh(geom, material));
-    thumbs.render(s, cam);
     const img = new Image(96, 96);
     img.alt = `preview of ${id}`;
-    img.src = thumbs.domElement.toDataURL();
+    img.src = thumbnail(await res.arrayBuffer());
     slot.replaceWith(img);
-    geom.dispose();
   } catch (e) {
     slot.textContent = "no preview";
   }
 }
 
 // --- page wiring ---------------------------------------------------------------------------
+// The model picker of a task: its served models; "" (sent as no ?model=) is the default,
+// "automatic (routed)" where the upload picks the model (segment).
+function fillModels(task) {
+  const pick = $("model-pick");
+  pick.hidden = task === "search"; // a gallery is searched with its own model
+  if (pick.hidden) return;
+  const names = Object.values(state.models).filter((m) => m.task === task).map((m) => m.name);
+  const dflt = state.defaults[task];
+  const first = dflt === "route" ? "automatic (routed)" : dflt ? `${dflt} (default)` : "default";
+  $("model").innerHTML = `<option value="">${esc(first)}</option>` + names.filter((n) => n !== dflt)
+    .map((n) => `<option value="${esc(n)}">${esc(n)}</option>`).join("");
+  $("model").value = names.includes(state.choice[task]) ? state.choice[task] : "";
+}
+
 function pick(task) {
   state.task = task;
   for (const b of document.querySelectorAll("#tasks button")) {
     b.setAttribute("aria-selected", String(b.dataset.task === task));
   }
-  $("gallery-pick").hidden = task !== "search";
+  for (const id of ["gallery-pick", "k-pick"]) $(id).hidden = task !== "search";
+  $("votes-pick").hidden = task === "search";
+  fillModels(task);
   if (state.file) run(state.file);
 }
 for (const b of document.querySelectorAll("#tasks button")) b.onclick = () => pick(b.dataset.task);
+
+// a new setting asks again about the mesh on screen
+const askAgain = () => { if (state.file) run(state.file); };
+$("model").addEventListener("change", (e) => { state.choice[state.task] = e.target.value; askAgain(); });
+for (const id of ["gallery", "votes", "k"]) $(id).addEventListener("change", askAgain);
 
 $("file").addEventListener("change", (e) => { if (e.target.files[0]) run(e.target.files[0]); });
 const stage = $("stage");
@@ -356,17 +297,19 @@ stage.addEventListener("drop", (e) => {
 });
 
 async function start() {
-  document.body.dataset.state = "idle";
   try {
     const models = await (await call("/v1/models")).json();
     for (const m of models.models) state.models[m.name] = m;
+    state.defaults = models.defaults || {};
+    fillModels(state.task);
     const gs = await (await call("/v1/galleries")).json();
-    $("gallery").innerHTML = gs.galleries.map((g) =>
-      `<option value="${esc(g.name)}">${esc(g.name)} (${g.count})</option>`).join("");
+    $("gallery").innerHTML = gs.galleries.map((g) => `<option value="${esc(g.name)}" ` +
+      `title="searched with ${esc(g.model)}">${esc(g.name)} (${g.count})</option>`).join("");
     if (!models.models.length) setError("The service has no models loaded (see /readyz).");
   } catch (e) {
     setError(e.message);
   }
   resize();
+  if (!state.file) document.body.dataset.state = "idle";
 }
 start();
