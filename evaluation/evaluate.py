@@ -12,7 +12,7 @@ Folder layouts (as in ``../shared/data``):
   file's face order): per-face accuracy on the raw meshes, with and without voting, per part
   (the share of each true part's faces labelled right) and the confusion matrix of the faces
   (PNG); with ``edge_labels/<name>.seseg`` beside (COSEG as MeshCNN published it) also MeshCNN's
-  soft per-edge accuracy (``remesh.metrics.soft_edge_accuracy``); with a ``labels.csv`` beside
+  soft per-edge accuracy (``evaluation.meshcnn.soft_edge_accuracy``); with a ``labels.csv`` beside
   (psb with its Labeled-PSB ``face_labels/``) also the mean accuracy per class.
 
 ``--split FILE --subset val`` restricts the evaluated (query) shapes to a split list of
@@ -147,7 +147,9 @@ def _segmentation(samples, results, label_ids: list[int], labels: list[str],
     is its channel by ``label_ids``, or for a model over part sets (``groups``) by the set named
     as the shape's class (psb: ``labels.csv``) and the label id within it."""
     from remesh.io import load_path
-    from remesh.metrics import confusion_matrix, soft_edge_accuracy, vote
+    from remesh.metrics import confusion_matrix, vote
+
+    from .meshcnn import soft_edge_accuracy
 
     groups = list(groups or [])
     ids = np.asarray(label_ids, dtype=np.int64)

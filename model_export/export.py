@@ -23,9 +23,10 @@ from torch import Tensor, nn
 from remesh.batching import validate_inputs
 from remesh.manifest import Manifest, TensorSpec, parse_index_name, sha256_file
 
+from .ensemble import Ensemble
 from .features_output import FEATURES
 from .layers import MaskedBatchNorm, MeshConv
-from .networks import ConvBNReLU, Ensemble, MeshNetwork, build_network
+from .networks import ConvBNReLU, MeshNetwork, build_network
 from .synthetic import synthetic_inputs
 
 __all__ = [

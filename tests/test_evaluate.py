@@ -119,7 +119,7 @@ def test_segmentation_accuracy_on_raw_faces(service_models_dir, seg_folder):
 def coseg_folder(tmp_path_factory):
     """Two spheres laid out as COSEG (soft edge labels) with a psb-style ``labels.csv`` beside:
     part 1 above z = 0, part 2 below; each edge's soft labels are its two faces' labels."""
-    from remesh.metrics import meshcnn_edges
+    from evaluation.meshcnn import meshcnn_edges
 
     root = tmp_path_factory.mktemp("coseg_like")
     for d in ("meshes", "face_labels", "edge_labels"):
@@ -141,7 +141,7 @@ def coseg_folder(tmp_path_factory):
 def test_segmentation_per_part_soft_edges_and_classes(service_models_dir, coseg_folder):
     """Per part, the confusion matrix, MeshCNN's soft per-edge accuracy and the per-class mean
     equal the figures worked out here from the service's per-seed answers."""
-    from remesh.metrics import meshcnn_edges
+    from evaluation.meshcnn import meshcnn_edges
 
     res = evaluate(service_models_dir / "tiny_segment", coseg_folder, votes=2, workers=1,
                    progress=False)

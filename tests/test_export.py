@@ -188,7 +188,7 @@ def test_adding_features_to_an_embedder_keeps_its_galleries_valid(service_models
 
 @pytest.fixture(scope="module")
 def ensemble(tmp_path_factory):
-    from model_export.networks import Ensemble
+    from model_export.ensemble import Ensemble
 
     members = []
     for seed in range(3):
@@ -230,7 +230,8 @@ def test_ensemble_answers_the_mean_of_its_members_probabilities(ensemble) -> Non
 
 
 def test_ensemble_refuses_members_that_read_or_answer_differently() -> None:
-    from model_export.networks import Embedder, Ensemble
+    from model_export.ensemble import Ensemble
+    from model_export.networks import Embedder
 
     a = VGGClassifier(5, depth=2, channels=(8, 16, 16), hidden=16)
     with pytest.raises(ValueError, match="at least 2"):
@@ -246,7 +247,7 @@ def test_ensemble_refuses_members_that_read_or_answer_differently() -> None:
 def test_posterior_embedding_is_the_mean_probability_at_unit_length(ensemble, tmp_path) -> None:
     from scipy.special import softmax
 
-    from model_export.networks import Ensemble
+    from model_export.ensemble import Ensemble
 
     members = list(ensemble[0].members)
     for ms in (members, members[:1]):  # one classifier is enough for an embedding

@@ -199,7 +199,7 @@ def test_a_bad_match_calibration_is_refused(bad) -> None:
 def test_meshcnn_edges_match_a_scan_by_hand():
     """MeshCNN's edge order (first appearance, edges (0,1), (1,2), (2,0) of each face) and the
     faces beside each edge, against a plain loop; a border edge names its one face twice."""
-    from remesh.metrics import meshcnn_edges
+    from evaluation.meshcnn import meshcnn_edges
 
     faces = np.array([[0, 1, 2], [2, 1, 3], [3, 4, 2]])
     edges, ef = meshcnn_edges(faces)
@@ -210,7 +210,7 @@ def test_meshcnn_edges_match_a_scan_by_hand():
 def test_soft_edge_accuracy_golden():
     """An edge takes the label of its two faces' mean probability and is right when that label
     is among its soft labels."""
-    from remesh.metrics import soft_edge_accuracy
+    from evaluation.meshcnn import soft_edge_accuracy
 
     faces = np.array([[0, 1, 2], [2, 1, 3]])  # edges 01, 12, 02, 13, 23; 12 is shared
     p = np.array([[0.9, 0.1], [0.2, 0.8]])  # face 0 -> id 1, face 1 -> id 2; edge 12: mean .55/.45
