@@ -80,7 +80,7 @@ def run_case(path: Path, config: RemeshConfig, repeats: int) -> tuple[dict, obje
         t1 = time.perf_counter()
         hierarchy_features(result.hierarchy)
         t_feat = time.perf_counter() - t1
-        timings = dict(result.report["timings"], load=t_load, features=t_feat)
+        timings = dict(result.report.timings, load=t_load, features=t_feat)
         timings["total"] = sum(timings[c] for c in COLUMNS[:-1])
         runs.append(timings)
     med = {c: statistics.median(r[c] for r in runs) for c in COLUMNS}
@@ -118,17 +118,17 @@ def shapedb_row(path: Path, config: RemeshConfig) -> dict:
     row["seconds"] = time.perf_counter() - t0
     rep, h = result.report, result.hierarchy
     q = remesh_quality(vertices, faces, h.vertices, h.faces[-1])
-    strategies = sorted({p["strategy"] for p in rep["parts"] if p["kept"]})
+    strategies = sorted({p["strategy"] for p in rep.parts if p["kept"]})
     row.update(
-        status="ok", base_faces=rep["base_faces"], parts=rep["n_parts"],
-        parts_dropped=sum(not p["kept"] for p in rep["parts"]), area_kept=rep["area_kept"],
-        reconstructed=rep["reconstructed"], strategies=strategies,
+        status="ok", base_faces=rep.base_faces, parts=rep.n_parts,
+        parts_dropped=sum(not p["kept"] for p in rep.parts), area_kept=rep.area_kept,
+        reconstructed=rep.reconstructed, strategies=strategies,
         hausdorff_pct=q.hausdorff_pct, mean_pct=q.mean_pct,
         # folded against the repaired surface (the remesher's own check; an open input has no
         # outside, so the input-normal test of remesh_quality says little there)
-        flipped_pct=100 * rep["flipped_faces"] / rep["faces"],
-        flipped_vs_input_pct=100 * q.flipped_share, faces=rep["faces"],
-        retried=(rep.get("fold_retry") or {}).get("kept"),
+        flipped_pct=100 * rep.flipped_faces / rep.faces,
+        flipped_vs_input_pct=100 * q.flipped_share, faces=rep.faces,
+        retried=(rep.fold_retry or {}).get("kept"),
     )  # fmt: skip
     return row
 
@@ -211,7 +211,7 @@ def psb_folds_table(data: Path, step: int = 6, **features: bool) -> None:
         seconds = time.perf_counter() - t0
         h = result.hierarchy
         q = remesh_quality(vertices, faces, h.vertices, h.faces[-1], samples=10000)
-        rows.append((p.stem, q, seconds, h.base_faces, result.report["fold_retry"]))
+        rows.append((p.stem, q, seconds, h.base_faces, result.report.fold_retry))
         if i == 0:  # the first call compiled the kernels: time it again, warm
             t0 = time.perf_counter()
             remesh_mesh(vertices, faces, config)
@@ -283,7 +283,7 @@ def main() -> None:
     print("\nquality (last repeat)")
     print(f"{'input':34s} {'base':>5s} {'hausd%':>7s} {'mean%':>7s} {'flip%':>7s} {'minang':>7s}")
     for name, q, rep in quality_rows:
-        print(f"{name:34s} {rep['base_faces']:5d} {q.hausdorff_pct:7.3f} {q.mean_pct:7.3f} "
+        print(f"{name:34s} {rep.base_faces:5d} {q.hausdorff_pct:7.3f} {q.mean_pct:7.3f} "
               f"{100 * q.flipped_share:7.3f} {q.min_angle_deg:7.2f}")
     qs = [q for _, q, _ in quality_rows]
     if qs:

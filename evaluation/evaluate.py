@@ -50,7 +50,7 @@ from .fit import (
     replay_calibration,
     replay_main,
 )
-from .predict import Sample, read_dataset, run_samples
+from .predict import Sample, face_targets, read_dataset, run_samples
 
 __all__ = ["register", "evaluate", "read_dataset", "replay_calibration", "Sample"]
 
@@ -179,12 +179,7 @@ def _segmentation(samples, results, label_ids: list[int], labels: list[str],
         if len(truth) != probs.shape[1]:
             r["error"] = f"label file has {len(truth)} labels for {probs.shape[1]} faces"
             continue
-        if groups:
-            g = next((g for g in groups if g["name"] == s.label), None)
-            column = {} if g is None else dict(zip(g["label_ids"], g["channels"], strict=True))
-        else:
-            column = {int(i): k for k, i in enumerate(ids)}
-        want = np.array([column.get(int(t), -1) for t in truth])  # -1: never right
+        want = face_targets(truth, list(ids), groups, s.label)  # -1: never right
         single, voted = _channels(probs[0], groups), _channels(voted_p, groups)
         correct += int((single == want).sum())
         correct_voted += int((voted == want).sum())

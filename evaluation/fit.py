@@ -16,7 +16,7 @@ import numpy as np
 
 from remesh.metrics import TEMPERATURE_SCORES
 
-from .predict import Sample
+from .predict import Sample, face_targets
 
 __all__ = ["CALIBRATION_TURNS", "calibrate_answers", "calibrate_embedder", "write_calibration",
            "replay_calibration", "replay_main"]
@@ -27,9 +27,9 @@ log = logging.getLogger(__name__)
 CALIBRATION_TURNS = ("none", "so3")
 
 
-def calibrate_answers(model_dir: Path, entry: Any, queries: list[Sample], by_turn: dict[str, dict],
-               train: list[Sample], train_results: dict, score: str,
-               save_answers: Path | None = None) -> dict:
+def calibrate_answers(model_dir: Path, entry: Any, queries: list[Sample],
+                      by_turn: dict[str, dict], train: list[Sample], train_results: dict,
+                      score: str, save_answers: Path | None = None) -> dict:
     """Fit the calibration (feature statistics on ``train``, temperature and threshold on the
     evaluated ``queries``' answers under every turn of ``by_turn``, ``{turn: results}``) and
     write it into the model's manifest and ``ood.npz``; ``save_answers``: keep the answers."""
@@ -38,7 +38,6 @@ def calibrate_answers(model_dir: Path, entry: Any, queries: list[Sample], by_tur
     m = entry.manifest
     logits, targets, features, groups = [], [], [], []
     index = {name: i for i, name in enumerate(m.labels)}
-    channel = {int(lid): i for i, lid in enumerate(m.label_ids)}
     for s in queries:
         if entry.task == "classify":
             if s.label not in index:
@@ -46,7 +45,7 @@ def calibrate_answers(model_dir: Path, entry: Any, queries: list[Sample], by_tur
             target = index[s.label]
         else:
             truth = np.loadtxt(s.face_labels, dtype=np.int64).reshape(-1)
-            target = np.array([channel.get(int(t), -1) for t in truth])
+            target = face_targets(truth, list(m.label_ids), list(m.label_groups), s.label)
         for results in by_turn.values():
             r = results.get(s.id, {})
             if "logits" in r:
@@ -70,9 +69,9 @@ def calibrate_answers(model_dir: Path, entry: Any, queries: list[Sample], by_tur
 
 
 def calibrate_embedder(model_dir: Path, entry: Any, samples: list[Sample],
-                        queries: list[Sample], results: dict, votes: int, turn: str,
-                        train_ids: set[str] | None, workers: int, progress: bool,
-                        ray: str | None, save_answers: Path | None = None) -> dict:
+                       queries: list[Sample], results: dict, votes: int, turn: str,
+                       train_ids: set[str] | None, workers: int, progress: bool,
+                       ray: str | None, save_answers: Path | None = None) -> dict:
     """Fit an embedder's calibration (:func:`evaluation.calibration.fit_embed_calibration`):
     the database is every shape of the folder as uploaded (this run's results when it did
     not turn them), the answers are the queries' remeshings under every turn of

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Sample", "read_dataset", "predict_sample", "run_samples"]
+__all__ = ["Sample", "read_dataset", "face_targets", "predict_sample", "run_samples"]
 
 
 @dataclass(frozen=True)
@@ -138,3 +138,18 @@ def run_samples(entry: Any, samples: list[Sample], votes: int, turn: str, worker
             r["label_ids"] = list(entry.manifest.label_ids)
             results[r["id"]] = r
     return results
+
+
+def face_targets(truth: np.ndarray, label_ids: list[int], groups: list[dict] | None,
+                 shape_class: str | None) -> np.ndarray:
+    """The output channel each face of a label file should get (-1: never right): a file
+    label is its channel by ``label_ids``, or for a model over part sets (``groups``, the
+    manifest's ``label_groups``) by the set named as the shape's class (psb: ``labels.csv``)
+    and the label id within it. The one rule of the figures and of the calibration targets."""
+    if groups:
+        g = next((g for g in groups if g["name"] == shape_class), None)
+        column = {} if g is None else dict(zip(g["label_ids"], g["channels"], strict=True))
+    else:
+        column = {int(i): k for k, i in enumerate(label_ids)}
+    return np.array([column.get(int(t), -1) for t in np.asarray(truth).reshape(-1)],
+                    dtype=np.int64)

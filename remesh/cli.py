@@ -130,18 +130,8 @@ def _remesh_file(path: str, seed: int, config: RemeshConfig, out: str, save_mesh
         result.hierarchy.save(f"{stem}.npz")
         if save_mesh:
             save_obj(f"{stem}.obj", result.hierarchy.vertices, result.hierarchy.faces[-1])
-        rep = result.report
-        entry.update(
-            base_faces=rep["base_faces"],
-            faces=rep["faces"],
-            steps=rep["steps"],
-            timings=rep["timings"],
-            flipped_faces=rep["flipped_faces"],
-            fold_retry=rep["fold_retry"],
-            reconstructed=rep["reconstructed"],
-            area_kept=rep["area_kept"],
-            parts=rep["parts"],
-        )
+        rep = result.report.as_dict()  # the report's fields, all typed (RemeshReport)
+        entry.update({k: rep[k] for k in _ENTRY_FIELDS})
     except MeshError as e:
         entry.update(status="error", error={"type": type(e).__name__, "message": str(e)})
     except Exception as e:  # a bug, not a user error: record it, keep the batch going
@@ -152,6 +142,11 @@ def _remesh_file(path: str, seed: int, config: RemeshConfig, out: str, save_mesh
     entry.setdefault("faces", None)
     entry.setdefault("steps", [])
     return entry
+
+
+#: the :class:`remesh.pipeline.RemeshReport` fields a ``report.json`` entry keeps
+_ENTRY_FIELDS = ("base_faces", "faces", "steps", "timings", "flipped_faces", "fold_retry",
+                 "reconstructed", "area_kept", "parts")
 
 
 def _write_report(path: Path, entries: dict[tuple[str, int], dict]) -> None:

@@ -36,11 +36,12 @@ from .simplify import simplify
 from .subdivide import remesh_surface
 from .topology import compact
 
-__all__ = ["RemeshResult", "remesh_mesh", "remesh_repaired", "remesh_bytes", "warmup", "STAGES"]
+__all__ = ["RemeshReport", "RemeshResult", "remesh_mesh", "remesh_repaired", "remesh_bytes",
+           "warmup", "STAGES"]
 
 log = logging.getLogger(__name__)
 
-#: stage names, in order, as they appear in ``report["timings"]``
+#: stage names, in order, as they appear in ``RemeshReport.timings``
 STAGES = ("load", "repair", "simplify", "decimate", "subdivide", "hierarchy")
 
 T = TypeVar("T")
@@ -70,12 +71,49 @@ INPUT_FOLD_STRATEGIES = ("closed", "holes filled")
 
 
 @dataclass(frozen=True)
+class RemeshReport:
+    """What one remeshing did: the one typed report that ``subdivnet remesh`` writes
+    (``report.json``, :meth:`as_dict`) and the service answers from (``service.jobs``)."""
+
+    #: repair, part and fold-retry steps, in order, in words
+    steps: list[str]
+    #: a watertight reconstruction was used
+    reconstructed: bool
+    #: faces uploaded, after repair, and simplified to (the kept parts' sum)
+    input_faces: int
+    repaired_faces: int
+    working_faces: int
+    #: how the parts were simplified (``fast-simplification``, ...; joined by ``+``)
+    simplify_method: str
+    #: base size ``F_0`` asked for and reached (larger for many parts, genus or folds)
+    requested_base_faces: int
+    base_faces: int
+    base_grew: bool
+    #: faces of the finest level, the subdivision depth and the seed
+    faces: int
+    depth: int
+    seed: int
+    #: finest-level faces folded over their neighbours (``remesh_surface``'s check)
+    flipped_faces: int
+    #: ``RemeshConfig.fold_retry``'s attempts and which was kept; None when it did not run
+    fold_retry: dict[str, Any] | None
+    #: kept parts, their share of the area, and one row per part (kept first, then dropped)
+    n_parts: int
+    area_kept: float
+    parts: list[dict[str, Any]]
+    #: seconds per stage (:data:`STAGES`; ``load`` and ``repair`` when this run did them)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        return asdict(self)
+
+
+@dataclass(frozen=True)
 class RemeshResult:
     hierarchy: MeshHierarchy
-    #: ``steps`` (repair steps), ``timings`` (seconds per stage), ``requested_base_faces``,
-    #: ``base_faces``, ``base_grew``, ``input_faces``, ``working_faces``, ``simplify_method``,
-    #: ``flipped_faces``, ``seed``, ``depth``
-    report: dict[str, Any] = field(default_factory=dict)
+    report: RemeshReport
 
 
 class _Clock:
@@ -163,31 +201,25 @@ def remesh_repaired(
         ),  # fmt: skip
     )
     base = int(hierarchy.base_faces)
-    report = {
-        "steps": list(rep.steps) + rep_steps_extra + retry_steps,
-        "reconstructed": bool(rep.reconstructed),
-        "input_faces": int(len(faces)),
-        "repaired_faces": int(len(rep.faces)),
-        "working_faces": int(sum(r["working_faces"] for r in done)),
-        "simplify_method": _joined(r["simplify_method"] for r in done),
-        "requested_base_faces": int(config.base_faces),
-        "base_faces": base,
-        "base_grew": base > config.base_faces,
-        "faces": int(len(level_faces[-1])),
-        "depth": int(config.depth),
-        "seed": int(config.seed),
-        "flipped_faces": flipped,
-        "fold_retry": retry,
-        "n_parts": len(done),
-        "area_kept": round(float(sum(r["area_fraction"] for r in done)), 6),
-        "parts": rows + [p.as_dict() for p in rep.parts if not p.kept],
-        "timings": dict(clock.timings),
-    }
-    if report["base_grew"]:
-        report["steps"].append(
+    steps = list(rep.steps) + rep_steps_extra + retry_steps
+    if base > config.base_faces:
+        steps.append(
             f"base size grew from {config.base_faces} to {base} faces "
             f"({_grew_why(done, retry is not None and retry['kept'] == 'retry')})"
         )
+    report = RemeshReport(
+        steps=steps, reconstructed=bool(rep.reconstructed), input_faces=int(len(faces)),
+        repaired_faces=int(len(rep.faces)),
+        working_faces=int(sum(r["working_faces"] for r in done)),
+        simplify_method=_joined(r["simplify_method"] for r in done),
+        requested_base_faces=int(config.base_faces), base_faces=base,
+        base_grew=base > config.base_faces, faces=int(len(level_faces[-1])),
+        depth=int(config.depth), seed=int(config.seed), flipped_faces=flipped,
+        fold_retry=retry, n_parts=len(done),
+        area_kept=round(float(sum(r["area_fraction"] for r in done)), 6),
+        parts=rows + [p.as_dict() for p in rep.parts if not p.kept],
+        timings=dict(clock.timings),
+    )  # fmt: skip
     return RemeshResult(hierarchy=hierarchy, report=report)
 
 

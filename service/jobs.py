@@ -22,7 +22,7 @@ from remesh.manifest import Manifest
 
 from . import answers
 from .inference import model_features, run_model
-from .remeshing import REMESH_STAGES, preview_geometry, remesh_seeds
+from .remeshing import REMESH_STAGES, answered_parts, preview_geometry, remesh_seeds
 from .upload import UploadLimits, check_upload, parse_upload
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -286,7 +286,7 @@ def _run_job(job: Job) -> JobResult:
         base_faces=[s.base_faces for s in summaries],
         steps=list(summaries[0].steps) if summaries else [],
         area_kept=[round(s.area_kept, 6) for s in summaries],
-        parts=[list(s.parts) for s in summaries],
+        parts=[answered_parts(s) for s in summaries],
         reconstructed=bool(summaries and summaries[0].reconstructed),
         seeds=list(job.seeds),
         rotations=rotations,

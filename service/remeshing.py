@@ -1,67 +1,39 @@
 """Stage 2, remesh: the parsed upload -> one :class:`~remesh.hierarchy.MeshHierarchy` per seed:
 one ``remesh.repair.repair``, then ``remesh.pipeline.remesh_repaired`` per seed, with the
-configuration the model was trained with.
-
-The remesher's report crosses into the service in one place, :func:`remesh_summary`, which reads
-the fields the service answers with into a typed :class:`RemeshSummary`.
+configuration the model was trained with. Each remeshing's typed
+``remesh.pipeline.RemeshReport`` comes back as it is, its timings with the one repair's.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import fields, replace
 from typing import Any
 
 import numpy as np
 
 from remesh.config import RemeshConfig, recorded_features
 from remesh.manifest import Manifest
+from remesh.pipeline import RemeshReport
 
 __all__ = [
-    "REMESH_STAGES", "RemeshSummary", "remesh_summary", "remesh_config", "remesh_seeds",
+    "REMESH_STAGES", "PART_FIELDS", "answered_parts", "remesh_config", "remesh_seeds",
     "preview_geometry",
 ]
 
-#: the remesher's stages summed into the "remesh" timing
-REMESH_STAGES = ("simplify", "decimate", "subdivide", "hierarchy")
+#: the remesher's stages summed into the "remesh" timing (the one repair included)
+REMESH_STAGES = ("repair", "simplify", "decimate", "subdivide", "hierarchy")
 _REMESH_FIELDS = {f.name for f in fields(RemeshConfig)}
-
-
-@dataclass(frozen=True)
-class RemeshSummary:
-    """What the service takes from one remeshing's report."""
-
-    #: base size reached ``F_0``
-    base_faces: int
-    #: repair / simplification steps, in order
-    steps: tuple[str, ...]
-    #: seconds per remesher stage
-    timings: dict[str, float]
-    #: share of the surface area of the upload that the remesh represents
-    area_kept: float = 1.0
-    #: watertight reconstruction used
-    reconstructed: bool = False
-    #: one row per part (:data:`PART_FIELDS`): kept parts first, then the dropped ones
-    parts: tuple[dict[str, Any], ...] = ()
 
 
 #: the fields of a report's part rows that the service answers with
 PART_FIELDS = ("faces_in", "area_fraction", "strategy", "kept", "reason", "genus", "base_faces")
 
 
-def remesh_summary(report: dict[str, Any]) -> RemeshSummary:
-    """The adapter from ``RemeshResult.report`` to :class:`RemeshSummary` (the only code of the
-    service that reads the report)."""
-    return RemeshSummary(
-        base_faces=int(report.get("base_faces", 0)),
-        steps=tuple(str(s) for s in report.get("steps", [])),
-        timings={str(k): float(v) for k, v in report.get("timings", {}).items()},
-        area_kept=float(report.get("area_kept", 1.0)),
-        reconstructed=bool(report.get("reconstructed", False)),
-        parts=tuple(
-            {k: p.get(k, 0 if k == "base_faces" else None) for k in PART_FIELDS}
-            for p in report.get("parts", [])
-        ),
-    )
+def answered_parts(report: RemeshReport) -> list[dict[str, Any]]:
+    """A remeshing's part rows as answered (:data:`PART_FIELDS`): kept parts first, then the
+    dropped ones."""
+    return [{k: p.get(k, 0 if k == "base_faces" else None) for k in PART_FIELDS}
+            for p in report.parts]
 
 
 def remesh_config(manifest: Manifest, seed: int = 0, timeout_s: float | None = None,
@@ -84,12 +56,13 @@ def remesh_config(manifest: Manifest, seed: int = 0, timeout_s: float | None = N
 
 def remesh_seeds(vertices: np.ndarray, faces: np.ndarray, manifest: Manifest,
                  seeds: tuple[int, ...], timeout_s: float, max_input_faces: int
-                 ) -> tuple[list[Any], list[RemeshSummary]]:
-    """One remeshing per seed: ``(hierarchies, summaries)`` in seed order.
+                 ) -> tuple[list[Any], list[RemeshReport]]:
+    """One remeshing per seed: ``(hierarchies, reports)`` in seed order.
 
     The upload is repaired once (repair does not depend on the seed) and every seed's seeded
     steps (simplify / decimate / subdivide) start from that repair, all within one
-    ``timeout_s`` budget; each summary's timings carry the one repair's time."""
+    ``timeout_s`` budget; the first report's timings carry the one repair's time (the others
+    a repair of 0 s)."""
     import time
 
     from remesh.errors import RemeshTimeoutError
@@ -113,9 +86,8 @@ def remesh_seeds(vertices: np.ndarray, faces: np.ndarray, manifest: Manifest,
         cfg = remesh_config(manifest, seed=seed, timeout_s=left, max_input_faces=max_input_faces)
         res = remesh_repaired(rep, vertices, faces, cfg)
         hierarchies.append(res.hierarchy)
-        report = dict(res.report)
-        report["timings"] = {"repair": repair_s if i == 0 else 0.0, **report.get("timings", {})}
-        summaries.append(remesh_summary(report))
+        timings = {"repair": repair_s if i == 0 else 0.0, **res.report.timings}
+        summaries.append(replace(res.report, timings=timings))
     return hierarchies, summaries
 
 

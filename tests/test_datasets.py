@@ -94,12 +94,12 @@ def test_test_meshes_remesh(path):
     r = remesh_mesh(v, f, cfg)
     r.hierarchy.validate()
     base, rep = r.hierarchy.base_faces, r.report
-    assert base == sum(p["base_faces"] for p in rep["parts"] if p["kept"])
-    growth = cfg.max_base_growth if rep["n_parts"] == 1 else 2 * cfg.part_budget_growth
-    if (rep["fold_retry"] or {}).get("kept") == "retry":  # remeshed at a larger base
-        tried = rep["fold_retry"]["attempts"]
+    assert base == sum(p["base_faces"] for p in rep.parts if p["kept"])
+    growth = cfg.max_base_growth if rep.n_parts == 1 else 2 * cfg.part_budget_growth
+    if (rep.fold_retry or {}).get("kept") == "retry":  # remeshed at a larger base
+        tried = rep.fold_retry["attempts"]
         growth *= max(a["requested_base_faces"] for a in tried) / cfg.base_faces
-    assert cfg.base_faces <= base <= cfg.base_faces * growth, (base, rep["n_parts"])
+    assert cfg.base_faces <= base <= cfg.base_faces * growth, (base, rep.n_parts)
     assert len(r.hierarchy.input_to_remeshed) == len(f)
 
 
@@ -202,10 +202,10 @@ def _check_every_part(path: Path, bound: float | None = 0.02) -> tuple[float, fl
     h = r.hierarchy
     h.validate()
     rep = r.report
-    kept = [p for p in rep["parts"] if p["kept"]]
-    assert all(p["kept"] for p in rep["parts"] if p["area_fraction"] >= 0.01), path.name
-    assert rep["area_kept"] == pytest.approx(sum(p["area_fraction"] for p in kept), abs=1e-6)
-    assert rep["n_parts"] == len(kept) and sum(p["base_faces"] for p in kept) == h.base_faces
+    kept = [p for p in rep.parts if p["kept"]]
+    assert all(p["kept"] for p in rep.parts if p["area_fraction"] >= 0.01), path.name
+    assert rep.area_kept == pytest.approx(sum(p["area_fraction"] for p in kept), abs=1e-6)
+    assert rep.n_parts == len(kept) and sum(p["base_faces"] for p in kept) == h.base_faces
     # uploaded faces of each big part land on the remeshed surface beside them (not on another
     # part): the distance from each face's centre to the triangle it is mapped to
     from trimesh.triangles import closest_point

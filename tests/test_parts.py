@@ -86,8 +86,8 @@ def test_two_parts_remeshed_and_faces_map_to_their_own_part() -> None:
     h = r.hierarchy
     h.validate()
     rep = r.report
-    assert rep["n_parts"] == 2 and rep["area_kept"] == pytest.approx(1.0)
-    rows = rep["parts"]
+    assert rep.n_parts == 2 and rep.area_kept == pytest.approx(1.0)
+    rows = rep.parts
     assert [p["strategy"] for p in rows] == ["closed", "closed"] and all(p["kept"] for p in rows)
     assert rows[0]["base_faces"] + rows[1]["base_faces"] == h.base_faces
     assert rows[1]["genus"] == 1 and rows[1]["base_faces"] >= minimum_faces(1)
@@ -122,7 +122,7 @@ def test_open_sheet_doubled_lies_on_the_input() -> None:
     keep = v[f].mean(axis=1)[:, 2] > 0.0
     r = remesh_mesh(v, f[keep], RemeshConfig(base_faces=64, depth=2, allow_reconstruction=False))
     r.hierarchy.validate()
-    assert r.report["parts"][0]["strategy"] == "doubled" and not r.report["reconstructed"]
+    assert r.report.parts[0]["strategy"] == "doubled" and not r.report.reconstructed
     hv = r.hierarchy.vertices
     assert np.all(np.abs(np.linalg.norm(hv, axis=1) - 1.0) < 0.02)  # on the sphere's chords
     assert hv[:, 2].min() > -1e-9  # and never below the hemisphere's rim
@@ -134,12 +134,12 @@ def test_small_parts_dropped_when_the_budget_is_spent_are_reported() -> None:
     cfg = RemeshConfig(base_faces=48, depth=1, part_budget_growth=1.5)  # room for a few only
     r = remesh_mesh(v, f, cfg)
     rep = r.report
-    dropped = [p for p in rep["parts"] if not p["kept"]]
+    dropped = [p for p in rep.parts if not p["kept"]]
     assert dropped and all(p["area_fraction"] < 0.01 and p["reason"] for p in dropped)
-    assert rep["area_kept"] == pytest.approx(1.0 - sum(p["area_fraction"] for p in dropped))
-    assert any("dropped" in s for s in rep["steps"])
+    assert rep.area_kept == pytest.approx(1.0 - sum(p["area_fraction"] for p in dropped))
+    assert any("dropped" in s for s in rep.steps)
     r.hierarchy.validate()
-    assert rep["n_parts"] == len(np.unique(face_components(r.hierarchy.faces[0])))
+    assert rep.n_parts == len(np.unique(face_components(r.hierarchy.faces[0])))
 
 
 def _shipped_session(name: str):

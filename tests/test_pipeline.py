@@ -34,7 +34,7 @@ def _check(v, f, result, cfg: RemeshConfig, max_hausdorff_pct: float = 2.0) -> N
     rep = result.report
     f0 = h.base_faces
     assert cfg.base_faces <= f0 <= cfg.base_faces * cfg.max_base_growth
-    assert rep["base_faces"] == f0
+    assert rep.base_faces == f0
     assert h.depth == cfg.depth
     for d, fd in enumerate(h.faces):
         assert fd.shape == (f0 * 4**d, 3)
@@ -46,7 +46,7 @@ def _check(v, f, result, cfg: RemeshConfig, max_hausdorff_pct: float = 2.0) -> N
     q = remesh_quality(v, f, h.vertices, h.faces[-1])
     assert q.hausdorff_pct < max_hausdorff_pct, q
     assert q.flipped_share < 0.01, q
-    assert set(STAGES) - {"load"} <= set(rep["timings"])
+    assert set(STAGES) - {"load"} <= set(rep.timings)
 
 
 def test_sphere_base_96_depth_3():
@@ -74,7 +74,7 @@ def test_remesh_bytes_times_load_and_maps_uploaded_faces():
     v, f = _bumpy_sphere(3)
     data = trimesh.Trimesh(v, f, process=False).export(file_type="obj").encode()
     r = remesh_bytes(data, "obj", RemeshConfig(base_faces=64, depth=2))
-    assert r.report["timings"]["load"] >= 0
+    assert r.report.timings["load"] >= 0
     assert r.hierarchy.input_to_remeshed.shape == (len(f),)
 
 
@@ -93,7 +93,7 @@ def test_timeout_is_typed():
 
 # ----------------------------------------------------------------------------- fold retry
 def _folds(result) -> float:
-    return result.report["flipped_faces"] / result.report["faces"]
+    return result.report.flipped_faces / result.report.faces
 
 
 def test_fold_retry_remeshes_at_twice_the_base_and_keeps_the_less_folded(monkeypatch):
@@ -102,19 +102,19 @@ def test_fold_retry_remeshes_at_twice_the_base_and_keeps_the_less_folded(monkeyp
     v, f = _bumpy_sphere(3)
     cfg = RemeshConfig(base_faces=48, depth=2)
     first = remesh_mesh(v, f, dataclasses.replace(cfg, fold_retry=False))
-    assert first.report["fold_retry"] is None
+    assert first.report.fold_retry is None
     monkeypatch.setattr(pipeline, "FOLD_RETRY_SHARE", -1.0)  # every remesh retries
     r = remesh_mesh(v, f, cfg)
-    retry = r.report["fold_retry"]
-    assert retry["first_base_faces"] == first.report["base_faces"]
+    retry = r.report.fold_retry
+    assert retry["first_base_faces"] == first.report.base_faces
     assert retry["first_folded"] == pytest.approx(_folds(first), abs=1e-6)
     assert retry["retry_base_faces"] >= 2 * cfg.base_faces
     assert len(retry["attempts"]) == 1  # the own check asks for one retry (no input folds here)
     kept = retry["retry_base_faces"] if retry["kept"] == "retry" else retry["first_base_faces"]
-    assert r.report["base_faces"] == r.hierarchy.base_faces == kept
+    assert r.report.base_faces == r.hierarchy.base_faces == kept
     assert (retry["kept"] == "retry") == (retry["retry_folded"] < retry["first_folded"])
     assert _folds(r) == pytest.approx(min(retry["first_folded"], retry["retry_folded"]), abs=1e-6)
-    assert any("folded at base" in s for s in r.report["steps"])
+    assert any("folded at base" in s for s in r.report.steps)
     r.hierarchy.validate()
     if retry["kept"] == "first":  # the first remesh, exactly
         assert np.array_equal(r.hierarchy.vertices, first.hierarchy.vertices)
@@ -125,7 +125,7 @@ def test_fold_retry_not_triggered_changes_nothing():
     cfg = RemeshConfig(base_faces=48, depth=2)
     on = remesh_mesh(v, f, cfg)
     off = remesh_mesh(v, f, dataclasses.replace(cfg, fold_retry=False))
-    assert _folds(on) <= 0.005 and on.report["fold_retry"] is None
+    assert _folds(on) <= 0.005 and on.report.fold_retry is None
     assert np.array_equal(on.hierarchy.vertices, off.hierarchy.vertices)
     pairs = zip(on.hierarchy.faces, off.hierarchy.faces, strict=True)
     assert all(np.array_equal(a, b) for a, b in pairs)
@@ -146,9 +146,9 @@ def test_fold_retry_that_fails_keeps_the_first(monkeypatch):
     monkeypatch.setattr(pipeline, "_decimate_parts", stalls_when_retried)
     v, f = _bumpy_sphere(3)
     r = remesh_mesh(v, f, RemeshConfig(base_faces=48, depth=2))
-    assert r.report["fold_retry"]["kept"] == "first"
-    assert r.report["fold_retry"]["retry_base_faces"] is None
-    assert any("the retry at base 96 failed" in s for s in r.report["steps"])
+    assert r.report.fold_retry["kept"] == "first"
+    assert r.report.fold_retry["retry_base_faces"] is None
+    assert any("the retry at base 96 failed" in s for s in r.report.steps)
 
 
 # ------------------------------------------------------------------ input fold retry
@@ -205,17 +205,17 @@ def test_input_fold_retry_grows_the_base_until_the_input_folds_are_under_the_bar
     cfg = RemeshConfig(base_faces=48, depth=2)
     _scripted_input_folds(monkeypatch, {48: 0.05, 96: 0.08, 192: 0.004, 384: 0.0, 768: 0.0})
     r = remesh_mesh(v, f, cfg)
-    retry = r.report["fold_retry"]
+    retry = r.report.fold_retry
     assert [a["requested_base_faces"] for a in retry["attempts"]] == [96, 192]  # stopped
     assert [a["input_folded"] for a in retry["attempts"]] == [0.08, 0.004]
     assert retry["kept"] == "retry" and retry["first_input_folded"] == 0.05
     assert retry["retry_base_faces"] == r.hierarchy.base_faces == retry["attempts"][1]["base_faces"]
     assert 192 <= r.hierarchy.base_faces <= 192 * cfg.max_base_growth
-    assert "against the input" in r.report["steps"][-2] and "kept base" in r.report["steps"][-2]
+    assert "against the input" in r.report.steps[-2] and "kept base" in r.report.steps[-2]
     r.hierarchy.validate()
     # without the feature the input folds are not looked at: the own check is clean, no retry
     off = remesh_mesh(v, f, dataclasses.replace(cfg, input_fold_retry=False))
-    assert off.report["fold_retry"] is None and off.hierarchy.base_faces < 96
+    assert off.report.fold_retry is None and off.hierarchy.base_faces < 96
 
 
 def test_input_fold_retry_keeps_the_first_when_no_retry_is_better(monkeypatch):
@@ -226,11 +226,11 @@ def test_input_fold_retry_keeps_the_first_when_no_retry_is_better(monkeypatch):
     _scripted_input_folds(monkeypatch, {48: 0.02, 96: 0.03, 192: 0.05, 384: 0.04, 768: 0.045})
     first = remesh_mesh(v, f, dataclasses.replace(cfg, fold_retry=False))
     r = remesh_mesh(v, f, cfg)
-    retry = r.report["fold_retry"]
+    retry = r.report.fold_retry
     assert len(retry["attempts"]) == len(pipeline.FOLD_RETRY_GROWTHS)  # never under the bar
     assert retry["kept"] == "first" and retry["retry_input_folded"] == 0.03  # the best retry
     assert np.array_equal(r.hierarchy.vertices, first.hierarchy.vertices)
-    assert r.report["steps"][-1].endswith("kept the first")
+    assert r.report.steps[-1].endswith("kept the first")
 
 
 def test_input_fold_retry_skips_a_base_an_attempt_already_passed(monkeypatch):
@@ -244,7 +244,7 @@ def test_input_fold_retry_skips_a_base_an_attempt_already_passed(monkeypatch):
     monkeypatch.setattr(pipeline, "_decimate_part", lambda simp, target, *a: real(
         simp, 3 * target if target == 96 else target, *a))  # fmt: skip (96 comes out >= 192)
     _scripted_input_folds(monkeypatch, {48: 0.05, 96: 0.05, 192: 0.05, 384: 0.0, 768: 0.0})
-    retry = remesh_mesh(v, f, cfg).report["fold_retry"]
+    retry = remesh_mesh(v, f, cfg).report.fold_retry
     assert [a["requested_base_faces"] for a in retry["attempts"]] == [96, 384]
     assert 192 <= retry["attempts"][0]["base_faces"] < 384
 
@@ -298,8 +298,8 @@ def test_input_fold_retry_leaves_several_parts_as_without_it(monkeypatch):
     monkeypatch.setattr(simplify, "FOLD_FREE_SLACK", 1e9)  # a fold-free working mesh would do
     on = remesh_mesh(v, f, cfg)
     off = remesh_mesh(v, f, dataclasses.replace(cfg, input_fold_retry=False))
-    assert on.report["n_parts"] == 2 and on.report["fold_retry"]["first_input_folded"] is None
-    assert on.report["fold_retry"] == off.report["fold_retry"]
+    assert on.report.n_parts == 2 and on.report.fold_retry["first_input_folded"] is None
+    assert on.report.fold_retry == off.report.fold_retry
     assert np.array_equal(on.hierarchy.vertices, off.hierarchy.vertices)
 
 
@@ -312,5 +312,5 @@ def test_input_fold_retry_stops_growing_before_the_deadline(monkeypatch):
     _scripted_input_folds(monkeypatch, {48: 0.05, 96: 0.05, 192: 0.05, 384: 0.05, 768: 0.05})
     monkeypatch.setattr(pipeline, "RETRY_TIME_MARGIN", 1e9)  # never time enough for another
     r = remesh_mesh(v, f, RemeshConfig(base_faces=48, depth=1))
-    assert [a["requested_base_faces"] for a in r.report["fold_retry"]["attempts"]] == [96]
+    assert [a["requested_base_faces"] for a in r.report.fold_retry["attempts"]] == [96]
     r.hierarchy.validate()

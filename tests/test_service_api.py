@@ -114,7 +114,12 @@ def test_classify_every_format(client, fmt):
     assert scores == sorted(scores, reverse=True) and len(scores) == len(CLASSES)
     assert body["scores"][0]["label"] == body["label"]  # one vote: label = best score
     assert body["report"]["input_faces"] == 1280
-    assert {"load", "repair", "remesh", "inference"} <= set(body["timings"])
+    t = body["timings"]
+    assert {"load", "repair", "remesh", "inference"} <= set(t)
+    # the remesh timing is the remesher's every stage, the repair included
+    stages = ("repair", "simplify", "decimate", "subdivide", "hierarchy")
+    assert t["remesh"] == pytest.approx(sum(t.get(k, 0.0) for k in stages))
+    assert t["remesh"] >= t["repair"] > 0
 
 
 def test_classify_votes_and_top_k(client):
