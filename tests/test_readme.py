@@ -1,6 +1,7 @@
 """The README says what the code does: example files exist, every setting is documented with
-its default (and in ``subdivnet serve --help``), the model figures are those ``/v1/models``
-serves (``evaluation``, from each model's ``evaluation.json``)."""
+its default (docs/settings.md, and in ``subdivnet serve --help``), the model figures are those
+``/v1/models`` serves (``evaluation``, from each model's ``evaluation.json``), the quick start
+is what CI runs, every top-level folder is in the layout, and it stays a front door."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from service.registry import ModelRegistry
 
 ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text()
+SETTINGS = (ROOT / "docs" / "settings.md").read_text()
 
 
 @pytest.mark.data
@@ -38,8 +40,8 @@ def test_every_setting_is_documented_with_its_default(capsys):
     help_text = capsys.readouterr().out
     for name, field in Settings.model_fields.items():
         var = f"SUBDIVNET_{name.upper()}"
-        row = re.search(rf"^\| `{var}` \| ([^|]+) \|", README, re.M)
-        assert row, f"{var} missing from the README's settings table"
+        row = re.search(rf"^\| `{var}` \| ([^|]+) \|", SETTINGS, re.M)
+        assert row, f"{var} missing from docs/settings.md's table"
         assert var in help_text and field.description
         if field.default_factory is None and field.default not in ("", None) and \
                 name != "models_dir":
@@ -94,3 +96,18 @@ def test_calibration_figures_match_the_manifests():
         assert (f"match probability error {cal['match_ece_top1_cross_fitted']:.3f} on first hits, "
                 f"{cal['match_ece_top10_cross_fitted']:.3f} over the top 10") in rows[name], name
         assert f"{_pct(cal['false_alarm_rate'])} false out-of-distribution" in rows[name], name
+
+
+def test_the_quick_start_is_what_ci_runs_and_the_readme_is_a_front_door():
+    ci = (ROOT / ".ci" / "run").read_text()
+    serve, test = re.findall(r"```bash\n(pip install [^\n]+)\n```", README)[:2]
+    assert serve.endswith("subdivnet serve") and test in ci
+    assert "-m ray" in ci and "-m slow" not in ci and "not in CI" in README  # said as it is
+    layout = README.split("## Layout", 1)[1]
+    tracked = {p.name for p in ROOT.iterdir() if p.is_dir() and not p.name.startswith(".")
+               and p.name not in ("data_cache", "runs", "work_dirs") and any(p.iterdir())
+               and not p.name.endswith(".egg-info")}
+    assert {d for d in tracked if f"`{d}/`" not in layout} == set()
+    for doc in re.findall(r"\((docs/[\w.]+\.md)\)", README):
+        assert (ROOT / doc).is_file(), doc
+    assert len(README.splitlines()) <= 130
