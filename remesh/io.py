@@ -33,6 +33,7 @@ import io
 import json
 import logging
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -228,13 +229,15 @@ def export_bytes(
     faces: np.ndarray,
     file_type: str,
     face_colors: np.ndarray | None = None,
+    extras: dict[str, Any] | None = None,
 ) -> bytes:
     """Serialise a mesh (e.g. a coloured segmentation) for download.
 
     ``vertices: [V, 3]``, ``faces: [F, 3]``, ``face_colors: [F, 3|4]`` uint8 (or float in [0, 1]).
     ``file_type``: ``"ply"`` (binary, per-face colours, vertices shared), ``"glb"`` (vertices
     unshared, 3 per face, coloured per vertex with the face colour so colours stay crisp) or
-    ``"obj"`` (geometry only). Face order is kept.
+    ``"obj"`` (geometry only). Face order is kept. ``extras`` (glb only): JSON-able data
+    written into the file's ``asset.extras`` (a segmentation's legend).
     """
     ft = str(file_type).lower().lstrip(".")
     if ft not in _EXPORT_FORMATS:
@@ -247,7 +250,14 @@ def export_bytes(
         f = np.arange(3 * len(f), dtype=np.int64).reshape(-1, 3)
         vc = None if rgba is None else np.repeat(rgba, 3, axis=0)
         mesh = trimesh.Trimesh(v, f, vertex_colors=vc, process=False, maintain_order=True)
-        return bytes(mesh.export(file_type="glb"))
+        from trimesh.exchange.gltf import export_glb
+
+        def with_extras(tree: dict[str, Any]) -> None:
+            asset = tree.setdefault("asset", {"version": "2.0"})
+            asset["extras"] = {**asset.get("extras", {}), **(extras or {})}
+
+        return bytes(export_glb(trimesh.Scene(mesh),
+                                tree_postprocessor=with_extras if extras else None))
     mesh = trimesh.Trimesh(v, f, face_colors=rgba, process=False, maintain_order=True)
     if ft == "ply":
         return bytes(mesh.export(file_type="ply", encoding="binary"))

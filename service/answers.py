@@ -21,7 +21,6 @@ cosine becomes ``match_probability`` (``Calibration.match_probabilities``, the s
 
 from __future__ import annotations
 
-import colorsys
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -32,6 +31,7 @@ from remesh.manifest import Manifest
 from remesh.metrics import Calibration, vote
 
 from .inference import per_mesh_faces
+from .legend import face_shares, legend, part_colors
 
 __all__ = [
     "ClassifyAnswer",
@@ -85,6 +85,9 @@ class SegmentAnswer:
     #: a model over several part sets (``Manifest.label_groups``): ``{"name", "probability"}``
     #: of the set the answer is given in (its share of the probability over the faces)
     part_set: dict[str, Any] | None = None
+    #: ``[{"id", "name", "color", "faces"}]``: each part of the answer's set, its colour (as in
+    #: the coloured mesh) and share of the uploaded faces (``legend.face_shares``)
+    legend: list[dict[str, Any]] | None = None
     #: offline tools only: ``[F_in, K]`` voted probabilities over every output channel
     channel_probabilities: np.ndarray | None = None
     #: offline tools only (``Job.raw``): raw logits on the uploaded faces ``[B*R, F_in, K]``
@@ -173,13 +176,17 @@ def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchie
         ids = np.asarray(group["label_ids"], dtype=np.int64)
         part_set = {"name": group["name"], "probability": round(share, 6)}
     channel = face_probs.argmax(axis=1)  # [F_in]
+    labels = ids[channel].tolist()
+    parts = face_shares(labels, legend(manifest, part_set and part_set["name"]))
     mesh = None
-    if fmt in ("ply", "glb"):
+    if fmt in ("ply", "glb"):  # a GLB carries its legend (and model) in asset.extras
         from remesh.io import export_bytes
 
-        mesh = export_bytes(vertices, faces, fmt, part_colors(len(names))[channel])  # [F_in, 4]
+        extras = {"legend": parts, "model": manifest.name} if fmt == "glb" else None
+        mesh = export_bytes(vertices, faces, fmt, part_colors(len(names))[channel],  # [F_in, 4]
+                            extras=extras)
     return SegmentAnswer(
-        labels=ids[channel].tolist(),
+        labels=labels,
         label_names={str(int(ids[i])): name for i, name in enumerate(names)},
         probabilities=np.round(face_probs, 5).tolist() if probabilities else None,
         mesh=mesh,
@@ -187,6 +194,7 @@ def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchie
         in_distribution=cal.in_distribution(z, pooled),
         ood_ratio=cal.ood_ratio(z, pooled),
         part_set=part_set,
+        legend=parts,
         channel_probabilities=every.astype(np.float32) if raw else None,
         logits=z.astype(np.float32) if raw else None,
         features=None if pooled is None or not raw else pooled.astype(np.float32),
@@ -208,22 +216,3 @@ def embed(emb: np.ndarray, manifest: Manifest | None = None, model_dir: Any = No
         flag = cal.in_distribution(None, features)
     keep = None if features is None or not raw else np.asarray(features, np.float32)
     return EmbedAnswer(v.astype(np.float32).tolist(), flag, keep)
-
-
-_TAB10 = (
-    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
-)
-
-
-def part_colors(n: int) -> np.ndarray:
-    """``[n, 4] uint8`` RGBA colours, one crisp colour per part (tab10, then golden-angle hues)."""
-    out = np.zeros((n, 4), dtype=np.uint8)
-    out[:, 3] = 255
-    for i in range(n):
-        if i < len(_TAB10):
-            out[i, :3] = _TAB10[i]
-        else:
-            r, g, b = colorsys.hsv_to_rgb((i * 0.618034) % 1.0, 0.65, 0.9)
-            out[i, :3] = (int(r * 255), int(g * 255), int(b * 255))
-    return out

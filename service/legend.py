@@ -1,20 +1,37 @@
 """The part legend of a segmentation model: label id, part name and the colour every coloured
-answer uses (``answers.part_colors``), in one place for ``/v1/models``, the coloured PLY / GLB
-answers (``X-Legend`` header, the GLB's ``asset.extras``) and the viewer page."""
+answer uses (:func:`part_colors`), in one place for ``/v1/models``, the segment answers of
+stage 4 (``answers.segment``: the ``legend`` field, the ``X-Legend`` header, a GLB's
+``asset.extras``) and the viewer page."""
 
 from __future__ import annotations
 
-import json
-import struct
+import colorsys
 from typing import Any
 
 import numpy as np
 
 from remesh.manifest import Manifest
 
-from .answers import part_colors
+__all__ = ["part_colors", "legend", "legends", "face_shares"]
 
-__all__ = ["legend", "legends", "face_shares", "glb_with_extras"]
+
+_TAB10 = (
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
+)
+
+
+def part_colors(n: int) -> np.ndarray:
+    """``[n, 4] uint8`` RGBA colours, one crisp colour per part (tab10, then golden-angle hues)."""
+    out = np.zeros((n, 4), dtype=np.uint8)
+    out[:, 3] = 255
+    for i in range(n):
+        if i < len(_TAB10):
+            out[i, :3] = _TAB10[i]
+        else:
+            r, g, b = colorsys.hsv_to_rgb((i * 0.618034) % 1.0, 0.65, 0.9)
+            out[i, :3] = (int(r * 255), int(g * 255), int(b * 255))
+    return out
 
 
 def legend(manifest: Manifest, part_set: str | None = None) -> list[dict[str, Any]]:
@@ -40,20 +57,3 @@ def face_shares(labels: list[int], entries: list[dict[str, Any]]) -> list[dict[s
     lab = np.asarray(labels, dtype=np.int64)
     n = max(1, len(lab))
     return [{**e, "faces": round(float((lab == e["id"]).sum()) / n, 6)} for e in entries]
-
-
-def glb_with_extras(glb: bytes, extras: dict[str, Any]) -> bytes:
-    """``glb`` with ``extras`` merged into its JSON chunk's ``asset.extras`` (glTF 2.0 binary:
-    12-byte header, then a JSON chunk padded with spaces to 4 bytes, then the BIN chunk)."""
-    magic, version, _ = struct.unpack_from("<4sII", glb, 0)
-    n, kind = struct.unpack_from("<I4s", glb, 12)
-    if magic != b"glTF" or kind != b"JSON":
-        raise ValueError("not a binary glTF with a leading JSON chunk")
-    doc = json.loads(glb[20:20 + n])
-    asset = doc.setdefault("asset", {"version": "2.0"})
-    asset["extras"] = {**asset.get("extras", {}), **extras}
-    body = json.dumps(doc, separators=(",", ":")).encode()
-    body += b" " * (-len(body) % 4)
-    rest = glb[20 + n:]
-    out = struct.pack("<I4s", len(body), b"JSON") + body + rest
-    return struct.pack("<4sII", b"glTF", version, 12 + len(out)) + out

@@ -20,7 +20,6 @@ from .gallery import GalleryStore
 from .gallery.base import hit_dicts, search_excluding
 from .gallery.previews import PREVIEW_FACES, PreviewStore
 from .jobs import JobResult, RouteCandidate, make_job, run_job
-from .legend import face_shares, glb_with_extras, legend
 from .metrics import ServiceMetrics
 from .pool import WorkerPool
 from .registry import ModelEntry, ModelRegistry
@@ -124,14 +123,7 @@ class Runtime:
         out = await self._run("segment", entry, data, file_type, fmt=fmt,
                               probabilities=probabilities, seeds=tuple(range(votes)),
                               candidates=candidates)
-        entry = self.registry.entries[out["model"]]
-        part_set = (out.get("part_set") or {}).get("name")
-        out["legend"] = face_shares(out["labels"], legend(entry.manifest, part_set))
-        if "mesh" in out:  # a coloured mesh: its legend goes with it
-            if fmt == "glb":
-                out["mesh"] = glb_with_extras(out["mesh"], {"legend": out["legend"],
-                                                            "model": entry.name})
-        return out
+        return out  # its legend (and a GLB's asset.extras) made by stage 4, answers.segment
 
     async def embed(self, data: bytes, file_type: str, model: str | None) -> dict[str, Any]:
         entry = self.registry.resolve("embed", model)

@@ -21,9 +21,9 @@ from service_fixtures import (
 from service_fixtures import wait_ready as _wait_ready
 
 from remesh.io import load
-from service.answers import part_colors
 from service.app import create_app
 from service.config import Settings
+from service.legend import part_colors
 
 PROBLEM = "application/problem+json"
 

@@ -14,9 +14,9 @@ from fastapi.testclient import TestClient
 from service_fixtures import PARTS, mesh_bytes, quad_obj
 
 from remesh.io import load
-from service.answers import part_colors
 from service.app import create_app
 from service.config import Settings
+from service.legend import part_colors
 
 PROBLEM = "application/problem+json"
 
