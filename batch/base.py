@@ -98,6 +98,19 @@ class Pool:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    @staticmethod
+    def _next_job(retry: Any, items: Iterator[tuple[int, tuple[Hashable, tuple]]]
+                  ) -> tuple[int, Hashable, tuple, int] | None:  # fmt: skip
+        """The next job to start, ``(index, key, args, attempt)``: a job queued again first,
+        else the next of ``items`` (attempt 1); None when both are spent."""
+        if retry:
+            return retry.pop(0) if isinstance(retry, list) else retry.popleft()
+        nxt = next(items, None)
+        if nxt is None:
+            return None
+        index, (key, args) = nxt
+        return index, key, args, 1
+
     def _again(self, retry: Any, index: int, key: Hashable, args: tuple, attempt: int,
                kind: str, message: str) -> TaskFailure | None:
         """Queue the job again while it has retries left; else its :class:`TaskFailure`."""

@@ -124,15 +124,11 @@ class LocalPool(Pool):
             # at most two jobs per worker in flight: bounded memory, and pebble's timeout
             # runs from when a worker picks a job up, so a queued job loses no time
             while len(flight) < 2 * self.workers and (retry or not exhausted):
-                if retry:
-                    index, key, args, attempt = retry.popleft()
-                else:
-                    nxt = next(items, None)
-                    if nxt is None:
-                        exhausted = True
-                        break
-                    index, (key, args) = nxt
-                    attempt = 1
+                job = self._next_job(retry, items)
+                if job is None:
+                    exhausted = True
+                    break
+                index, key, args, attempt = job
                 fut = self._pool.schedule(_call, args=(fn, args), timeout=self.timeout_s)
                 flight[fut] = (index, key, args, attempt, time.monotonic())
             if not flight:

@@ -154,15 +154,11 @@ class RayPool(Pool):
         exhausted = False
         while True:
             while idle and (retry or not exhausted):
-                if retry:
-                    index, key, args, attempt = retry.pop(0)
-                else:
-                    nxt = next(items, None)
-                    if nxt is None:
-                        exhausted = True
-                        break
-                    index, (key, args) = nxt
-                    attempt = 1
+                job = self._next_job(retry, items)
+                if job is None:
+                    exhausted = True
+                    break
+                index, key, args, attempt = job
                 slot = idle.pop()
                 ref = self._actors[slot].run.remote(fn, args)
                 flight[ref] = (slot, index, key, args, attempt, time.monotonic())
