@@ -12,6 +12,12 @@ the listed triangles with the exact point-triangle distance, and stops after she
 bound on the distance to any cell of the next shell) reaches the best distance.
 A triangle closer than the best has its closest point inside its box, hence in a visited cell, so
 the answer is exact. Ties go to the smaller face id.
+
+Why not ``point_cloud_utils.closest_points_on_mesh`` (a dependency already): measured by
+``benchmarks/closest.py`` (``benchmarks/results/closest.txt``: 50k points x 82k faces, 2 cores)
+it gives the same distances (to 2e-16) but takes 0.47 s against 0.31 s here, and it breaks the
+ties between faces that share the closest point (8.6% of those points) arbitrarily, where the
+input -> remeshed map must be the same on every run and machine.
 """
 
 from __future__ import annotations
