@@ -306,7 +306,7 @@ def _export(
 ) -> Manifest:
     from remesh.config import RemeshConfig, recorded_features
     from remesh.features import FEATURE_VERSION
-    from remesh.pipeline import FOLD_RETRY_GROWTHS
+    from remesh.fold_retry import FOLD_RETRY_GROWTHS
 
     from .features_output import add_features_output  # every answer's OOD score
 

@@ -97,13 +97,13 @@ def _folds(result) -> float:
 
 
 def test_fold_retry_remeshes_at_twice_the_base_and_keeps_the_less_folded(monkeypatch):
-    from remesh import pipeline
+    from remesh import fold_retry
 
     v, f = _bumpy_sphere(3)
     cfg = RemeshConfig(base_faces=48, depth=2)
     first = remesh_mesh(v, f, dataclasses.replace(cfg, fold_retry=False))
     assert first.report.fold_retry is None
-    monkeypatch.setattr(pipeline, "FOLD_RETRY_SHARE", -1.0)  # every remesh retries
+    monkeypatch.setattr(fold_retry, "FOLD_RETRY_SHARE", -1.0)  # every remesh retries
     r = remesh_mesh(v, f, cfg)
     retry = r.report.fold_retry
     assert retry["first_base_faces"] == first.report.base_faces
@@ -132,7 +132,7 @@ def test_fold_retry_not_triggered_changes_nothing():
 
 
 def test_fold_retry_that_fails_keeps_the_first(monkeypatch):
-    from remesh import pipeline
+    from remesh import fold_retry, pipeline
     from remesh.errors import BaseSizeUnreachableError
 
     real = pipeline._decimate_parts
@@ -142,7 +142,7 @@ def test_fold_retry_that_fails_keeps_the_first(monkeypatch):
             raise BaseSizeUnreachableError("stalled")
         return real(rep, config, clock, check_folds)
 
-    monkeypatch.setattr(pipeline, "FOLD_RETRY_SHARE", -1.0)
+    monkeypatch.setattr(fold_retry, "FOLD_RETRY_SHARE", -1.0)
     monkeypatch.setattr(pipeline, "_decimate_parts", stalls_when_retried)
     v, f = _bumpy_sphere(3)
     r = remesh_mesh(v, f, RemeshConfig(base_faces=48, depth=2))
@@ -155,21 +155,21 @@ def test_fold_retry_that_fails_keeps_the_first(monkeypatch):
 def test_input_fold_share_matches_the_quality_check():
     """The retry's count of folds against the input (closed parts, nearest input face at each
     finest face's centre) is the flipped share of ``remesh.quality`` on a one-part input."""
-    from remesh import pipeline
+    from remesh import fold_retry, pipeline
     from remesh.repair import repair
 
     v, f = _bumpy_sphere(3)
     cfg = RemeshConfig(base_faces=48, depth=2, fold_retry=False)
     rep = repair(v, f, cfg)
     att = pipeline._attempt(rep, cfg, pipeline._Clock(60.0))
-    share = pipeline._input_fold_share(rep, att)
+    share = fold_retry.input_fold_share(rep, att)
     q = remesh_quality(v, f, att.vertices, att.level_faces[-1])
     assert share == pytest.approx(q.flipped_share, abs=2.0 / len(att.level_faces[-1]))
 
 
 def test_input_fold_share_skips_doubled_open_sheets():
     """A doubled open sheet has no outside: its folds against the input are not counted."""
-    from remesh import pipeline
+    from remesh import fold_retry, pipeline
     from remesh.repair import repair
 
     m = trimesh.creation.icosphere(3)
@@ -179,12 +179,12 @@ def test_input_fold_share_skips_doubled_open_sheets():
     rep = repair(v, f, cfg)
     assert [p.strategy for p in rep.kept_parts] == ["doubled"]
     att = pipeline._attempt(rep, cfg, pipeline._Clock(60.0))
-    assert pipeline._input_fold_share(rep, att) == 0.0
+    assert fold_retry.input_fold_share(rep, att) == 0.0
 
 
 def _scripted_input_folds(monkeypatch, shares: dict[int, float]) -> None:
-    """``_input_fold_share`` answers ``shares[requested base]`` (the first attempt: 48)."""
-    from remesh import pipeline
+    """``input_fold_share`` answers ``shares[requested base]`` (the first attempt: 48)."""
+    from remesh import fold_retry, pipeline
 
     real = pipeline._attempt
 
@@ -194,7 +194,7 @@ def _scripted_input_folds(monkeypatch, shares: dict[int, float]) -> None:
         return a
 
     monkeypatch.setattr(pipeline, "_attempt", attempt)
-    monkeypatch.setattr(pipeline, "_input_fold_share",
+    monkeypatch.setattr(fold_retry, "input_fold_share",
                         lambda rep, a: shares[a.rows[0]["_req"]])  # fmt: skip
 
 
@@ -219,7 +219,7 @@ def test_input_fold_retry_grows_the_base_until_the_input_folds_are_under_the_bar
 
 
 def test_input_fold_retry_keeps_the_first_when_no_retry_is_better(monkeypatch):
-    from remesh import pipeline
+    from remesh import fold_retry
 
     v, f = _bumpy_sphere(3)
     cfg = RemeshConfig(base_faces=48, depth=2)
@@ -227,7 +227,7 @@ def test_input_fold_retry_keeps_the_first_when_no_retry_is_better(monkeypatch):
     first = remesh_mesh(v, f, dataclasses.replace(cfg, fold_retry=False))
     r = remesh_mesh(v, f, cfg)
     retry = r.report.fold_retry
-    assert len(retry["attempts"]) == len(pipeline.FOLD_RETRY_GROWTHS)  # never under the bar
+    assert len(retry["attempts"]) == len(fold_retry.FOLD_RETRY_GROWTHS)  # never under the bar
     assert retry["kept"] == "first" and retry["retry_input_folded"] == 0.03  # the best retry
     assert np.array_equal(r.hierarchy.vertices, first.hierarchy.vertices)
     assert r.report.steps[-1].endswith("kept the first")
@@ -255,7 +255,7 @@ def test_input_fold_share_of_several_parts_matches_a_per_part_reference():
     here, the numba grid in the pipeline)."""
     import point_cloud_utils as pcu
 
-    from remesh import pipeline
+    from remesh import fold_retry, pipeline
     from remesh.quality import face_normals
     from remesh.repair import repair
 
@@ -281,7 +281,7 @@ def test_input_fold_share_of_several_parts_matches_a_per_part_reference():
             att.vertices[fine[mine]].mean(axis=1), rep.vertices, rep.faces[theirs])
         folded += int(np.sum(np.einsum("ij,ij->i", n_fine[mine], n_ref[theirs][fid]) < 0))
     assert len(np.unique(fine_group)) == 3 and folded > 0
-    assert pipeline._input_fold_share(rep, att) == pytest.approx(folded / len(fine), abs=1e-9)
+    assert fold_retry.input_fold_share(rep, att) == pytest.approx(folded / len(fine), abs=1e-9)
 
 
 def test_input_fold_retry_leaves_several_parts_as_without_it(monkeypatch):
@@ -292,9 +292,9 @@ def test_input_fold_retry_leaves_several_parts_as_without_it(monkeypatch):
     f = np.concatenate([f1, f1 + len(a)])
     cfg = RemeshConfig(base_faces=48, depth=1)
     _scripted_input_folds(monkeypatch, {48: 0.05, 96: 0.05, 192: 0.05, 384: 0.05, 768: 0.05})
-    from remesh import pipeline, simplify
+    from remesh import fold_retry, simplify
 
-    monkeypatch.setattr(pipeline, "FOLD_RETRY_SHARE", -1.0)  # both retry, by the own check
+    monkeypatch.setattr(fold_retry, "FOLD_RETRY_SHARE", -1.0)  # both retry, by the own check
     monkeypatch.setattr(simplify, "FOLD_FREE_SLACK", 1e9)  # a fold-free working mesh would do
     on = remesh_mesh(v, f, cfg)
     off = remesh_mesh(v, f, dataclasses.replace(cfg, input_fold_retry=False))
@@ -306,11 +306,12 @@ def test_input_fold_retry_leaves_several_parts_as_without_it(monkeypatch):
 def test_input_fold_retry_stops_growing_before_the_deadline(monkeypatch):
     """With too little time left for a larger base (``RETRY_TIME_MARGIN`` times the last
     attempt), the attempts so far stand: the remesh does not time out."""
-    from remesh import pipeline
 
     v, f = _bumpy_sphere(3)
     _scripted_input_folds(monkeypatch, {48: 0.05, 96: 0.05, 192: 0.05, 384: 0.05, 768: 0.05})
-    monkeypatch.setattr(pipeline, "RETRY_TIME_MARGIN", 1e9)  # never time enough for another
+    from remesh import fold_retry
+
+    monkeypatch.setattr(fold_retry, "RETRY_TIME_MARGIN", 1e9)  # never time enough for another
     r = remesh_mesh(v, f, RemeshConfig(base_faces=48, depth=1))
     assert [a["requested_base_faces"] for a in r.report.fold_retry["attempts"]] == [96]
     r.hierarchy.validate()
