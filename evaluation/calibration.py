@@ -42,6 +42,7 @@ distance all of them. The fitted values go into ``manifest.json`` (``calibration
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -70,8 +71,13 @@ __all__ = ["FALSE_ALARM", "MATCH_TOP", "fit_calibration", "fit_embed_calibration
 
 #: share of validation answers the out-of-distribution threshold flags
 FALSE_ALARM = 0.05
-#: faces sampled per segmentation answer for the temperature fit (all of them for the ECE)
+#: faces sampled per segmentation answer for the temperature fit (the ECE: all of them, or
+#: :data:`_ECE_FACES_PER_MESH`)
 _FACES_PER_MESH = 2000
+#: a segmenter's answers on a mesh with more labelled faces are scored on this many of them
+#: (a seeded sample, the same under every turn of the shape): the calibration of psb-parts'
+#: 144 answers of up to 54k faces x 86 channels otherwise needs more than this machine's 24 GB
+_ECE_FACES_PER_MESH = 4000
 #: label draws of the noise floor
 _FLOOR_DRAWS = 100
 #: the hits of each validation answer an embedder's match calibration is fitted on (a
@@ -105,18 +111,25 @@ def fit_calibration(task: str, logits: list[np.ndarray], targets: list[np.ndarra
         raise ValueError(f"{len(groups)} groups for {len(logits)} entries")
     rng = np.random.default_rng(0)
     answers, ys, picks = [], [], []
-    for z, y in zip(logits, targets, strict=True):
-        z = np.asarray(z, dtype=np.float64)
+    for z, y, g in zip(logits, targets, groups, strict=True):
+        z = np.asarray(z)
         if len(z) % rotations:
             raise ValueError(f"{len(z)} logit rows are not whole answers of {rotations} rows")
-        answers.append(z.reshape(len(z) // rotations, rotations, *z.shape[1:]))  # [A, r, ...]
         if task == "classify":
             ys.append(np.array([int(y)]))
             picks.append(None)
         else:
-            ys.append(np.asarray(y, dtype=np.int64))
-            ok = np.flatnonzero(ys[-1] >= 0)
+            y = np.asarray(y, dtype=np.int64)
+            ok = np.flatnonzero(y >= 0)
+            if len(ok) > _ECE_FACES_PER_MESH:  # a large mesh: the same faces under every turn
+                keep = np.sort(np.random.default_rng(zlib.crc32(str(g).encode())).choice(
+                    ok, _ECE_FACES_PER_MESH, replace=False))
+                z, y = z[:, keep], y[keep]
+                ok = np.arange(len(keep))
+            ys.append(y)
             picks.append(rng.choice(ok, min(len(ok), _FACES_PER_MESH), replace=False))
+        z = np.asarray(z, dtype=np.float32 if task == "segment" else np.float64)
+        answers.append(z.reshape(len(z) // rotations, rotations, *z.shape[1:]))  # [A, r, ...]
 
     def fit(votes: int, entries: Sequence[int], by: str = score) -> float:
         """T of the answers voted over ``votes`` remeshings (every remeshing its own answer
