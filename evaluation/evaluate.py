@@ -1,7 +1,9 @@
 """``subdivnet evaluate MODEL_DIR DATA_DIR``: a model's figures on a labelled folder, through the
 service's own code path (load -> repair -> remesh -> features -> onnxruntime -> labels on the
-uploaded faces: :func:`service.jobs.run_job`), voted by the service's one rule
-(``remesh.metrics.vote``: the mean probability over the remeshings).
+uploaded faces: :func:`service.jobs.run_job`). ``--votes N`` scores the answer the service
+gives for ``votes=N`` (one job of N remeshings, scaled by the N-vote temperature and voted by
+the service's one rule, ``remesh.metrics.vote``), beside the answer of one remeshing (seed 0);
+an embedder's embedding is the mean of its N remeshings' (the service's embed takes no votes).
 
 Folder layouts (as in ``../shared/data``):
 
@@ -61,7 +63,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("model", type=Path, help="model folder (model.onnx + manifest.json)")
     p.add_argument("data", type=Path, help="psb-style or human_seg-style folder")
-    p.add_argument("--votes", type=int, default=4, help="remeshings per shape (seeds 0..N-1)")
+    p.add_argument("--votes", type=int, default=4,
+                   help="score the service's votes=N answer (seeds 0..N-1) beside one remeshing")
     p.add_argument("--split", type=Path, default=None, help="split JSON (e.g. splits/psb.json)")
     p.add_argument("--subset", default="val", help="key of the split to evaluate (train|val)")
     p.add_argument("--limit", type=int, default=None, help="evaluate at most N shapes")
@@ -110,11 +113,12 @@ def _classification(samples, results, labels) -> dict[str, Any]:
         r = results.get(s.id)
         if r is None or "outputs" not in r or s.label not in index:
             continue
-        scores = np.asarray(r["outputs"])  # [votes, K]
+        scores = np.asarray(r["outputs"])  # [seeds, K]
+        served = np.asarray(r["voted"]) if "voted" in r else vote(scores)  # as votes=N answers
         y.append(index[s.label])
         single.append(int(scores[0].argmax()))
-        voted.append(int(vote(scores).argmax()))
-        top5.append(index[s.label] in np.argsort(-vote(scores))[:5])
+        voted.append(int(served.argmax()))
+        top5.append(index[s.label] in np.argsort(-served)[:5])
     y, single, voted = map(np.asarray, (y, single, voted))
     cm = confusion_matrix(y, voted, len(labels))
     per_class = {name: float(cm[i, i] / cm[i].sum()) for i, name in enumerate(labels)
@@ -174,8 +178,8 @@ def _segmentation(samples, results, label_ids: list[int], labels: list[str],
             if s.label is not None:
                 by_class.setdefault(s.label, []).append(0.0)
             continue
-        probs = np.stack(r["outputs"])  # [votes, F_in, K]
-        voted_p = vote(probs)
+        probs = np.stack(r["outputs"])  # [seeds, F_in, K]
+        voted_p = np.asarray(r["voted"]) if "voted" in r else vote(probs)  # as votes=N answers
         if len(truth) != probs.shape[1]:
             r["error"] = f"label file has {len(truth)} labels for {probs.shape[1]} faces"
             continue

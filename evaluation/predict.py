@@ -59,54 +59,102 @@ def read_dataset(folder: Path, faces: bool = False) -> tuple[str, list[Sample]]:
 
 
 def predict_sample(entry: Any, sample: Sample, votes: int, turn: str = "none",
-             candidates: tuple = ()) -> dict:
-    """The per-item job of ``subdivnet evaluate`` (local or on Ray: :func:`run_samples`): one
-    answer per seed for one shape (never raises: errors are returned), with the
-    raw logits of every model input (classify / segment) for calibration. ``candidates``
-    (segment, ``--route``): the answer is the routed default's (``service.jobs.RouteCandidate``);
-    a seed answered by another model than ``entry`` or by none (``no-part-model``) is recorded
-    in ``routed_to`` and scored as all wrong."""
-    from remesh.errors import MeshError, NoPartModelError
-    from service.jobs import make_job, run_job
+                   candidates: tuple = ()) -> dict:
+    """The per-item job of ``subdivnet evaluate`` (local or on Ray: :func:`run_samples`) for
+    one shape (never raises: errors are returned): ``outputs``, the answer of one remeshing
+    (seed 0) first, and for a classifier or segmenter ``voted``, the answer the service gives
+    for ``votes=N`` (one job of N remeshings, scaled by the N-vote temperature: what a user
+    gets), with the raw logits and features of every model input for calibration. An embedder
+    (the service's embed takes no votes) gives one answer per seed in ``outputs``.
+    ``candidates`` (segment, ``--route``, one vote): the answer is the routed default's
+    (``service.jobs.RouteCandidate``); a shape answered by another model than ``entry`` or by
+    none (``no-part-model``) is recorded in ``routed_to`` and scored as all wrong."""
+    from remesh.errors import MeshError
 
     from .calibration import turned_upload
 
-    m, task = entry.manifest, entry.task
-    per_seed, logits, ood, feats, routed = [], [], [], [], []
     t0 = time.monotonic()
     try:
         data, ext = turned_upload(sample.path, turn, sample.id)
-        for seed in range(votes):
-            job = make_job(entry, task, data, ext, seeds=(seed,), top_k=len(m.labels) or 1,
-                           probabilities=task == "segment", raw=True, candidates=candidates)
-            try:
-                result = run_job(job)
-            except NoPartModelError:
-                if not candidates:
-                    raise
-                routed.append(None)
-                continue
-            if candidates:
-                routed.append(result.model)
-                if result.model != entry.name:
-                    continue
-            ans = result.answer
-            if task == "classify":
-                scores = {s["label"]: s["score"] for s in ans.scores}
-                per_seed.append([scores.get(name, 0.0) for name in m.labels])
-            elif task == "segment":  # a model over part sets: every channel, the set chosen later
-                per_seed.append(np.asarray(ans.channel_probabilities if m.label_groups
-                                           else ans.probabilities, dtype=np.float32))
-            else:
-                per_seed.append(np.asarray(ans.embedding, dtype=np.float32))
-            if task != "embed":
-                logits.append(ans.logits)
-            ood.append(ans.in_distribution)
-            feats.append(ans.features)
+        if entry.task == "embed" or candidates:
+            out = _per_seed(entry, data, ext, votes, candidates)
+        else:
+            out = _served_vote(entry, data, ext, votes)
     except MeshError as e:
         return {"id": sample.id, "error": f"{type(e).__name__}: {e}"}
-    out = {"id": sample.id, "outputs": per_seed, "seconds": time.monotonic() - t0,
-           "in_distribution": ood}
+    return {"id": sample.id, **out, "seconds": time.monotonic() - t0}
+
+
+def _output(m: Any, ans: Any) -> np.ndarray:
+    """One answer as evaluate scores it: a classifier's calibrated scores in label order, a
+    segmenter's ``[F_in, K]`` probabilities over every channel (a model over part sets: its
+    set is chosen by the figures), an embedding."""
+    if m.task == "classify":
+        scores = {s["label"]: s["score"] for s in ans.scores}
+        return np.array([scores.get(name, 0.0) for name in m.labels], dtype=np.float32)
+    if m.task == "segment":
+        return np.asarray(ans.channel_probabilities, dtype=np.float32)
+    return np.asarray(ans.embedding, dtype=np.float32)
+
+
+def _served_vote(entry: Any, data: bytes, ext: str, votes: int) -> dict[str, Any]:
+    """Classify / segment: the service's ``votes=N`` job, and its first remeshing's answer
+    from the same job's raw logits (its ``R`` rotations, the one-remeshing temperature: what
+    ``votes=1`` answers, the same seed-0 remesh)."""
+    from pathlib import Path
+
+    from remesh.metrics import Calibration
+    from service import answers
+    from service.jobs import make_job, run_job
+
+    m = entry.manifest
+    r = max(1, int(m.rotations))
+    job = make_job(entry, m.task, data, ext, seeds=tuple(range(votes)), raw=True,
+                   top_k=len(m.labels) or 1, probabilities=m.task == "segment")
+    ans = run_job(job).answer
+    model_dir = str(Path(entry.path).parent)
+    if m.task == "classify":
+        first = _output(m, answers.classify(m, ans.logits[:r], len(m.labels), r,
+                                            model_dir=model_dir))
+    else:
+        cal = Calibration.from_manifest(m.calibration, model_dir)
+        first = answers.face_probabilities(cal, ans.logits[:r], votes=1).astype(np.float32)
+    out = {"outputs": [first], "voted": _output(m, ans), "logits": ans.logits,
+           "in_distribution": [ans.in_distribution]}
+    if ans.features is not None:
+        out["features"] = ans.features
+    return out
+
+
+def _per_seed(entry: Any, data: bytes, ext: str, votes: int, candidates: tuple
+              ) -> dict[str, Any]:  # fmt: skip
+    """One one-remeshing job per seed (an embedder's remeshings, or ``--route``)."""
+    from remesh.errors import NoPartModelError
+    from service.jobs import make_job, run_job
+
+    m = entry.manifest
+    per_seed, logits, ood, feats, routed = [], [], [], [], []
+    for seed in range(votes):
+        job = make_job(entry, m.task, data, ext, seeds=(seed,), top_k=len(m.labels) or 1,
+                       probabilities=m.task == "segment", raw=True, candidates=candidates)
+        try:
+            result = run_job(job)
+        except NoPartModelError:
+            if not candidates:
+                raise
+            routed.append(None)
+            continue
+        if candidates:
+            routed.append(result.model)
+            if result.model != entry.name:
+                continue
+        ans = result.answer
+        per_seed.append(_output(m, ans))
+        if m.task != "embed":
+            logits.append(ans.logits)
+        ood.append(ans.in_distribution)
+        feats.append(ans.features)
+    out: dict[str, Any] = {"outputs": per_seed, "in_distribution": ood}
     if candidates:
         out["routed_to"] = routed
     if logits:

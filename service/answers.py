@@ -142,6 +142,12 @@ def classify(manifest: Manifest, logits: np.ndarray, top_k: int, rotations: int 
     )
 
 
+def face_probabilities(cal: Calibration, z: np.ndarray, votes: int) -> np.ndarray:
+    """``[F_in, K]``: the voted probabilities of a segment answer's inputs ``z [B*R, F_in, K]``
+    (logits on the uploaded faces), each scaled by the temperature of ``votes`` remeshings."""
+    return vote(cal.probabilities(zi, axis=1, votes=votes) for zi in z)
+
+
 def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchies: list[Any],
             vertices: np.ndarray, faces: np.ndarray, probabilities: bool = False,
             fmt: str = "json", raw: bool = False, features: np.ndarray | None = None,
@@ -162,7 +168,7 @@ def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchie
     z = np.stack([own.T[np.asarray(h.input_to_remeshed, dtype=np.int64)]
                   for h, own in zip(hierarchies, per_mesh, strict=True)])  # fmt: skip
     votes = len(z) // manifest.rotations  # remeshings voted over (rotations >= 1)
-    face_probs = vote(cal.probabilities(zi, axis=1, votes=votes) for zi in z)  # [F_in, K]
+    face_probs = face_probabilities(cal, z, votes)  # [F_in, K]
     every = face_probs
     names, ids = list(manifest.labels), np.asarray(
         manifest.label_ids if manifest.label_ids else range(k), dtype=np.int64)

@@ -381,3 +381,45 @@ def test_an_embedder_is_calibrated_on_the_folder_and_replayed(service_models_dir
     assert served.match is not None and served.ood_threshold == cal["ood_threshold"]
     again = replay_calibration(answers)
     assert again["match"] == cal["match"] and again["ood_threshold"] == cal["ood_threshold"]
+
+
+@pytest.mark.parametrize("name", ["tiny_classify", "tiny_segment"])
+def test_votes_n_scores_the_answer_the_service_gives_for_votes_n(service_models_dir, psb_folder,
+                                                                  seg_folder, tmp_path, name):
+    """``evaluate --votes 2`` scores the service's ``votes=2`` answer (one job of 2 remeshings
+    under the 2-vote temperature), not the mean of two one-vote answers, and its one-remeshing
+    figure is the ``votes=1`` answer; with a 2-vote temperature far from the one-vote one the
+    two rules differ, so the test can fail."""
+    import dataclasses
+    import shutil
+
+    from evaluation.predict import predict_sample
+    from remesh.manifest import Manifest
+    from service.jobs import make_job, run_job
+    from service.registry import ModelRegistry
+
+    shutil.copytree(service_models_dir / name, tmp_path / name)
+    path = tmp_path / name / "manifest.json"
+    m = Manifest.load(path)
+    dataclasses.replace(m, calibration={"temperature": 3.0,
+                                        "temperature_by_votes": {"2": 0.25}}).save(path)
+    e = ModelRegistry.load(tmp_path).resolve(m.task, name)
+    folder = psb_folder if m.task == "classify" else seg_folder
+    sample = read_dataset(folder)[1][0]
+    row = predict_sample(e, sample, votes=2)
+
+    def answer(seeds):
+        a = run_job(make_job(e, e.task, sample.path.read_bytes(), sample.path.suffix[1:],
+                             seeds=seeds, top_k=len(e.manifest.labels), raw=True,
+                             probabilities=True)).answer
+        if e.task == "classify":
+            scores = {s["label"]: s["score"] for s in a.scores}
+            return np.array([scores[n] for n in e.manifest.labels])
+        return np.asarray(a.channel_probabilities)
+
+    served, one = answer((0, 1)), answer((0,))
+    np.testing.assert_allclose(row["voted"], served, atol=1e-6)
+    np.testing.assert_allclose(row["outputs"][0], one, atol=1e-5)
+    mean_of_singles = (one + answer((1,))) / 2
+    assert np.abs(served - mean_of_singles).max() > 1e-3  # the old rule answered otherwise
+
