@@ -169,6 +169,10 @@ class Manifest:
     #: file was edited after it filled galleries (``subdivnet add-features`` on an embedder:
     #: an output added, the embedding checked unchanged); empty: the file's own ``sha256``
     output_sha256: str = ""
+    #: segment: whether the default segmentation (a request without ``?model=``) may route to
+    #: this model (``service.registry.ModelRegistry.segment_candidates``); a part model kept
+    #: out until it meets its bar says false (psb-parts) and is served by ``?model=`` only
+    routed: bool = True
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
@@ -195,6 +199,8 @@ class Manifest:
                     for g in self.label_groups):
                 raise ManifestError("label_groups must split the output channels into named "
                                     "sets, a label id for each channel")
+        if not isinstance(self.routed, bool):
+            raise ManifestError(f"routed must be true or false, got {self.routed!r}")
         if not isinstance(self.calibration, dict):
             raise ManifestError(f"calibration must be an object, got {self.calibration!r}")
         calibration_temperatures(self.calibration)

@@ -230,11 +230,12 @@ class ModelRegistry:
     def segment_candidates(self) -> list[ModelEntry]:
         """The segmentation models a request without ``?model=`` is routed between
         (:data:`ROUTING_RULE`): every segment model with a mahalanobis
-        out-of-distribution threshold, by name; none (no routing) when a default segment model
-        is configured or fewer than two such models are loaded."""
+        out-of-distribution threshold whose manifest does not keep it out (``routed: false``),
+        by name; none (no routing) when a default segment model is configured or fewer than
+        two such models are loaded."""
         if "segment" in self._defaults:
             return []
-        found = [e for e in self.entries.values() if e.task == "segment"
+        found = [e for e in self.entries.values() if e.task == "segment" and e.manifest.routed
                  and e.manifest.calibration.get("ood_threshold") is not None
                  and e.manifest.calibration.get("ood_score") == "mahalanobis"]
         return sorted(found, key=lambda e: e.name) if len(found) >= 2 else []

@@ -26,11 +26,14 @@ MODELS = ROOT / "models"
 COSEG = ("coseg-aliens", "coseg-chairs", "coseg-vases")
 SHIPPED = {"psb-classifier": "classify", "human-seg": "segment", "psb-embedder": "embed",
            "shapedb-classifier": "classify", "shapedb-embedder": "embed",
-           "shapedb-posterior": "embed", **{n: "segment" for n in COSEG}}
+           "shapedb-posterior": "embed", "psb-parts": "segment",
+           **{n: "segment" for n in COSEG}}
 #: what a request without ``?model=`` gets (``service.registry.PREFERRED_DEFAULTS``; segment:
 #: routed by the upload between the part models)
 DEFAULTS = {"classify": "shapedb-classifier", "segment": "route", "embed": "shapedb-posterior"}
 N_CLASSES = {"psb-classifier": 18, "shapedb-classifier": 69}
+#: part models served by ``?model=`` only, out of the routing until they meet their bar
+NOT_ROUTED = {"psb-parts"}
 DATA = ROOT.parent / "shared" / "data"
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"{DATA} (shared data) is absent")
 
@@ -44,7 +47,7 @@ def test_the_everyday_object_models_are_served_by_default(registry) -> None:
     for task, name in DEFAULTS.items():
         if name == "route":
             assert [e.name for e in registry.segment_candidates()] == sorted(
-                n for n, t in SHIPPED.items() if t == task)
+                n for n, t in SHIPPED.items() if t == task and n not in NOT_ROUTED)
             continue
         entry = registry.resolve(task)
         assert entry.name == name and entry.task == task
@@ -85,7 +88,7 @@ SERVED_WITH = {
     "psb-embedder": {"fold_retry", "tiny_edge_chart", "input_fold_retry"},
     "shapedb-embedder": {"fold_retry", "tiny_edge_chart", "input_fold_retry"},
     "shapedb-posterior": {"fold_retry", "tiny_edge_chart", "input_fold_retry"},
-    **{n: {"fold_retry", "tiny_edge_chart", "input_fold_retry"} for n in COSEG},
+    **{n: {"fold_retry", "tiny_edge_chart", "input_fold_retry"} for n in ("psb-parts", *COSEG)},
 }
 
 
@@ -334,10 +337,11 @@ def _degenerate() -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 #: cross-fitted ECE of each calibrated model's default answers (issue bar 0.05)
 ECE_BAR = {"psb-classifier": 0.05, "human-seg": 0.05, "shapedb-classifier": 0.05,
-           **{n: 0.05 for n in COSEG}}
+           "psb-parts": 0.05, **{n: 0.05 for n in COSEG}}
 
 
-@pytest.mark.parametrize("name", ["psb-classifier", "human-seg", "shapedb-classifier", *COSEG])
+@pytest.mark.parametrize("name", ["psb-classifier", "human-seg", "shapedb-classifier",
+                                  "psb-parts", *COSEG])
 def test_degenerate_inputs_are_flagged_and_real_shapes_are_not(registry, name) -> None:
     """Calibrated models say when an upload is unlike what they know: a lone triangle, a plain
     sphere or box and a noise blob come back ``in_distribution: false``."""
@@ -369,7 +373,7 @@ def _soup(seed: int) -> bytes:
     return export_bytes(v, f, "ply")
 
 
-@pytest.mark.parametrize("name", ["human-seg", *COSEG])
+@pytest.mark.parametrize("name", ["human-seg", "psb-parts", *COSEG])
 def test_part_models_flag_triangle_soups(registry, name) -> None:
     e = registry.resolve("segment", name)
     for seed in range(3):
@@ -452,3 +456,33 @@ def test_shapedb_posterior_reexports_bit_for_bit_from_its_checkpoints(tmp_path) 
                         rotations=shipped.rotations, task="embed")
     assert m.sha256 == shipped.sha256 == sha256_file(MODELS / "shapedb-posterior" / "model.onnx")
     assert m.remesh == shipped.remesh and m.labels == shipped.labels
+
+
+#: psb validation shapes (``splits/psb.json``) -> their class and the least share of their
+#: faces ``psb-parts`` labels right, in the class's own part set, as uploaded and turned
+PSB_PARTS_KNOWN = {"21": ("Cup", 0.95), "95": ("Ant", 0.75), "47": ("Glasses", 0.9)}
+
+
+@needs_data
+@pytest.mark.parametrize("stem", sorted(PSB_PARTS_KNOWN))
+def test_psb_parts_answers_in_the_class_set_and_stays_out_of_the_routing(registry, stem):
+    """``psb-parts`` answers by ``?model=`` in one class's set (``part_set``, that class's own
+    label ids and the names of ``part_names.json``), in any orientation; below its bar it is
+    not a routing candidate (``routed: false``), so the default segmentation never picks it."""
+    from remesh.features import random_rotation
+    from remesh.io import export_bytes, load_path
+
+    assert "psb-parts" not in [e.name for e in registry.segment_candidates()]
+    names = json.loads((DATA / "psb" / "part_names.json").read_text())
+    cls, least = PSB_PARTS_KNOWN[stem]
+    e = registry.resolve("segment", "psb-parts")
+    v, f = load_path(DATA / "psb" / "meshes" / f"{stem}.off")
+    truth = np.loadtxt(DATA / "psb" / "face_labels" / f"{stem}.txt", dtype=np.int64)
+    for turn in (None, 7):
+        vv = v if turn is None else v @ random_rotation(np.random.default_rng(turn), "so3").T
+        ans = run_job(make_job(e, "segment", export_bytes(vv, f, "ply"), "ply")).answer
+        assert ans.part_set["name"] == cls, turn
+        assert (np.asarray(ans.labels) == truth).mean() >= least, turn
+        want = names[cls] if isinstance(names[cls], dict) else dict(enumerate(names[cls], 1))
+        assert {int(k): n for k, n in ans.label_names.items()} == {int(k): n
+                                                                   for k, n in want.items()}

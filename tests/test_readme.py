@@ -62,7 +62,7 @@ def test_model_figures_match_what_the_service_serves():
         assert f"{_pct(cls['accuracy'])} with one remeshing" in rows[name]
     top5 = reg.entries["shapedb-classifier"].evaluation()["top5_voted"]
     assert f"top-5 {_pct(top5)}" in rows["shapedb-classifier"]
-    for name in ("human-seg", "coseg-aliens", "coseg-chairs", "coseg-vases"):
+    for name in ("human-seg", "coseg-aliens", "coseg-chairs", "coseg-vases", "psb-parts"):
         seg = reg.entries[name].evaluation()
         assert f"{_pct(seg['face_accuracy_voted'])} per-face accuracy" in rows[name], name
         assert f"({seg['votes']} votes)" in rows[name], name
@@ -86,7 +86,7 @@ def test_calibration_figures_match_the_manifests():
     rows = {m: line for line in README.splitlines()
             if (m := (re.match(r"^\| `([\w-]+)` \|", line) or [None, None])[1])}
     for name in ("psb-classifier", "human-seg", "shapedb-classifier", "coseg-aliens",
-                 "coseg-chairs", "coseg-vases"):
+                 "coseg-chairs", "coseg-vases", "psb-parts"):
         cal = reg.entries[name].manifest.calibration
         # the honest figure: each half of the shapes scored with the T fitted on the other half
         assert f"ECE {cal['ece_after_cross_fitted']:.3f} after scaling" in rows[name], name
