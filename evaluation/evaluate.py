@@ -45,13 +45,8 @@ import numpy as np
 
 from remesh.metrics import TEMPERATURE_SCORES
 
-from .fit import (
-    CALIBRATION_TURNS,
-    calibrate_answers,
-    calibrate_embedder,
-    replay_calibration,
-    replay_main,
-)
+from . import fit as fitting
+from .fit import replay_calibration
 from .predict import Sample, face_targets, read_dataset, run_samples
 
 __all__ = ["register", "evaluate", "read_dataset", "replay_calibration", "Sample"]
@@ -101,7 +96,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="what the temperatures are fitted by")
     r.add_argument("--write", type=Path, default=None, metavar="MODEL_DIR",
                    help="write the fit into this model's manifest (and its ood.npz)")
-    r.set_defaults(handler=replay_main)
+    r.set_defaults(handler=fitting.replay_main)
 
 
 def _classification(samples, results, labels) -> dict[str, Any]:
@@ -335,9 +330,9 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
     else:
         out.update(_retrieval(todo, results, {s.id for s in queries}))
         if calibrate:
-            out["calibration"] = calibrate_embedder(model_dir, run_entry, samples, queries,
-                                                     results, votes, turn, train_ids, workers,
-                                                     progress, ray, save_answers)  # fmt: skip
+            out["calibration"] = fitting.calibrate_embedder(
+                model_dir, run_entry, samples, queries, results, votes, turn, train_ids,
+                workers, progress, ray, save_answers)
     flags = [f for s in queries for f in results.get(s.id, {}).get("in_distribution", [])]
     if flags and flags[0] is not None:  # the manifest's threshold, as served
         out["flagged_out_of_distribution"] = float(np.mean([not f for f in flags]))
@@ -346,12 +341,13 @@ def evaluate(model_dir: Path, data_dir: Path, votes: int = 4, subset_ids: set[st
             train = [s for s in samples if s.id in train_ids]
             fit = run_samples(run_entry, train, 1, "none", workers, progress, ray)
             by_turn = {turn: results}
-            for other in CALIBRATION_TURNS:  # uploads come as they are and turned
+            for other in fitting.CALIBRATION_TURNS:  # uploads come as they are and turned
                 if other not in by_turn:
                     by_turn[other] = run_samples(run_entry, queries, votes, other, workers,
                                                  progress, ray)
-            out["calibration"] = calibrate_answers(model_dir, run_entry, queries, by_turn, train,
-                                                   fit, temperature_score, save_answers)
+            out["calibration"] = fitting.calibrate_answers(
+                model_dir, run_entry, queries, by_turn, train, fit, temperature_score,
+                save_answers)
     if baseline:
         if task == "segment" or not train_ids:
             raise ValueError("--baseline is for classify / embed models, with --split")

@@ -8,6 +8,7 @@ import json
 import struct
 from pathlib import Path
 
+import meshgen  # tests/ is on sys.path (pytest's rootdir-relative import of test files)
 import numpy as np
 import pytest
 import trimesh
@@ -19,11 +20,6 @@ from remesh.errors import (
     UnsupportedFormatError,
 )
 from remesh.io import SUPPORTED_FORMATS, export_bytes, fan_triangulate, load, load_path, save_obj
-
-try:
-    from tests import meshgen
-except ImportError:  # tests/ is not a package: pytest put it on sys.path
-    import meshgen
 
 TEST_MESHES = Path(__file__).resolve().parents[2] / "shared" / "data" / "test_meshes"
 

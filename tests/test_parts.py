@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import meshgen  # tests/ is on sys.path (pytest's rootdir-relative import of test files)
 import numpy as np
 import pytest
 
@@ -16,11 +17,6 @@ from remesh.maps import decimate
 from remesh.parts import minimum_faces, part_budget, select_components, union
 from remesh.pipeline import remesh_mesh
 from remesh.topology import face_components, is_closed_manifold
-
-try:
-    from tests import meshgen
-except ImportError:  # tests/ is not a package: pytest put it on sys.path
-    import meshgen
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"

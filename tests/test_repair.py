@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import meshgen  # tests/ is on sys.path (pytest's rootdir-relative import of test files)
 import numpy as np
 import pytest
 
@@ -21,11 +22,6 @@ from remesh.topology import (
     genus,
     is_closed_manifold,
 )
-
-try:
-    from tests import meshgen
-except ImportError:  # tests/ is not a package: pytest put it on sys.path
-    import meshgen
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 NO_RECON = RemeshConfig(allow_reconstruction=False)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import meshgen  # tests/ is on sys.path (pytest's rootdir-relative import of test files)
 import numpy as np
 import pytest
 
@@ -14,11 +15,6 @@ from remesh.quality import face_normals
 from remesh.repair import repair
 from remesh.simplify import SimplifyResult, fold_count, simplify, verify_simplified
 from remesh.topology import euler_characteristic, is_closed_manifold
-
-try:
-    from tests import meshgen
-except ImportError:  # tests/ is not a package: pytest put it on sys.path
-    import meshgen
 
 PSB = Path(__file__).resolve().parents[2] / "shared" / "data" / "psb" / "meshes"
 
