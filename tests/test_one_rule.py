@@ -8,7 +8,8 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("remesh", "model_export", "service", "evaluation", "subdivnet", "benchmarks")
+PACKAGES = ("remesh", "model_export", "service", "evaluation", "subdivnet", "benchmarks", "batch",
+            "onnxsession")
 FORMATS = {"obj", "off", "ply", "stl", "glb", "gltf"}
 
 
@@ -56,8 +57,8 @@ def test_one_job_factory():
 
 
 def test_one_session_factory_and_options():
-    assert _calls("InferenceSession") == ["service/inference.py"]
-    assert _calls("SessionOptions") == ["service/inference.py"]
+    assert _calls("InferenceSession") == ["onnxsession/__init__.py"]
+    assert _calls("SessionOptions") == ["onnxsession/__init__.py"]
 
 
 def test_one_padding_and_block_split():
