@@ -55,5 +55,5 @@ def test_plain_install_serves_the_bundled_models(wheel, tmp_path):
     where, names = r.stdout.splitlines()[-2:]
     assert Path(where) == target / "subdivnet" / "models"
     assert names == ("['coseg-aliens', 'coseg-chairs', 'coseg-vases', 'human-seg', "
-                     "'psb-classifier', 'psb-embedder', 'shapedb-classifier', "
+                     "'psb-classifier', 'psb-embedder', 'psb-parts', 'shapedb-classifier', "
                      "'shapedb-embedder', 'shapedb-posterior']")
