@@ -114,8 +114,9 @@ def _served_vote(entry: Any, data: bytes, ext: str, votes: int) -> dict[str, Any
     ans = run_job(job).answer
     model_dir = str(Path(entry.path).parent)
     if m.task == "classify":
+        feats = None if ans.features is None else ans.features[:r]
         first = _output(m, answers.classify(m, ans.logits[:r], len(m.labels), r,
-                                            model_dir=model_dir))
+                                            features=feats, model_dir=model_dir))
     else:
         cal = Calibration.from_manifest(m.calibration, model_dir)
         first = answers.face_probabilities(cal, ans.logits[:r], votes=1).astype(np.float32)

@@ -486,3 +486,31 @@ def test_psb_parts_answers_in_the_class_set_and_stays_out_of_the_routing(registr
         want = names[cls] if isinstance(names[cls], dict) else dict(enumerate(names[cls], 1))
         assert {int(k): n for k, n in ans.label_names.items()} == {int(k): n
                                                                    for k, n in want.items()}
+
+
+@needs_data
+@pytest.mark.parametrize(("name", "stem"), [("shapedb-classifier", None), ("coseg-chairs", "0154")])
+def test_evaluate_scores_the_served_answers_of_a_calibrated_model(registry, name, stem) -> None:
+    """``evaluate``'s per-shape job on a shipped, calibrated model (temperatures per vote
+    count, the mahalanobis flag): its one-remeshing answer is the service's ``votes=1``
+    answer and its voted one the service's ``votes=2`` answer."""
+    from evaluation.predict import predict_sample, read_dataset
+
+    e = registry.resolve(SHIPPED[name], name)
+    folder = DATA / "shapedb" if stem is None else DATA / "coseg" / "chairs"
+    samples = read_dataset(folder)[1]
+    s = samples[0] if stem is None else next(x for x in samples if x.id == stem)
+    row = predict_sample(e, s, votes=2)
+    assert "error" not in row, row.get("error")
+
+    def served(seeds):
+        a = run_job(make_job(e, e.task, s.path.read_bytes(), s.path.suffix[1:], seeds=seeds,
+                             top_k=len(e.manifest.labels), raw=True,
+                             probabilities=True)).answer
+        if e.task == "classify":
+            return np.array([{x["label"]: x["score"] for x in a.scores}[n]
+                             for n in e.manifest.labels])
+        return np.asarray(a.channel_probabilities)
+
+    np.testing.assert_allclose(row["outputs"][0], served((0,)), atol=1e-5)
+    np.testing.assert_allclose(row["voted"], served((0, 1)), atol=1e-5)
