@@ -59,15 +59,8 @@ class ConvBNReLU(nn.Module):
     output level ``[B, F_out]`` -> ``[B, F_out, C_out]``.
     """
 
-    def __init__(
-        self,
-        c_in: int,
-        c_out: int,
-        kernel_size: int = 3,
-        dilation: int = 1,
-        stride: int = 1,
-        relu: bool = True,
-    ) -> None:
+    def __init__(self, c_in: int, c_out: int, kernel_size: int = 3, dilation: int = 1,
+                 stride: int = 1, relu: bool = True) -> None:
         super().__init__()
         self.kernel_size = kernel_size
         if kernel_size == 1:
@@ -253,14 +246,8 @@ class UNet(MeshNetwork):
 
     task, architecture = "segment", "unet"
 
-    def __init__(
-        self,
-        n_classes: int,
-        depth: int = 3,
-        channels: tuple[int, ...] | None = None,
-        upsample: str = "bilinear",
-        in_channels: int = 13,
-    ) -> None:
+    def __init__(self, n_classes: int, depth: int = 3, channels: tuple[int, ...] | None = None,
+                 upsample: str = "bilinear", in_channels: int = 13) -> None:
         super().__init__(depth, in_channels)
         channels = channels or (32, 64, 128, 256)[: min(depth + 1, 4)]
         if len(channels) > depth + 1:
