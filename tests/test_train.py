@@ -426,8 +426,7 @@ def test_export_rotations_needs_rotation_training(ds2, tmp_path) -> None:
     _run(ds2, "classify", rot, "--rotate")
     assert main(["export", str(rot / "best.pt"), str(tmp_path / "y"), "--rotations", "4"]) == 0
     assert Manifest.load(tmp_path / "y" / "manifest.json").rotations == 4
-    assert main(["export", str(rot / "best.pt"), str(tmp_path / "z")]) == 0
-    assert Manifest.load(tmp_path / "z" / "manifest.json").rotations == 1
+    # without --rotations: 1 (test_export_of_last_checkpoint_states_its_own_epoch's export)
 
 
 def test_export_of_last_checkpoint_states_its_own_epoch(ds2, tmp_path) -> None:
@@ -447,6 +446,7 @@ def test_export_of_last_checkpoint_states_its_own_epoch(ds2, tmp_path) -> None:
     assert main(["export", str(out / "last.pt"), str(tmp_path / "onnx")]) == 0
     m = Manifest.load(tmp_path / "onnx" / "manifest.json")
     assert m.metrics["epoch"] == 2 and m.metrics["step"] == last["step"]
+    assert m.rotations == 1 and m.frame == "input"  # the defaults, without --rotate / --frame
     # names given at export (parts named after training) replace the checkpoint's, as many
     names = [f"kind {i}" for i in range(len(m.labels))]
     assert main(["export", str(out / "last.pt"), str(tmp_path / "named"),
@@ -465,10 +465,7 @@ def test_pca_frame_is_trained_in_and_exported_into_the_manifest(ds2, tmp_path) -
     assert ck["config"]["frame"] == "pca"
     assert main(["export", str(out / "best.pt"), str(tmp_path / "onnx")]) == 0
     assert Manifest.load(tmp_path / "onnx" / "manifest.json").frame == "pca"
-    plain = tmp_path / "plain"
-    _run(ds2, "classify", plain)
-    assert main(["export", str(plain / "best.pt"), str(tmp_path / "onnx2")]) == 0
-    assert Manifest.load(tmp_path / "onnx2" / "manifest.json").frame == "input"
+    # without --frame: "input" (test_export_of_last_checkpoint_states_its_own_epoch's export)
     # the dataset's features are those of the frame (no augmentation on validation items)
     path = ds2["data"] / "shape1_s0.npz"
     h = MeshHierarchy.load(path)
