@@ -444,6 +444,7 @@ def test_a_calibration_that_needs_features_the_model_lacks_is_refused(tmp_path) 
         _validate("shapedb-embedder", bare, d / "model.onnx", m.feature_version)
 
 
+@pytest.mark.export
 def test_shapedb_posterior_reexports_bit_for_bit_from_its_checkpoints(tmp_path) -> None:
     """The card's Reproduce: its four committed member checkpoints export to the shipped file."""
     from model_export.export import export_ensemble

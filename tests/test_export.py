@@ -24,6 +24,10 @@ from model_export.networks import DeepLabV3Plus, VGGClassifier
 from model_export.synthetic import synthetic_inputs
 from remesh.errors import IndexRangeError, ModelInputError
 
+#: torch.onnx's export (about 5-10 s a model on 2 cores): run with ``pytest -m export``
+#: (``.ci/run`` does), out of the default suite
+pytestmark = pytest.mark.export
+
 
 def _trained_bn(net: torch.nn.Module) -> torch.nn.Module:
     """Give BatchNorm non-trivial running statistics (a few training-mode passes)."""

@@ -102,7 +102,8 @@ def test_the_quick_start_is_what_ci_runs_and_the_readme_is_a_front_door():
     ci = (ROOT / ".ci" / "run").read_text()
     serve, test = re.findall(r"```bash\n(pip install [^\n]+)\n```", README)[:2]
     assert serve.endswith("subdivnet serve") and test in ci
-    assert "-m ray" in ci and "-m slow" not in ci and "not in CI" in README  # said as it is
+    assert "-m ray" in ci and "-m export" in ci and "-m slow" not in ci  # said as it is
+    assert "not in CI" in README and "-m export" in README
     layout = README.split("## Layout", 1)[1]
     tracked = {p.name for p in ROOT.iterdir() if p.is_dir() and not p.name.startswith(".")
                and p.name not in ("data_cache", "runs", "work_dirs") and any(p.iterdir())
