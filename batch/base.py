@@ -7,6 +7,7 @@ the retry rule). The local pool is :class:`batch.executor.LocalPool`, the Ray on
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable, Hashable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -99,20 +100,21 @@ class Pool:
         self.close()
 
     @staticmethod
-    def _next_job(retry: Any, items: Iterator[tuple[int, tuple[Hashable, tuple]]]
+    def _next_job(retry: deque[tuple[int, Hashable, tuple, int]],
+                  items: Iterator[tuple[int, tuple[Hashable, tuple]]]
                   ) -> tuple[int, Hashable, tuple, int] | None:  # fmt: skip
         """The next job to start, ``(index, key, args, attempt)``: a job queued again first,
         else the next of ``items`` (attempt 1); None when both are spent."""
         if retry:
-            return retry.pop(0) if isinstance(retry, list) else retry.popleft()
+            return retry.popleft()
         nxt = next(items, None)
         if nxt is None:
             return None
         index, (key, args) = nxt
         return index, key, args, 1
 
-    def _again(self, retry: Any, index: int, key: Hashable, args: tuple, attempt: int,
-               kind: str, message: str) -> TaskFailure | None:
+    def _again(self, retry: deque[tuple[int, Hashable, tuple, int]], index: int, key: Hashable,
+               args: tuple, attempt: int, kind: str, message: str) -> TaskFailure | None:
         """Queue the job again while it has retries left; else its :class:`TaskFailure`."""
         if attempt <= self.retries:
             self.stats.retried += 1

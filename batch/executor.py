@@ -18,7 +18,7 @@ functions on Ray actors (:class:`batch.ray_runner.RayPool`, which follows the sa
 Jobs of this project return their own error rows for bad inputs and do not raise.
 
 The per-item functions live in their stage modules (``remesh.cli.remesh_one``,
-``evaluation.answers.predict_sample``, ``service.gallery.fill.embed_shape``); this module
+``evaluation.predict.predict_sample``, ``service.gallery.fill.embed_shape``); this module
 imports none of them.
 """
 

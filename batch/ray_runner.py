@@ -36,6 +36,7 @@ import os
 import re
 import time
 import uuid
+from collections import deque
 from collections.abc import Callable, Hashable, Iterator
 from typing import Any
 
@@ -149,7 +150,7 @@ class RayPool(Pool):
         idle = list(range(len(self._actors)))
         # ref -> (actor slot, index, key, args, attempt, started)
         flight: dict[Any, tuple[int, int, Hashable, tuple, int, float]] = {}
-        retry: list[tuple[int, Hashable, tuple, int]] = []
+        retry: deque[tuple[int, Hashable, tuple, int]] = deque()
         starting: dict[Any, int] = {}  # ready ref of a replacement actor -> its slot
         exhausted = False
         while True:
@@ -209,7 +210,7 @@ class RayPool(Pool):
         first = min(started for *_, started in flight.values())
         return max(0.01, min(1.0, first + self.timeout_s - time.monotonic()))
 
-    def _expire(self, flight: dict, starting: dict[Any, int], retry: list
+    def _expire(self, flight: dict, starting: dict[Any, int], retry: deque
                 ) -> Iterator[tuple[int, Hashable, Any]]:
         """Kill the actor of every job past its time; retry the job or fail it."""
         if self.timeout_s is None:

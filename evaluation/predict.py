@@ -1,5 +1,6 @@
 """The shapes ``subdivnet evaluate`` reads (:func:`read_dataset`) and its per-shape job
-(:func:`predict_sample`: the service's own code path, one answer per seed, never raises), run
+(:func:`predict_sample`: the service's own code path, the ``votes=N`` answer beside one
+remeshing's, never raises), run
 on every shape by :func:`run_samples` through the one executor (``batch.executor``: local
 processes or Ray actors)."""
 

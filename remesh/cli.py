@@ -201,8 +201,8 @@ def remesh_dataset(
 
     last_write = time.monotonic()
     jobs = ((key, (key[0], key[1], config, str(out), save_mesh)) for key in todo)
-    limit = None if config.timeout_s is None else hard_limit_s(config.timeout_s)
-    with executor(ray, workers, init=warmup, timeout_s=limit, name="remesh") as pool:
+    with executor(ray, workers, init=warmup, timeout_s=hard_limit_s(config.timeout_s),
+                  name="remesh") as pool:
         for key, entry in pool.imap(remesh_one, jobs, progress="remesh" if progress else None,
                                     total=len(todo)):
             if not isinstance(entry, dict):  # a TaskFailure: crashed or hung its worker twice

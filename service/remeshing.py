@@ -7,13 +7,15 @@ configuration the model was trained with. Each remeshing's typed
 from __future__ import annotations
 
 from dataclasses import fields, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from remesh.config import RemeshConfig, recorded_features
 from remesh.manifest import Manifest
-from remesh.pipeline import RemeshReport
+
+if TYPE_CHECKING:  # pragma: no cover - the remesher is loaded by the workers' jobs
+    from remesh.pipeline import RemeshReport
 
 __all__ = [
     "REMESH_STAGES", "PART_FIELDS", "answered_parts", "remesh_config", "remesh_seeds",
