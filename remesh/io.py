@@ -254,7 +254,7 @@ def export_bytes(
 
         def with_extras(tree: dict[str, Any]) -> None:
             asset = tree.setdefault("asset", {"version": "2.0"})
-            asset["extras"] = {**asset.get("extras", {}), **(extras or {})}
+            asset["extras"] = {**asset.get("extras", {}), **extras}
 
         return bytes(export_glb(trimesh.Scene(mesh),
                                 tree_postprocessor=with_extras if extras else None))
