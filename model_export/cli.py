@@ -47,6 +47,9 @@ _HELP = {
     "N(1, this) per axis (0: off)",
     "part_shift_std": "multi-part remeshes: augment by shifting each part, N(0, this) "
     "bounding-box diagonals per axis (0: off)",
+    "pose_std": "segment: augment the pose, each labelled part (a connected region of one "
+    "label) turned about its joint with the part nearer the largest by N(0, this) radians about "
+    "a random axis (model_export.articulation; 0: off)",
     "loss": "embed: supcon (supervised contrastive) | triplet",
     "temperature": "embed, supcon: softmax temperature",
     "margin": "embed, triplet: margin",

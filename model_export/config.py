@@ -38,6 +38,7 @@ class TrainConfig:
     scale_std: float = 0.1
     part_scale_std: float = 0.0  # multi-part remeshes: per-part scaling N(1, this) per axis
     part_shift_std: float = 0.0  # multi-part remeshes: per-part shift N(0, this) diagonals
+    pose_std: float = 0.0  # segment: each labelled part turned about its joint, N(0, this) rad
     rotate: bool = False
     rotate_mode: str = "axis"  # with --rotate: axis (the 24 cube turns) | so3 (uniform)
     frame: str = "input"  # features in the upload's frame (input) or its principal axes (pca)

@@ -38,6 +38,8 @@ from remesh.hierarchy import MeshHierarchy, map_faces_to_surface
 from remesh.io import SUPPORTED_FORMATS
 from remesh.topology import face_components
 
+from .articulation import articulate
+
 __all__ = [
     "IGNORE",
     "Sample",
@@ -84,6 +86,9 @@ class Augment:
     part_scale_std: float = 0.0
     #: multi-part remeshes: each part shifted by ``N(0, this)`` per axis, in bounding-box diagonals
     part_shift_std: float = 0.0
+    #: segment: each labelled part turned about its joint by ``N(0, this)`` radians
+    #: (:func:`model_export.articulation.articulate`)
+    pose_std: float = 0.0
 
 
 def parse_remeshed_name(path: str | Path) -> tuple[str, int]:
@@ -188,10 +193,12 @@ def jitter_parts(
 
 
 def augmented_features(
-    h: MeshHierarchy, rng: np.random.Generator | None, aug: Augment | None, frame: str = "input"
+    h: MeshHierarchy, rng: np.random.Generator | None, aug: Augment | None, frame: str = "input",
+    face_labels: np.ndarray | None = None,
 ) -> np.ndarray:
     """``[13, F_D] float32``: features in ``frame`` after the optional augmentation (none when
-    ``aug`` or ``rng`` is None): part jitter (:func:`jitter_parts`, multi-part remeshes), then
+    ``aug`` or ``rng`` is None): part jitter (:func:`jitter_parts`, multi-part remeshes), the
+    pose (``aug.pose_std``, with the finest faces' ``face_labels``: :func:`articulate`), then
     rotation, then unit cube, then scale (``hierarchy_features``)."""
     on = aug is not None and rng is not None
     rotation = random_rotation(rng, aug.rotate_mode) if on and aug.rotate else None  # first
@@ -199,6 +206,11 @@ def augmented_features(
     if on and (aug.part_scale_std > 0 or aug.part_shift_std > 0):  # drawn last: runs without
         # it draw the same turns and scales as before it existed
         h = replace(h, vertices=jitter_parts(h, rng, aug.part_scale_std, aug.part_shift_std))
+    if on and aug.pose_std > 0:  # after the jitter, for the same reason
+        if face_labels is None:
+            raise ValueError("a pose augmentation needs the remesh's face labels")
+        h = replace(h, vertices=articulate(h.vertices, h.faces[-1], h.neighbours[-1],
+                                           face_labels, rng, aug.pose_std))
     return hierarchy_features(h, scale=scale, rotation=rotation, frame=frame)
 
 
@@ -244,11 +256,11 @@ class MeshDataset(torch.utils.data.Dataset):
             h = MeshHierarchy.load(s.path)
         except MeshError as e:
             raise MeshError(f"sample {s.path}: {e}") from e
-        feats = augmented_features(h, self.rng if self.augment else None, self.augment,
-                                   self.frame)
         target: int | np.ndarray = s.target
         if self.task == "segment":
             target = self._segment_target(s, h)
+        feats = augmented_features(h, self.rng if self.augment else None, self.augment,
+                                   self.frame, target if self.task == "segment" else None)
         return {"h": h, "feats": feats, "target": target, "shape": s.shape, "seed": s.seed}
 
 

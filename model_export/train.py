@@ -93,7 +93,7 @@ def _build_datasets(cfg: TrainConfig) -> tuple[MeshDataset, MeshDataset, dict[st
         return [Sample(s, seed, p, cls_of.get(s, -1)) for s in stems for seed, p in files[s]]
 
     aug = Augment(cfg.scale_std, cfg.rotate, cfg.rotate_mode, cfg.part_scale_std,
-                  cfg.part_shift_std)
+                  cfg.part_shift_std, cfg.pose_std)
     tr = MeshDataset(samples(train_stems), cfg.task, aug, cfg.seed, raw, info["label_ids"],
                      cfg.frame)
     va = MeshDataset(samples(val_stems), cfg.task, None, cfg.seed, raw, info["label_ids"],

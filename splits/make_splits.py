@@ -9,7 +9,10 @@ people the other sources do not have, in 10 poses) held out for validation, the 
 (MIT, SCAPE, Adobe Fuse) for training. Not Adobe Fuse: its 41 bodies are the only ones in a
 T-pose (arm span = height: bounding-box extents 1 : 1 : 0.15, the others 1 : 0.3-0.6 : 0.2-0.5),
 so holding them out tests a pose no training body has, not a new source, and T-posed uploads
-(rigged characters) are common. shapedb: stratified, a quarter of each
+(rigged characters) are common. human_seg_loso/<source>.json: the four leave-one-source-out
+folds (MIT_animation, adobe, faust, scape: each source held out in turn, the other three for
+training), the validation that predicts a new source (``subdivnet evaluate --folds``); its
+faust fold is human_seg_by_source. shapedb: stratified, a quarter of each
 class (at least 2) for validation. coseg_<set> (aliens, chairs, vases): a seeded 4:1 split of
 MeshCNN's published training meshes of each set (names sorted, then shuffled), as the paper
 splits chairs and vases; its test meshes are kept back. Only ids and names are written here,
@@ -65,6 +68,10 @@ def human_seg_by_source(data: Path, source: str = "faust") -> dict:
             "train": [n for n in names if n not in set(val)], "val": val}
 
 
+#: the name prefixes of human_seg's four sources (``<source>__<name>``)
+HUMAN_SEG_SOURCES = ("MIT_animation", "adobe", "faust", "scape")
+
+
 def shapedb_split(data: Path, val_share: float = 0.25) -> dict:
     by_class = _by_class(data / "shapedb" / "labels.csv")
     rng = random.Random(SEED)
@@ -103,6 +110,10 @@ def main() -> None:
         *((f"coseg_{name}", coseg_split(args.data, name)) for name in COSEG_SETS),
     ):
         (HERE / f"{name}.json").write_text(json.dumps(split, indent=1) + "\n")
+    (HERE / "human_seg_loso").mkdir(exist_ok=True)
+    for source in HUMAN_SEG_SOURCES:
+        split = human_seg_by_source(args.data, source)
+        (HERE / "human_seg_loso" / f"{source}.json").write_text(json.dumps(split, indent=1) + "\n")
 
 
 if __name__ == "__main__":
