@@ -20,6 +20,10 @@ Folder layouts (as in ``../shared/data``):
 ``--split FILE --subset val`` restricts the evaluated (query) shapes to a split list of
 ``splits/``; retrieval still searches the whole folder. Meshes that fail are listed in the result.
 
+``--folds SPLITS_DIR`` (segment) judges a recipe by leave-one-source-out: ``MODEL`` is then a
+folder of one model per fold, each scored on its own fold's held-out shapes
+(:mod:`evaluation.folds`), with the mean over folds and the worst fold.
+
 ``--turn axis|so3`` turns every input by a random rotation (seeded by the shape id) before the
 upload, as real uploads come in any orientation. ``--calibrate`` (classify / segment, on the
 validation subset) fits the temperature and the out-of-distribution threshold
@@ -84,6 +88,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--baseline-extra", type=Path, action="append", default=[], metavar="DIR",
                    help="--baseline: more psb-style folders the forest trains on "
                    "(e.g. ../shared/data/shapedb_extra)")
+    p.add_argument("--folds", type=Path, default=None, metavar="SPLITS_DIR",
+                   help="segment: leave-one-source-out; MODEL is a folder of one model per "
+                   "split file of SPLITS_DIR (e.g. splits/human_seg_loso), named as it, each "
+                   "scored on its fold's held-out shapes: per fold, mean and worst")
     p.add_argument("--route", action="store_true",
                    help="segment, --votes 1: score the answer without ?model= (routed between "
                    "the segmentation models beside MODEL); shapes routed elsewhere count wrong")
@@ -373,6 +381,10 @@ def _main(args: argparse.Namespace) -> int:
     if args.save_answers is not None and not args.calibrate:
         log.error("--save-answers keeps the answers --calibrate fits on: add --calibrate")
         return 2
+    if args.folds is not None:
+        from .folds import folds_main
+
+        return folds_main(args)
     subset = None
     if args.split is not None:
         subset = {str(i) for i in json.loads(args.split.read_text())[args.subset]}
@@ -391,6 +403,12 @@ def _main(args: argparse.Namespace) -> int:
     except (BatchSetupError, ValueError) as e:  # --ray: no cluster there; bad options
         log.error("%s", e)
         return 2
+    _report(res, args)
+    return 0 if not res["failed"] else 1
+
+
+def _report(res: dict[str, Any], args: argparse.Namespace) -> None:
+    """Print the summary of one model's figures; with ``--out`` write them (+ confusion PNG)."""
     summary = {k: v for k, v in res.items()
                if k not in ("confusion_matrix", "per_mesh_accuracy_voted",
                             "per_class_accuracy_voted", "labels", "label_ids")
@@ -414,4 +432,3 @@ def _main(args: argparse.Namespace) -> int:
                            args.out / f"{res['model']}_confusion{tag}.png",
                            f"{res['model']}: faces, {res['face_accuracy_voted']:.1%} with "
                            f"{args.votes} votes")
-    return 0 if not res["failed"] else 1

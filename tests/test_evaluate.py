@@ -423,3 +423,37 @@ def test_votes_n_scores_the_answer_the_service_gives_for_votes_n(service_models_
     mean_of_singles = (one + answer((1,))) / 2
     assert np.abs(served - mean_of_singles).max() > 1e-3  # the old rule answered otherwise
 
+
+
+def test_folds_score_each_model_on_its_own_held_out_source(service_models_dir, seg_folder,
+                                                           tmp_path, capsys):
+    """``--folds``: each fold's model on that fold's held-out shapes; per fold, mean, worst."""
+    import shutil
+
+    folds, models = tmp_path / "folds", tmp_path / "models"
+    folds.mkdir()
+    for fold, val in (("a", "body0"), ("b", "body1")):
+        other = "body1" if val == "body0" else "body0"
+        (folds / f"{fold}.json").write_text(json.dumps({"train": [other], "val": [val]}))
+        shutil.copytree(service_models_dir / "tiny_segment", models / fold)
+    out = tmp_path / "out"
+    args = ["evaluate", str(models), str(seg_folder), "--folds", str(folds), "--votes", "2",
+            "--workers", "1", "--out", str(out)]
+    assert main(args) == 0
+    printed = json.loads(capsys.readouterr().out)
+    res = json.loads((out / "folds_eval.json").read_text())
+    alone = {v: evaluate(service_models_dir / "tiny_segment", seg_folder, votes=2, workers=1,
+                         progress=False, subset_ids={v}) for v in ("body0", "body1")}
+    for fold, val in (("a", "body0"), ("b", "body1")):
+        assert res["folds"][fold]["evaluated"] == 1
+        for key in ("face_accuracy", "face_accuracy_voted"):
+            assert res["folds"][fold][key] == pytest.approx(alone[val][key])
+    for key in ("face_accuracy", "face_accuracy_voted"):
+        vals = [res["folds"][f][key] for f in ("a", "b")]
+        assert res["mean"][key] == pytest.approx(np.mean(vals))
+        assert res["worst"][key]["value"] == pytest.approx(min(vals))
+    assert printed["mean"] == res["mean"] and "fold_results" not in printed
+    # a fold without its model, or a split beside the folds: a clear refusal
+    shutil.rmtree(models / "b")
+    assert main(args) == 2
+    assert main([*args, "--split", str(folds / "a.json")]) == 2
