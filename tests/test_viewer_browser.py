@@ -240,6 +240,38 @@ def test_a_shape_no_part_model_knows_is_said_plainly(page, server):
     assert not page.outside
 
 
+def test_an_out_of_distribution_answer_is_said_plainly(page, server):
+    """#31: an answer flagged out of distribution shows no confident percentage; the page says
+    plainly that the model does not know this kind of shape (a sphere to the classifier, the
+    cartoon Homer to the body-part model chosen by hand), and draws the scores as a guess."""
+    import trimesh
+
+    url, tmp = server
+    ball = tmp / "ood_ball.obj"
+    trimesh.creation.icosphere(4).export(ball)
+    _open(page, url)
+    page.click("button[data-task=classify]")
+    _choose(page, ball)
+    assert page.get_attribute("body", "data-state") == "done", page.inner_text("#error")
+    head = page.inner_text("#label")
+    assert "Not a kind of shape this model knows" in head and "out of distribution" in head
+    assert "confidence" not in page.inner_text("#result")
+    assert "nearest class is" in page.inner_text(".ood-note")
+    assert page.locator("#scores.guess").count() == 1
+
+    homer = DATA / "test_meshes" / "homer.obj"
+    if not homer.is_file():
+        pytest.skip(f"needs {homer}")
+    _open(page, url)  # a fresh page: nothing on screen to ask again about
+    page.select_option("#model", "human-seg")
+    _choose(page, homer)
+    assert page.get_attribute("body", "data-state") == "done", page.inner_text("#error")
+    result = page.inner_text("#result")
+    assert "out of distribution" in result and "confidence" not in result
+    assert "read these parts as a guess" in page.inner_text(".ood-note")
+    assert not page.errors and not page.outside
+
+
 def test_classify_shows_the_top_classes(page, server):
     url, _ = server
     _open(page, url)

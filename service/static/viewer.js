@@ -208,8 +208,14 @@ function presentClassify(out) {
   const rows = out.scores.map((s) => `<tr><td>${esc(s.label)}</td><td class="num">${pct(s.score)}</td>` +
     `<td style="width:40%"><div class="bar" style="width:${(100 * s.score).toFixed(1)}%"></div></td></tr>`).join("");
   const what = typeof out.confidence === "number" ? "calibrated" : "mean probability over the votes";
-  $("result").innerHTML = `<h2 id="label">${esc(out.label)}${badges(out)}</h2>` +
-    `<table id="scores">${rows}</table><p class="meta">scores: ${what}; model ${esc(out.model)}</p>`;
+  // out of distribution: say so first; the nearest class and its scores are a guess, not an answer
+  const ood = out.in_distribution === false;
+  const head = ood ? `<h2 id="label">Not a kind of shape this model knows${badges(out)}</h2>` +
+    `<p class="meta ood-note">This upload does not look like the shapes ${esc(out.model)} was ` +
+    `trained on. The nearest class is ${esc(out.label)}; read the scores below as a guess.</p>`
+    : `<h2 id="label">${esc(out.label)}${badges(out)}</h2>`;
+  $("result").innerHTML = head + `<table id="scores"${ood ? ' class="guess"' : ""}>${rows}</table>` +
+    `<p class="meta">scores: ${what}; model ${esc(out.model)}</p>`;
 }
 
 // A card per hit: preview, id (at most three lines; the whole id as its tooltip), score, match
