@@ -173,6 +173,9 @@ class Manifest:
     #: this model (``service.registry.ModelRegistry.segment_candidates``); a part model kept
     #: out until it meets its bar says false (psb-parts) and is served by ``?model=`` only
     routed: bool = True
+    #: remeshings voted over when a request does not say (``votes=``): more where voting pays
+    #: and stays fast (human-seg: 4), answered with the calibration's ``temperature_by_votes``
+    votes: int = 1
 
     def __post_init__(self) -> None:
         if self.task not in TASKS:
@@ -188,6 +191,8 @@ class Manifest:
                 raise ManifestError(f"input {n!r} needs level {spec.level} > depth {self.depth}")
         if not 1 <= int(self.rotations) <= 24:
             raise ManifestError(f"rotations must be in 1..24, got {self.rotations}")
+        if not isinstance(self.votes, int) or isinstance(self.votes, bool) or self.votes < 1:
+            raise ManifestError(f"votes must be a whole number >= 1, got {self.votes!r}")
         if self.frame not in FRAMES:
             raise ManifestError(f"frame must be one of {FRAMES}, got {self.frame!r}")
         if self.task == "segment" and self.label_ids and len(self.label_ids) != len(self.labels):

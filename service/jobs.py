@@ -75,6 +75,9 @@ class Job:
     #: segment without ``?model=``: the models the upload is routed between
     #: (``registry.ROUTING_RULE``); the job's own model is then the first of them
     candidates: tuple[RouteCandidate, ...] = ()
+    #: routed without ``votes=`` (``seeds`` then routes on one remeshing): the chosen model
+    #: answers with its own default votes (``Manifest.votes``), at most this many; 0: ``seeds``
+    chosen_votes: int = 0
 
 
 def make_job(entry: ModelEntry, task: str, data: bytes, file_type: str,
@@ -177,6 +180,8 @@ class _Run:
     outputs: Any
     per_input: list[Any]
     summaries: list[Any]
+    #: the remeshings' seeds (one answer voted over them)
+    seeds: tuple[int, ...] = (0,)
     #: a routed candidate's plain (JSON, no probabilities) answer, computed while routing
     answer: Any = None
 
@@ -191,21 +196,27 @@ class _Run:
 
 
 def _run_model(job: Job, m: Manifest, onnx_path: str, vertices: Any, faces: Any,
-               timings: dict[str, float], remeshed: dict[str, Any], deadline: float) -> _Run:
-    """Remesh (once per remeshing setting: ``remeshed`` keeps them) and run one model."""
+               timings: dict[str, float], remeshed: dict[str, Any], deadline: float,
+               seeds: tuple[int, ...] | None = None) -> _Run:
+    """Remesh (once per remeshing setting and seed: ``remeshed`` keeps them) and run one model
+    on the remeshings of ``seeds`` (default: the job's)."""
     from remesh.errors import RemeshTimeoutError
 
-    key = _remesh_key(m)
-    if key not in remeshed:
+    seeds = tuple(job.seeds if seeds is None else seeds)
+    have = remeshed.setdefault(_remesh_key(m), {})  # seed -> (hierarchy, summary)
+    todo = tuple(s for s in seeds if s not in have)
+    if todo:
         left = deadline - time.monotonic()
         if left <= 0:
             raise RemeshTimeoutError(f"remeshing exceeded its {job.remesh_timeout_s:.1f} s "
                                      f"budget (before the remeshing for {m.name or 'a model'})")
-        remeshed[key] = remesh_seeds(vertices, faces, m, job.seeds, left, job.limits.max_faces)
-        for s in remeshed[key][1]:
+        made, summaries = remesh_seeds(vertices, faces, m, todo, left, job.limits.max_faces)
+        have.update(zip(todo, zip(made, summaries, strict=True), strict=True))
+        for s in summaries:
             for k, v in s.timings.items():
                 timings[k] = timings.get(k, 0.0) + v
-    hierarchies, summaries = remeshed[key]
+    hierarchies = [have[s][0] for s in seeds]
+    summaries = [have[s][1] for s in seeds]
     t1 = time.perf_counter()
     rotations = max(1, int(m.rotations))
     per_input, feats = model_features(hierarchies, rotations, m.frame)
@@ -213,7 +224,7 @@ def _run_model(job: Job, m: Manifest, onnx_path: str, vertices: Any, faces: Any,
     t2 = time.perf_counter()
     out = run_model(onnx_path, m, per_input, feats, rotations)
     timings["inference"] = timings.get("inference", 0.0) + time.perf_counter() - t2
-    return _Run(m, onnx_path, out, per_input, summaries)
+    return _Run(m, onnx_path, out, per_input, summaries, seeds)
 
 
 def _route(job: Job, vertices: Any, faces: Any, timings: dict[str, float],
@@ -258,6 +269,10 @@ def _run_job(job: Job) -> JobResult:
     model = job.model
     if job.candidates:
         run, model, routing = _route(job, vertices, faces, timings, remeshed, deadline)
+        votes = min(run.manifest.votes, job.chosen_votes)
+        if votes > len(run.seeds):  # the chosen model's own default votes
+            run = _run_model(job, run.manifest, run.onnx_path, vertices, faces, timings,
+                             remeshed, deadline, tuple(range(votes)))
     else:
         run = _run_model(job, job.manifest, job.onnx_path, vertices, faces, timings, remeshed,
                          deadline)
@@ -288,10 +303,10 @@ def _run_job(job: Job) -> JobResult:
         area_kept=[round(s.area_kept, 6) for s in summaries],
         parts=[answered_parts(s) for s in summaries],
         reconstructed=bool(summaries and summaries[0].reconstructed),
-        seeds=list(job.seeds),
+        seeds=list(run.seeds),
         rotations=rotations,
     )
-    hierarchies = remeshed[_remesh_key(m)][0]
-    preview = (preview_geometry(hierarchies[0], job.preview_faces)
-               if job.preview_faces and hierarchies else None)
+    first_remesh = remeshed[_remesh_key(m)][run.seeds[0]][0]
+    preview = (preview_geometry(first_remesh, job.preview_faces)
+               if job.preview_faces else None)
     return JobResult(answer, report, timings, preview, model, routing)

@@ -84,6 +84,7 @@ class ModelEntry:
             "architecture": m.architecture,
             "metrics": dict(m.metrics),
             "sha256": m.sha256,
+            "votes": m.votes,
             "evaluation": self.evaluation(),
             **({"legend": legend(m)} if m.task == "segment" else {}),
             **({"legends": legends(m)} if m.label_groups else {}),

@@ -103,26 +103,32 @@ class Runtime:
         check_upload(data, file_type, limits)
         return await self.pool.run(mesh_geometry, data, file_type, limits)
 
-    async def classify(self, data: bytes, file_type: str, model: str | None, votes: int = 1,
-                       top_k: int = 5) -> dict[str, Any]:
-        self._check_votes(votes)
+    async def classify(self, data: bytes, file_type: str, model: str | None,
+                       votes: int | None = None, top_k: int = 5) -> dict[str, Any]:
         _check_range("top_k", top_k, 1, self.settings.max_top_k)
         entry = self.registry.resolve("classify", model)
         return await self._run("classify", entry, data, file_type,
-                               seeds=tuple(range(votes)), top_k=top_k)
+                               seeds=self._seeds(votes, entry), top_k=top_k)
 
-    def _check_votes(self, votes: int) -> None:
+    def _seeds(self, votes: int | None, entry: ModelEntry) -> tuple[int, ...]:
+        """The remeshings' seeds: ``votes=`` checked against its range, else the model's own
+        default votes (``Manifest.votes``), at most ``max_votes``."""
+        if votes is None:
+            return tuple(range(min(entry.manifest.votes, self.settings.max_votes)))
         _check_range("votes", votes, 1, self.settings.max_votes)
+        return tuple(range(votes))
 
     async def segment(self, data: bytes, file_type: str, model: str | None, fmt: str = "json",
-                      probabilities: bool = False, votes: int = 1) -> dict[str, Any]:
-        self._check_votes(votes)
+                      probabilities: bool = False, votes: int | None = None) -> dict[str, Any]:
         routed = [] if model else self.registry.segment_candidates()
         entry = routed[0] if routed else self.registry.resolve("segment", model)
         candidates = tuple(RouteCandidate(e.name, str(e.path), e.manifest) for e in routed)
+        # routed without votes=: route on one remeshing, the chosen model answers with its own
+        seeds = (0,) if routed and votes is None else self._seeds(votes, entry)
+        chosen_votes = self.settings.max_votes if routed and votes is None else 0
         out = await self._run("segment", entry, data, file_type, fmt=fmt,
-                              probabilities=probabilities, seeds=tuple(range(votes)),
-                              candidates=candidates)
+                              probabilities=probabilities, seeds=seeds,
+                              candidates=candidates, chosen_votes=chosen_votes)
         return out  # its legend (and a GLB's asset.extras) made by stage 4, answers.segment
 
     async def embed(self, data: bytes, file_type: str, model: str | None) -> dict[str, Any]:

@@ -123,3 +123,40 @@ def test_evaluate_route_scores_the_default_answer(service_models_dir, tmp_path):
     assert routed["faces"] == plain["faces"]
     with pytest.raises(ValueError, match="one vote"):
         evaluate(root / "tiny_seg_sphere", data, votes=2, workers=1, progress=False, route=True)
+
+
+def _with_votes(root, model, votes):
+    """Give ``root/model`` its own default votes (the manifest's ``votes``)."""
+    import dataclasses
+
+    from remesh.manifest import Manifest
+
+    path = root / model / "manifest.json"
+    dataclasses.replace(Manifest.load(path), votes=votes).save(path)
+
+
+def test_a_model_answers_with_its_own_default_votes(service_models_dir, tmp_path_factory):
+    """#31: without votes=, the answering model's own votes (routed: routing on one remeshing,
+    then the chosen model's); votes= still decides; never more than SUBDIVNET_MAX_VOTES."""
+    root = routed_segmenters(service_models_dir, tmp_path_factory.mktemp("voted"))
+    _with_votes(root, "tiny_seg_torus", 3)
+    gallery = tmp_path_factory.mktemp("voted_g")
+    with _client(root, gallery) as c:
+        _wait_ready(c)
+        listed = {m["name"]: m["votes"] for m in c.get("/v1/models").json()["models"]}
+        assert listed == {"tiny_seg_sphere": 1, "tiny_seg_torus": 3}
+        routed = _segment(c, "torus").json()
+        assert routed["model"] == "tiny_seg_torus" and routed["report"]["seeds"] == [0, 1, 2]
+        assert routed["routing"]["chosen"] == "tiny_seg_torus"
+        named = _segment(c, "torus", "?model=tiny_seg_torus").json()
+        three = _segment(c, "torus", "?model=tiny_seg_torus&votes=3").json()
+        assert named["report"]["seeds"] == [0, 1, 2]
+        assert routed["labels"] == named["labels"] == three["labels"]
+        assert routed["confidence"] == pytest.approx(three["confidence"])
+        one = _segment(c, "torus", "?votes=1").json()
+        assert one["report"]["seeds"] == [0] and one["model"] == "tiny_seg_torus"
+        assert _segment(c, "sphere").json()["report"]["seeds"] == [0]
+    with _client(root, gallery, max_votes=2) as c:
+        _wait_ready(c)
+        assert _segment(c, "torus").json()["report"]["seeds"] == [0, 1]
+        assert _segment(c, "torus", "?votes=3").status_code == 422

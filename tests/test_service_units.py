@@ -510,6 +510,13 @@ def test_manifest_rotations_validated(tmp_path):
             dataclasses.replace(m, rotations=bad)
     d["rotations"] = 24
     assert Manifest.from_dict(d).rotations == 24
+    # the default votes (#31): absent is 1; a whole number from 1 up
+    del d["votes"]
+    assert Manifest.from_dict(d).votes == 1
+    for bad in (0, -1, 2.5, True, "4"):
+        with pytest.raises(ManifestError, match="votes"):
+            dataclasses.replace(m, votes=bad)
+    assert dataclasses.replace(m, votes=4).votes == 4
 
 
 def test_tests_never_open_the_users_gallery(hermetic_settings):

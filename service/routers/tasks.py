@@ -19,8 +19,10 @@ router = APIRouter(prefix="/v1", tags=["inference"],
 _UPLOAD = File(..., description="the mesh (OBJ, OFF, PLY, STL, GLB, GLTF); format from its name")
 _TYPE = Form(None, description="format, when the file name does not tell it")
 _MODEL = Query(None, description="model id (default: the bundled model for the task)")
-_VOTES = Query(1, ge=1, description="remeshings with different seeds, voted (the mean "
-              "probability); at most SUBDIVNET_MAX_VOTES (default 8; more is a 422)")
+_VOTES = Query(None, ge=1, description="remeshings with different seeds, voted (the mean "
+              "probability); at most SUBDIVNET_MAX_VOTES (default 8; more is a 422). Without "
+              "it, the answering model's own default (GET /v1/models `votes`, at most "
+              "SUBDIVNET_MAX_VOTES)")
 _MESH_TYPES = {"ply": "application/x-ply", "glb": "model/gltf-binary"}
 
 
@@ -30,7 +32,7 @@ async def classify(
     file: UploadFile = _UPLOAD,
     file_type: str | None = _TYPE,
     model: str | None = _MODEL,
-    votes: int = _VOTES,
+    votes: int | None = _VOTES,
     top_k: int = Query(5, ge=1, description="how many scores to return, at most "
                        "SUBDIVNET_MAX_TOP_K (default 100; more is a 422)"),
 ) -> dict:
@@ -53,7 +55,7 @@ async def segment(
     model: str | None = _MODEL,
     format: Literal["json", "ply", "glb"] = Query("json", description="answer format"),
     probabilities: bool = Query(False, description="include [F_in, K] per-face probabilities"),
-    votes: int = _VOTES,
+    votes: int | None = _VOTES,
 ) -> dict | Response:
     """A part label for every face of the uploaded mesh, in its face order (polygons
     fan-triangulated in place); or that mesh coloured by part (PLY per-face, GLB crisp), its

@@ -154,7 +154,8 @@ async function ask(task, file) {
     const res = await call(`/v1/galleries/${encodeURIComponent(g)}/search?k=${k}`, upload(file));
     return { ...(await res.json()), gallery: g };
   }
-  const q = new URLSearchParams({ votes: count("votes", "votes") });
+  // votes left empty: the answering model's own default (GET /v1/models `votes`)
+  const q = new URLSearchParams($("votes").value.trim() ? { votes: count("votes", "votes") } : {});
   if (state.choice[task]) q.set("model", state.choice[task]);
   const res = await call(`/v1/${task}?${q}`, upload(file));
   return res.json();
