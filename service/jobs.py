@@ -198,8 +198,10 @@ class _Run:
 def _run_model(job: Job, m: Manifest, onnx_path: str, vertices: Any, faces: Any,
                timings: dict[str, float], remeshed: dict[str, Any], deadline: float,
                seeds: tuple[int, ...] | None = None) -> _Run:
-    """Remesh (once per remeshing setting and seed: ``remeshed`` keeps them) and run one model
-    on the remeshings of ``seeds`` (default: the job's)."""
+    """Remesh and run one model on the remeshings of ``seeds`` (default: the job's). What the
+    job's models share is computed once (``remeshed`` keeps it): the remeshing per setting and
+    seed, and its features per setting, seeds, rotations and frame (the COSEG models, routed
+    together, share both)."""
     from remesh.errors import RemeshTimeoutError
 
     seeds = tuple(job.seeds if seeds is None else seeds)
@@ -219,7 +221,10 @@ def _run_model(job: Job, m: Manifest, onnx_path: str, vertices: Any, faces: Any,
     summaries = [have[s][1] for s in seeds]
     t1 = time.perf_counter()
     rotations = max(1, int(m.rotations))
-    per_input, feats = model_features(hierarchies, rotations, m.frame)
+    fkey = ("features", _remesh_key(m), seeds, rotations, m.frame)
+    if fkey not in remeshed:
+        remeshed[fkey] = model_features(hierarchies, rotations, m.frame)
+    per_input, feats = remeshed[fkey]
     timings["features"] = timings.get("features", 0.0) + time.perf_counter() - t1
     t2 = time.perf_counter()
     out = run_model(onnx_path, m, per_input, feats, rotations)

@@ -160,3 +160,36 @@ def test_a_model_answers_with_its_own_default_votes(service_models_dir, tmp_path
         _wait_ready(c)
         assert _segment(c, "torus").json()["report"]["seeds"] == [0, 1]
         assert _segment(c, "torus", "?votes=3").status_code == 422
+
+
+def test_routed_models_share_one_remeshing_and_its_features(service_models_dir, tmp_path,
+                                                             monkeypatch):
+    """Candidates with the same remeshing settings (and frame, rotations) get one remeshing and
+    one feature computation per seed set; the answer is the one the chosen model gives alone."""
+    import service.jobs as jobs
+    from service.registry import ModelRegistry
+
+    root = routed_segmenters(service_models_dir, tmp_path / "shared")
+    reg = ModelRegistry.load(root)
+    cands = tuple(jobs.RouteCandidate(e.name, str(e.path), e.manifest)
+                  for e in reg.segment_candidates())
+    calls = {"remesh": 0, "features": 0}
+    real_remesh, real_features = jobs.remesh_seeds, jobs.model_features
+
+    def remesh(*a, **kw):
+        calls["remesh"] += 1
+        return real_remesh(*a, **kw)
+
+    def features(*a, **kw):
+        calls["features"] += 1
+        return real_features(*a, **kw)
+
+    monkeypatch.setattr(jobs, "remesh_seeds", remesh)
+    monkeypatch.setattr(jobs, "model_features", features)
+    data = mesh_bytes("obj", "torus")
+    routed = jobs.run_job(jobs.make_job(reg.entries[cands[0].model], "segment", data, "obj",
+                                        candidates=cands))
+    assert calls == {"remesh": 1, "features": 1}
+    alone = jobs.run_job(jobs.make_job(reg.entries["tiny_seg_torus"], "segment", data, "obj"))
+    assert routed.model == "tiny_seg_torus"
+    assert routed.answer.labels == alone.answer.labels
