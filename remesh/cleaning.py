@@ -29,7 +29,14 @@ from .tolerances import tol
 from .topology import half_edges
 
 __all__ = ["clean", "orient", "edges", "Edges", "fill_small_holes", "n_used", "count_text",
-           "HOLE_AREA_FRACTION"]
+           "HOLE_AREA_FRACTION", "MIN_SURFACE_SHARE", "surface_share"]
+
+#: an upload whose surface share (:func:`surface_share`) is below this is no surface but a
+#: triangle soup: every model's answer about it is out of distribution. Measured (welded as
+#: repair welds): random soups (500 triangles on 300 Gaussian points) 0.000-0.005; the lowest
+#: of 1,852 real meshes (shapedb, shapedb_extra, psb, test_meshes) 0.199, a tree whose leaves
+#: are loose quads, and 1% of shapedb under 0.59
+MIN_SURFACE_SHARE = 0.05
 
 def count_text(n: int, singular: str, plural: str | None = None) -> str:
     return f"{n} {singular if n == 1 else (plural or singular + 's')}"
@@ -215,11 +222,28 @@ def orient(v: np.ndarray, f: np.ndarray, steps: list[str], e: Edges | None) -> n
     return f
 
 
+def surface_share(v: np.ndarray, f: np.ndarray) -> float:
+    """The share of the area in faces that meet other faces along at least two of their three
+    edges: about 1 for any mesh (open, multi-part, non-manifold alike), about 0 for a triangle
+    soup, whose triangles share no edges (:data:`MIN_SURFACE_SHARE`)."""
+    if len(f) == 0:
+        return 0.0
+    he = half_edges(f)
+    n_v = int(f.max()) + 1
+    key = np.minimum(he[:, 0], he[:, 1]) * n_v + np.maximum(he[:, 0], he[:, 1])
+    _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
+    shared = (counts[inv] >= 2).reshape(-1, 3).sum(axis=1)
+    area = triangle_areas(v[f])
+    total = float(area.sum())
+    return float(area[shared >= 2].sum()) / total if total > 0 else 0.0
+
+
 def clean(
     v: np.ndarray, f: np.ndarray, steps: list[str]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, Edges | None]:
-    """Steps 1-4 (all components kept): ``(vertices, faces, origin, edges)``; ``origin [F]`` is
-    the row of ``f`` each face came from; ``edges`` the edge table when nothing was split."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, Edges | None, float]:
+    """Steps 1-4 (all components kept): ``(vertices, faces, origin, edges, surface share)``;
+    ``origin [F]`` is the row of ``f`` each face came from; ``edges`` the edge table when
+    nothing was split; the :func:`surface_share` of the welded faces, before step 4."""
     used = np.zeros(len(v), dtype=bool)
     used[f.reshape(-1)] = True
     diag = float(np.linalg.norm(np.ptp(v[used], axis=0)))
@@ -230,8 +254,9 @@ def clean(
     if len(f) == 0:
         raise EmptyMeshError("no non-degenerate faces left")
     f, rows = _drop_duplicates(f, steps)
+    share = surface_share(v, f)
     v, f, e = _split_non_manifold(v, f, steps)
-    return v, f, origin[rows], e
+    return v, f, origin[rows], e, share
 
 
 #: a hole is filled with a fan (instead of reconstructing the mesh) when a disc with the hole's

@@ -79,6 +79,9 @@ class RemeshReport:
     parts: list[dict[str, Any]]
     #: seconds per stage (:data:`STAGES`; ``load`` and ``repair`` when this run did them)
     timings: dict[str, float] = field(default_factory=dict)
+    #: the upload's :func:`remesh.cleaning.surface_share` (under ``MIN_SURFACE_SHARE``: a
+    #: triangle soup, out of distribution for every model)
+    surface_share: float = 1.0
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -192,7 +195,7 @@ def remesh_repaired(
         fold_retry=retry, n_parts=len(done),
         area_kept=round(float(sum(r["area_fraction"] for r in done)), 6),
         parts=rows + [p.as_dict() for p in rep.parts if not p.kept],
-        timings=dict(clock.timings),
+        timings=dict(clock.timings), surface_share=round(float(rep.surface_share), 6),
     )  # fmt: skip
     return RemeshResult(hierarchy=hierarchy, report=report)
 

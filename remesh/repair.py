@@ -23,7 +23,16 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .cleaning import Edges, clean, count_text, edges, fill_small_holes, n_used, orient
+from .cleaning import (
+    MIN_SURFACE_SHARE,
+    Edges,
+    clean,
+    count_text,
+    edges,
+    fill_small_holes,
+    n_used,
+    orient,
+)
 from .config import RemeshConfig
 from .errors import EmptyMeshError, MeshParseError, NonManifoldError, TooManyFacesError
 from .features import triangle_areas
@@ -62,6 +71,8 @@ class RepairResult:
     parts: tuple[PartInfo, ...]
     input_group: np.ndarray
     area_kept: float
+    #: :func:`remesh.cleaning.surface_share` of the welded upload (about 0: a triangle soup)
+    surface_share: float = 1.0
 
     @property
     def kept_parts(self) -> tuple[PartInfo, ...]:
@@ -182,6 +193,7 @@ def _result(
     steps: list[str] | tuple[str, ...],
     reconstructed: bool,
     original: tuple[np.ndarray, np.ndarray] | None = None,
+    share: float = 1.0,
 ) -> RepairResult:
     """Join the parts into one mesh (``original``: return these arrays, nothing changed)."""
     kept = [i for i in parts.info if i.kept]
@@ -201,7 +213,7 @@ def _result(
     return RepairResult(
         vertices=vu, faces=fu, steps=tuple(steps), reconstructed=reconstructed,
         face_part=face_part, parts=tuple(parts.info), input_group=input_group,
-        area_kept=min(1.0, area_kept),
+        area_kept=min(1.0, area_kept), surface_share=share,
     )  # fmt: skip
 
 
@@ -229,7 +241,11 @@ def repair(
     if f_in.min() < 0 or f_in.max() >= len(v_in) or not np.isfinite(v_in[f_in]).all():
         raise MeshParseError("face index out of range or non-finite vertex coordinates")
     steps: list[str] = []
-    v, f, origin, e = clean(v_in, f_in, steps)
+    v, f, origin, e, share = clean(v_in, f_in, steps)
+    if share < MIN_SURFACE_SHARE:
+        steps.append(f"a triangle soup, not a surface: {100 * share:.1f}% of the area in faces "
+                     f"that share edges with others (every answer about it is out of "
+                     f"distribution)")
     n_clean = len(steps)
     parts = _build_parts(v, f, e, config, steps)
     input_group = np.full(len(f_in), -1, dtype=np.int64)
@@ -237,8 +253,9 @@ def repair(
     whole = parts.dropped > WHOLE_RECONSTRUCTION_DROP or not parts.meshes
     if not parts.redo.any() and not whole:
         if not steps and len(parts.meshes) == 1 and len(f) == len(f_in):
-            return _result(v, f, parts, input_group, (), False, original=(v_in, f_in))
-        return _result(v, f, parts, input_group, steps, False)
+            return _result(v, f, parts, input_group, (), False, original=(v_in, f_in),
+                           share=share)
+        return _result(v, f, parts, input_group, steps, False, share=share)
     reason = (
         f"{100 * parts.dropped:.1f}% of the area in small parts beyond the base budget"
         if parts.dropped > WHOLE_RECONSTRUCTION_DROP
@@ -256,7 +273,8 @@ def repair(
             raise NonManifoldError(f"{reason}; still not a closed manifold after reconstruction")
         # one group: an uploaded face maps to the closest point of any reconstructed part
         rec.info = [replace(i, group=0) for i in rec.info]
-        return _result(vw, fw, rec, np.zeros(len(f_in), dtype=np.int64), steps, True)
+        return _result(vw, fw, rec, np.zeros(len(f_in), dtype=np.int64), steps, True,
+                       share=share)
     # the components that cannot be closed are reconstructed together, beside the other parts
     rows = np.flatnonzero(parts.redo)
     vw, fw = _reconstruct(v, f[rows], config, steps, reason)
@@ -274,7 +292,7 @@ def repair(
         + [replace(i, area_fraction=i.area_fraction * share) for i in rec.info if not i.kept]
     )
     input_group[origin[rows]] = group
-    return _result(v, f, parts, input_group, steps, True)
+    return _result(v, f, parts, input_group, steps, True, share=share)
 
 
 def _reconstruct(
@@ -300,7 +318,7 @@ def _reconstruct(
         f"(resolution {config.reconstruction_resolution})"
     )
     after: list[str] = []
-    vw, fw, _, _ = clean(vw, fw, after)
+    vw, fw, _, _, _ = clean(vw, fw, after)
     steps.extend(f"after reconstruction: {t}" for t in after)
     log.info("repair: reconstructed %d -> %d faces", len(f), len(fw))
     return vw, fw

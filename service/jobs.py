@@ -11,6 +11,7 @@ for the CLI, ``subdivnet evaluate`` and the benchmarks.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import asdict, dataclass, field
@@ -119,6 +120,9 @@ class JobReport:
     seeds: list[int]
     #: test-time rotations per remeshing
     rotations: int
+    #: share of the upload's area in faces that share edges (``remesh.cleaning.surface_share``):
+    #: under ``MIN_SURFACE_SHARE`` it is a triangle soup, and every answer out of distribution
+    surface_share: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -248,18 +252,33 @@ def _route(job: Job, vertices: Any, faces: Any, timings: dict[str, float],
         run.answer = run.segment(vertices, faces, job)  # json: the answer if this one is chosen
         ratio = run.answer.ood_ratio
         scored.append((float("inf") if ratio is None else ratio, c.model, run))
+    if _is_soup(scored[0][2].summaries):  # no part model has parts for a triangle soup
+        scored = [(float("inf"), name, run) for _, name, run in scored]
     scored.sort(key=lambda t: t[0])
-    table = [{"model": name, "ood_ratio": round(r, 4), "in_distribution": bool(r <= 1.0)}
-             for r, name, _ in scored]
+    table = [{"model": name, "ood_ratio": round(r, 4) if r < float("inf") else None,
+              "in_distribution": bool(r <= 1.0)} for r, name, _ in scored]
     best_ratio, best, run = scored[0]
     routing = {"rule": ROUTING_RULE, "chosen": best if best_ratio <= 1.0 else None,
                "candidates": table}
+    if best_ratio == float("inf"):
+        raise NoPartModelError(
+            "no part model fits this upload: it is not a surface, its triangles share (almost) "
+            "no edges (a triangle soup; report: surface_share); ask for a model with ?model= "
+            "to have its parts anyway",
+            routing=routing)
     if best_ratio > 1.0:
         raise NoPartModelError(
             f"no part model fits this kind of shape: the nearest is {best} (its "
             f"out-of-distribution score is {best_ratio:.2f}x its threshold); ask for a model "
             f"with ?model= to have its parts anyway", routing=routing)
     return run, best, routing
+
+
+def _is_soup(summaries: list[Any]) -> bool:
+    """The upload is a triangle soup (``remesh.cleaning.MIN_SURFACE_SHARE``)."""
+    from remesh.cleaning import MIN_SURFACE_SHARE
+
+    return bool(summaries) and float(summaries[0].surface_share) < MIN_SURFACE_SHARE
 
 
 def _run_job(job: Job) -> JobResult:
@@ -300,6 +319,8 @@ def _run_job(job: Job) -> JobResult:
     else:
         answer = answers.embed(run.outputs.outputs[job.embedding_output or m.outputs[0].name],
                                m, model_dir, features=feats_out, raw=job.raw)
+    if _is_soup(summaries) and answer.in_distribution:  # the networks never saw one
+        answer = dataclasses.replace(answer, in_distribution=False)
     report = JobReport(
         input_faces=int(len(faces)),
         input_vertices=int(len(vertices)),
@@ -310,6 +331,7 @@ def _run_job(job: Job) -> JobResult:
         reconstructed=bool(summaries and summaries[0].reconstructed),
         seeds=list(run.seeds),
         rotations=rotations,
+        surface_share=float(summaries[0].surface_share) if summaries else 1.0,
     )
     first_remesh = remeshed[_remesh_key(m)][run.seeds[0]][0]
     preview = (preview_geometry(first_remesh, job.preview_faces)

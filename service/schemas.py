@@ -57,6 +57,10 @@ class Report(BaseModel):
     reconstructed: bool = Field(description="watertight reconstruction used")
     seeds: list[int] = Field(description="the remeshings' seeds (votes)")
     rotations: int = Field(description="test-time rotations per remeshing")
+    surface_share: float = Field(
+        default=1.0, description="share of the upload's area in faces that share edges with "
+        "others: about 1 for any mesh, about 0 for a triangle soup (under 0.05: every answer "
+        "about it is out of distribution)")
 
 
 class _Answer(BaseModel):

@@ -373,11 +373,15 @@ def _soup(seed: int) -> bytes:
     return export_bytes(v, f, "ply")
 
 
-@pytest.mark.parametrize("name", ["human-seg", "psb-parts", *COSEG])
-def test_part_models_flag_triangle_soups(registry, name) -> None:
-    e = registry.resolve("segment", name)
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_every_model_flags_triangle_soups(registry, name) -> None:
+    """#30: the README's promise (a noise blob is out of distribution) for every shipped model:
+    three triangle soups, each flagged; the report says why (its surface share)."""
+    e = registry.resolve(SHIPPED[name], name)
     for seed in range(3):
-        assert run_job(make_job(e, "segment", _soup(seed), "ply")).answer.in_distribution is False
+        out = run_job(make_job(e, e.task, _soup(seed), "ply"))
+        assert out.answer.in_distribution is False, (name, seed)
+        assert out.report.surface_share < 0.05
 
 
 def test_no_part_model_for_what_none_of_them_knows(registry) -> None:
@@ -397,6 +401,9 @@ def test_no_part_model_for_what_none_of_them_knows(registry) -> None:
         with pytest.raises(NoPartModelError) as err:
             run_job(job)
         ratios = [c["ood_ratio"] for c in err.value.routing["candidates"]]
+        if None in ratios or what == "soup":  # no surface (a soup, a lone triangle): none scored
+            assert ratios == [None] * len(cands) and "triangle soup" in str(err.value), what
+            continue
         assert min(ratios) > 1.0 and ratios == sorted(ratios), what
 
 

@@ -65,6 +65,29 @@ def test_weld_triangle_soup_keeps_genus() -> None:
     assert genus(r.faces) == 1 and euler_characteristic(r.faces) == 0
 
 
+def test_surface_share_tells_a_triangle_soup_from_any_mesh() -> None:
+    """#30: a random triangle soup shares almost no edges; closed, open, unwelded and
+    multi-part meshes all share nearly every one; repair reports it and says soup in words."""
+    from remesh.cleaning import MIN_SURFACE_SHARE, surface_share
+
+    v, f = meshgen.icosphere(2)
+    assert surface_share(v, f) == 1.0
+    ov, of = meshgen.open_mesh(3, 10)
+    assert surface_share(ov, of) > 0.95  # the faces along the holes still share two edges
+    cv, cf = meshgen.components()
+    assert surface_share(cv, cf) == 1.0
+    sv, sf = meshgen.duplicated_vertices(2)  # unwelded: repair welds before it measures
+    assert surface_share(sv, sf) == 0.0 and repair(sv, sf, NO_RECON).surface_share == 1.0
+    assert repair(v, f).surface_share == 1.0 and not any("soup" in s for s in repair(sv, sf).steps)
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        rv, rf = rng.normal(size=(300, 3)), rng.integers(0, 300, size=(500, 3))
+        rf = rf[(rf[:, 0] != rf[:, 1]) & (rf[:, 1] != rf[:, 2]) & (rf[:, 0] != rf[:, 2])]
+        r = repair(rv, rf)
+        assert r.surface_share < MIN_SURFACE_SHARE / 5
+        assert any(s.startswith("a triangle soup, not a surface") for s in r.steps)
+
+
 def test_weld_within_tolerance_only() -> None:
     v, f = meshgen.icosphere(1)
     jitter = np.random.default_rng(0).normal(size=(3 * len(f), 3))
@@ -385,3 +408,41 @@ def test_test_meshes_all() -> None:
     failed = {k: v for k, v in outcomes.items() if v not in ("repaired", "reconstructed")}
     assert failed == {}  # every one repairs (each returns an error text otherwise)
     assert outcomes["cow"] == "repaired" and outcomes["woody"] == "reconstructed"
+
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+#: the real meshes measured lowest (shapedb trees and plants whose leaves are loose quads)
+_LOWEST_REAL = ("Tree__D00456", "PlantWildNonTree__m979", "Tree__D00612")
+
+
+def _welded_share(path: Path) -> float:
+    from remesh.cleaning import clean
+
+    v, f = load_path(path)
+    return clean(np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64), [])[4]
+
+
+@pytest.mark.data
+def test_the_least_surface_like_real_meshes_are_not_soups() -> None:
+    from remesh.cleaning import MIN_SURFACE_SHARE
+
+    paths = [DATA / "shapedb" / "meshes" / f"{n}.ply" for n in _LOWEST_REAL]
+    if not all(p.is_file() for p in paths):
+        pytest.skip(f"needs {DATA / 'shapedb'}")
+    assert min(_welded_share(p) for p in paths) > 3 * MIN_SURFACE_SHARE
+
+
+@pytest.mark.slow
+@pytest.mark.data
+@pytest.mark.parametrize("folder", ["shapedb", "shapedb_extra", "psb", "human_seg", "test_meshes",
+                                    "coseg/chairs", "coseg/vases", "coseg/aliens"])
+def test_no_real_mesh_is_taken_for_a_soup(folder) -> None:
+    from remesh.cleaning import MIN_SURFACE_SHARE
+
+    root = DATA / folder
+    files = sorted(p for p in (root / "meshes").glob("*") if p.is_file()) if (
+        root / "meshes").is_dir() else sorted(p for p in root.glob("*.obj"))
+    if not files:
+        pytest.skip(f"needs {root}")
+    low = sorted((_welded_share(p), p.name) for p in files)[:3]
+    assert low[0][0] > 3 * MIN_SURFACE_SHARE, low

@@ -169,8 +169,10 @@ function present(task, out) {
 }
 
 // "coseg-chairs 0.42x, human-seg 3.10x": each routing candidate's out-of-distribution score
-// over its threshold (at most 1x: the upload is of the kind the model knows)
-const ratios = (cands) => cands.map((c) => `${c.model} ${c.ood_ratio.toFixed(2)}x`).join(", ");
+// over its threshold (at most 1x: the upload is of the kind the model knows); none for an upload
+// that is no surface (a triangle soup: no model is scored)
+const ratios = (cands) => cands.map((c) => typeof c.ood_ratio === "number"
+  ? `${c.model} ${c.ood_ratio.toFixed(2)}x` : `${c.model} not scored`).join(", ");
 
 function badges(out) {
   let html = "";
