@@ -148,6 +148,25 @@ def face_probabilities(cal: Calibration, z: np.ndarray, votes: int) -> np.ndarra
     return vote(cal.probabilities(zi, axis=1, votes=votes) for zi in z)
 
 
+def pooled_features(features: np.ndarray | None, hierarchies: list[Any], padded_base: int
+                    ) -> np.ndarray | None:  # fmt: skip
+    """``[B*R, C]``: a segmenter's per-face ``features [B*R, F_l, C]`` averaged over each
+    input's real faces (what its out-of-distribution score sees); None without them."""
+    if features is None:
+        return None
+    bases = [int(h.base_faces) for h in hierarchies]
+    per = unpad_faces(np.asarray(features).transpose(0, 2, 1), bases, padded_base)
+    return np.stack([p.mean(axis=1) for p in per])
+
+
+def segment_ood_ratio(manifest: Manifest, features: np.ndarray | None, hierarchies: list[Any],
+                      padded_base: int, model_dir: Any = None) -> float | None:
+    """The ``ood_ratio`` that :func:`segment`'s answer would carry, without the answer (what
+    routing compares: no labels taken to the uploaded faces for the models not chosen)."""
+    cal = Calibration.from_manifest(manifest.calibration, model_dir)
+    return cal.ood_ratio(None, pooled_features(features, hierarchies, padded_base))
+
+
 def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchies: list[Any],
             vertices: np.ndarray, faces: np.ndarray, probabilities: bool = False,
             fmt: str = "json", raw: bool = False, features: np.ndarray | None = None,
@@ -158,11 +177,7 @@ def segment(manifest: Manifest, logits: np.ndarray, padded_base: int, hierarchie
     out-of-distribution score)."""
     k = len(manifest.labels)
     cal = Calibration.from_manifest(manifest.calibration, model_dir)
-    pooled = None
-    if features is not None:
-        bases = [int(h.base_faces) for h in hierarchies]
-        per = unpad_faces(np.asarray(features).transpose(0, 2, 1), bases, padded_base)
-        pooled = np.stack([p.mean(axis=1) for p in per])  # [B*R, C]
+    pooled = pooled_features(features, hierarchies, padded_base)
     per_mesh = per_mesh_faces(logits, k, [int(h.base_faces) for h in hierarchies], padded_base)
     # [B*R, F_in, K]: each input's logits taken to the uploaded faces
     z = np.stack([own.T[np.asarray(h.input_to_remeshed, dtype=np.int64)]

@@ -186,8 +186,6 @@ class _Run:
     summaries: list[Any]
     #: the remeshings' seeds (one answer voted over them)
     seeds: tuple[int, ...] = (0,)
-    #: a routed candidate's plain (JSON, no probabilities) answer, computed while routing
-    answer: Any = None
 
     def segment(self, vertices: Any, faces: Any, job: Job, fmt: str = "json",
                 probabilities: bool = False) -> answers.SegmentAnswer:
@@ -197,6 +195,12 @@ class _Run:
                                probabilities, fmt, raw=job.raw,
                                features=self.outputs.outputs.get("features"),
                                model_dir=str(Path(self.onnx_path).parent))
+
+    def ood_ratio(self) -> float | None:
+        """The segment answer's ``ood_ratio``, without making the answer."""
+        return answers.segment_ood_ratio(self.manifest, self.outputs.outputs.get("features"),
+                                         self.per_input, self.outputs.padded_base,
+                                         str(Path(self.onnx_path).parent))
 
 
 def _run_model(job: Job, m: Manifest, onnx_path: str, vertices: Any, faces: Any,
@@ -249,8 +253,7 @@ def _route(job: Job, vertices: Any, faces: Any, timings: dict[str, float],
     for c in job.candidates:
         run = _run_model(job, c.manifest, c.onnx_path, vertices, faces, timings, remeshed,
                          deadline)
-        run.answer = run.segment(vertices, faces, job)  # json: the answer if this one is chosen
-        ratio = run.answer.ood_ratio
+        ratio = run.ood_ratio()  # only the chosen one's answer is made
         scored.append((float("inf") if ratio is None else ratio, c.model, run))
     if _is_soup(scored[0][2].summaries):  # no part model has parts for a triangle soup
         scored = [(float("inf"), name, run) for _, name, run in scored]
@@ -312,9 +315,7 @@ def _run_job(job: Job) -> JobResult:
                                   features=feats_out, model_dir=model_dir)
     elif job.task == "segment":
         t3 = time.perf_counter()
-        plain = job.fmt == "json" and not job.probabilities
-        answer = (run.answer if plain and run.answer is not None
-                  else run.segment(vertices, faces, job, job.fmt, job.probabilities))
+        answer = run.segment(vertices, faces, job, job.fmt, job.probabilities)
         timings["export"] = time.perf_counter() - t3
     else:
         answer = answers.embed(run.outputs.outputs[job.embedding_output or m.outputs[0].name],
