@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .sampling import sample_surface
+
 __all__ = ["DESCRIPTOR_NAMES", "HISTOGRAMS", "shape_descriptors", "descriptor_blocks"]
 
 GLOBALS = ("area", "compactness", "box_volume", "rectangularity", "convexity", "eccentricity")
@@ -69,14 +71,7 @@ def _volume(v: np.ndarray, faces: np.ndarray) -> float:
 
 
 def _samples(v: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    t = v[faces]
-    area = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
-    if area.sum() <= 0:
-        return np.repeat(t[:1, 0], n, axis=0)
-    f = rng.choice(len(faces), size=n, p=area / area.sum())
-    r1, r2 = np.sqrt(rng.random(n)), rng.random(n)
-    return (t[f, 0] * (1 - r1)[:, None] + t[f, 1] * (r1 * (1 - r2))[:, None]
-            + t[f, 2] * (r1 * r2)[:, None])
+    return sample_surface(v, faces, n, rng)[0]
 
 
 def _hist(values: np.ndarray, top: float, bins: int) -> np.ndarray:

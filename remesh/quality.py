@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import point_cloud_utils as pcu
 
-from .features import triangle_areas
+from .sampling import sample_surface
 
 __all__ = ["RemeshQuality", "remesh_quality", "face_normals", "min_angles"]
 
@@ -50,16 +50,9 @@ def min_angles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def _sample(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    tri = vertices[faces]
-    area = triangle_areas(tri)
-    fid = rng.choice(len(faces), size=n, p=area / area.sum())
-    r1, r2 = rng.random(n), rng.random(n)
-    s = np.sqrt(r1)
-    bary = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
-    pts = np.einsum("ij,ijk->ik", bary, tri[fid])
+    pts, _ = sample_surface(vertices, faces, n, np.random.default_rng(seed))
     # the face centres too, so that every face is probed at least once
-    return np.concatenate([pts, tri.mean(axis=1)])
+    return np.concatenate([pts, vertices[faces].mean(axis=1)])
 
 
 def remesh_quality(
