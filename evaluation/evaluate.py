@@ -384,7 +384,7 @@ def _main(args: argparse.Namespace) -> int:
     if args.folds is not None:
         from .folds import folds_main
 
-        return folds_main(args)
+        return folds_main(args, evaluate)
     subset = None
     if args.split is not None:
         subset = {str(i) for i in json.loads(args.split.read_text())[args.subset]}

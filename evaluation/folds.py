@@ -3,10 +3,11 @@
 One held-out source predicts the next one badly (FAUST held out said 94 %, bodies from a new
 source scored 88.5 %), so a recipe is judged by leave-one-source-out: one model trained per
 fold, each fold holding one source out (``splits/human_seg_loso/<source>.json``), each model
-scored on its own fold's held-out shapes through the service's path
-(:func:`evaluation.evaluate.evaluate`). ``MODELS`` holds one model folder per fold, named as the
-fold's split file (``MODELS/faust/``, ``MODELS/adobe/``, ...). The figures come per fold, as the
-mean over folds (each source weighs the same, however many shapes it has) and as the worst fold.
+scored on its own fold's held-out shapes through the service's path (by the scorer passed in:
+``subdivnet evaluate`` passes :func:`evaluation.evaluate.evaluate`, which imports this
+module). ``MODELS`` holds one model folder per fold, named as the fold's split file
+(``MODELS/faust/``, ``MODELS/adobe/``, ...). The figures come per fold, as the mean over folds
+(each source weighs the same, however many shapes it has) and as the worst fold.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -49,11 +51,10 @@ def summarise_folds(per_fold: dict[str, dict[str, Any]]) -> dict[str, Any]:
 
 
 def evaluate_folds(models_dir: Path, data_dir: Path, folds_dir: Path,
-                   **kwargs: Any) -> dict[str, Any]:
-    """Evaluate ``models_dir/<fold>`` on the held-out shapes of each fold of ``folds_dir``;
-    ``kwargs`` go to :func:`evaluation.evaluate.evaluate` (votes, turn, workers, ...)."""
-    from .evaluate import evaluate
-
+                   evaluate: Callable[..., dict[str, Any]], **kwargs: Any) -> dict[str, Any]:
+    """Score ``models_dir/<fold>`` on the held-out shapes of each fold of ``folds_dir`` with
+    ``evaluate(model_dir, data_dir, subset_ids=..., **kwargs)`` (:func:`evaluation.evaluate.
+    evaluate`: votes, turn, workers, ...)."""
     folds = fold_splits(folds_dir)
     missing = [f for f in folds if not (Path(models_dir) / f / "manifest.json").is_file()]
     if missing:
@@ -78,7 +79,7 @@ def evaluate_folds(models_dir: Path, data_dir: Path, folds_dir: Path,
     return out
 
 
-def folds_main(args: argparse.Namespace) -> int:
+def folds_main(args: argparse.Namespace, evaluate: Callable[..., dict[str, Any]]) -> int:
     """The ``--folds`` branch of ``subdivnet evaluate`` (its flags, its output)."""
     from batch.executor import BatchSetupError
 
@@ -89,7 +90,7 @@ def folds_main(args: argparse.Namespace) -> int:
         log.error("--folds takes each fold's own split; it does not go with %s", ", ".join(clash))
         return 2
     try:
-        res = evaluate_folds(args.model, args.data, args.folds, votes=args.votes,
+        res = evaluate_folds(args.model, args.data, args.folds, evaluate, votes=args.votes,
                              workers=args.workers, rotations=args.rotations, turn=args.turn,
                              ray=args.ray)
     except (BatchSetupError, ValueError) as e:

@@ -167,6 +167,7 @@ def test_routed_models_share_one_remeshing_and_its_features(service_models_dir, 
     """Candidates with the same remeshing settings (and frame, rotations) get one remeshing and
     one feature computation per seed set; the answer is the one the chosen model gives alone."""
     import service.jobs as jobs
+    import service.runs as runs
     from service.registry import ModelRegistry
 
     root = routed_segmenters(service_models_dir, tmp_path / "shared")
@@ -174,7 +175,7 @@ def test_routed_models_share_one_remeshing_and_its_features(service_models_dir, 
     cands = tuple(jobs.RouteCandidate(e.name, str(e.path), e.manifest)
                   for e in reg.segment_candidates())
     calls = {"remesh": 0, "features": 0}
-    real_remesh, real_features = jobs.remesh_seeds, jobs.model_features
+    real_remesh, real_features = runs.remesh_seeds, runs.model_features
 
     def remesh(*a, **kw):
         calls["remesh"] += 1
@@ -184,8 +185,8 @@ def test_routed_models_share_one_remeshing_and_its_features(service_models_dir, 
         calls["features"] += 1
         return real_features(*a, **kw)
 
-    monkeypatch.setattr(jobs, "remesh_seeds", remesh)
-    monkeypatch.setattr(jobs, "model_features", features)
+    monkeypatch.setattr(runs, "remesh_seeds", remesh)
+    monkeypatch.setattr(runs, "model_features", features)
     data = mesh_bytes("obj", "torus")
     routed = jobs.run_job(jobs.make_job(reg.entries[cands[0].model], "segment", data, "obj",
                                         candidates=cands))
