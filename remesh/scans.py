@@ -26,7 +26,7 @@ import numpy as np
 
 from .sampling import sample_surface
 
-__all__ = ["ScanConfig", "virtual_scan", "camera_frame"]
+__all__ = ["ScanConfig", "virtual_scan", "camera_frame", "cloud_frame", "scan_inputs"]
 
 
 @dataclass(frozen=True)
@@ -142,3 +142,41 @@ def virtual_scan(vertices: np.ndarray, faces: np.ndarray, rng: np.random.Generat
     if len(cloud) > n:
         cloud = cloud[np.sort(rng.choice(len(cloud), size=n, replace=False))]
     return cloud
+
+
+def cloud_frame(points: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+    """``(centre [3], scale, rotation [3, 3])`` of a point cloud: its mean, its RMS distance to
+    it, and its principal axes (rows, largest moment first), each signed so the cloud's third
+    moment along it is positive, the last then signed for determinant +1: the point-cloud
+    counterpart of :func:`remesh.features.canonical_rotation` (every point weighs the same)."""
+    x = np.asarray(points, dtype=np.float64)
+    centre = x.mean(axis=0)
+    d = x - centre
+    scale = float(np.sqrt((d * d).sum(axis=1).mean()))
+    if not scale > 0:
+        return centre, 1.0, np.eye(3)
+    _, vecs = np.linalg.eigh(d.T @ d / len(d))
+    r = vecs[:, ::-1].T.copy()
+    third = ((d @ r.T) ** 3).mean(axis=0)
+    r[third < 0] *= -1.0
+    if np.linalg.det(r) < 0:
+        r[2] *= -1.0
+    return centre, scale, r
+
+
+def scan_inputs(points: np.ndarray, rotations: int = 4, max_points: int = 4096,
+                seed: int = 0) -> np.ndarray:
+    """``[rotations, N, 3] float32``: a scan as a point-cloud encoder reads it, the same for
+    any turn of the scan: centred, at unit RMS radius, in its principal axes
+    (:func:`cloud_frame`), in the first ``rotations`` of that frame's sign flips
+    (``remesh.features.CUBE_ROTATIONS[:4]``: an axis's sign is ambiguous where its third
+    moment is near 0); at most ``max_points`` points (a seeded subset)."""
+    from .features import CUBE_ROTATIONS
+
+    x = np.asarray(points, dtype=np.float64)
+    if len(x) > max_points:
+        x = x[np.sort(np.random.default_rng(seed).choice(len(x), max_points, replace=False))]
+    centre, scale, r = cloud_frame(x)
+    y = (x - centre) / scale @ r.T
+    return np.stack([y @ np.asarray(q).T for q in CUBE_ROTATIONS[:rotations]]).astype(np.float32)
+
