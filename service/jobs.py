@@ -181,10 +181,10 @@ def _run_job(job: Job) -> JobResult:
         votes = min(run.manifest.votes, job.chosen_votes)
         if votes > len(run.seeds):  # the chosen model's own default votes
             run = run_model_on(job, run.manifest, run.onnx_path, vertices, faces, timings,
-                             remeshed, deadline, tuple(range(votes)))
+                               remeshed, deadline, tuple(range(votes)))
     else:
-        run = run_model_on(job, job.manifest, job.onnx_path, vertices, faces, timings, remeshed,
-                         deadline)
+        run = run_model_on(job, job.manifest, job.onnx_path, vertices, faces, timings,
+                           remeshed, deadline)
     timings["remesh"] = sum(timings.get(s, 0.0) for s in REMESH_STAGES)
     m, summaries = run.manifest, run.summaries
     rotations = max(1, int(m.rotations))

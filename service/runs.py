@@ -59,8 +59,8 @@ class ModelRun:
 
 
 def run_model_on(job: Job, m: Manifest, onnx_path: str, vertices: Any, faces: Any,
-               timings: dict[str, float], remeshed: dict[str, Any], deadline: float,
-               seeds: tuple[int, ...] | None = None) -> ModelRun:
+                 timings: dict[str, float], remeshed: dict[str, Any], deadline: float,
+                 seeds: tuple[int, ...] | None = None) -> ModelRun:
     """Remesh and run one model on the remeshings of ``seeds`` (default: the job's). What the
     job's models share is computed once (``remeshed`` keeps it): the remeshing per setting and
     seed, and its features per setting, seeds, rotations and frame (the COSEG models, routed
@@ -96,7 +96,7 @@ def run_model_on(job: Job, m: Manifest, onnx_path: str, vertices: Any, faces: An
 
 
 def route(job: Job, vertices: Any, faces: Any, timings: dict[str, float],
-           remeshed: dict[str, Any], deadline: float) -> tuple[ModelRun, str, dict[str, Any]]:
+          remeshed: dict[str, Any], deadline: float) -> tuple[ModelRun, str, dict[str, Any]]:
     """Every candidate's out-of-distribution ratio; the lowest answers
     (``registry.ROUTING_RULE``), or :class:`remesh.errors.NoPartModelError` when no candidate
     takes the upload as its own."""
@@ -107,7 +107,7 @@ def route(job: Job, vertices: Any, faces: Any, timings: dict[str, float],
     scored = []
     for c in job.candidates:
         run = run_model_on(job, c.manifest, c.onnx_path, vertices, faces, timings, remeshed,
-                         deadline)
+                           deadline)
         ratio = run.ood_ratio()  # only the chosen one's answer is made
         scored.append((float("inf") if ratio is None else ratio, c.model, run))
     if is_soup(scored[0][2].summaries):  # no part model has parts for a triangle soup
