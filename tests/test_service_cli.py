@@ -225,3 +225,19 @@ def test_gallery_add_counts_the_shapes_unlike_the_training_data(service_models_d
     assert rc == 0 and [h["id"] for h in hits] == ["ring", "ball"]
     for h in hits:
         assert h["match_probability"] == pytest.approx(expit(8.0 * h["score"] - 5.0))
+
+
+def test_gallery_list_prints_its_json_and_nothing_else(tmp_path):
+    """list / remove / delete answer with JSON on stdout and log only warnings (-v: all)."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, SUBDIVNET_GALLERY_DIR=str(tmp_path / "g"))
+    run = [sys.executable, "-m", "subdivnet.cli"]
+    out = subprocess.run([*run, "gallery", "list"], env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0 and json.loads(out.stdout) == [] and out.stderr == ""
+    loud = subprocess.run([*run, "-v", "gallery", "list"], env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert "gallery store" in loud.stderr
