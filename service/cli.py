@@ -42,7 +42,7 @@ def _gallery_parsers(gsub: argparse._SubParsersAction) -> None:
 
     ls = gsub.add_parser("list", help="galleries with their model and size")
     # commands that only print their JSON answer log warnings and errors only (-v: everything)
-    ls.set_defaults(handler=c.gallery_list, log_level=logging.WARNING)
+    ls.set_defaults(handler=c.gallery_list, quiet_log=logging.WARNING)
 
     a = gsub.add_parser(
         "add", help="embed mesh files or folders of meshes into a gallery",
@@ -69,11 +69,11 @@ def _gallery_parsers(gsub: argparse._SubParsersAction) -> None:
     rm = gsub.add_parser("remove", help="remove shapes from a gallery by id")
     rm.add_argument("ids", nargs="+", metavar="ID")
     rm.add_argument("--gallery", required=True)
-    rm.set_defaults(handler=c.gallery_remove, log_level=logging.WARNING)
+    rm.set_defaults(handler=c.gallery_remove, quiet_log=logging.WARNING)
 
     d = gsub.add_parser("delete", help="delete a gallery and all its shapes")
     d.add_argument("name")
-    d.set_defaults(handler=c.gallery_delete, log_level=logging.WARNING)
+    d.set_defaults(handler=c.gallery_delete, quiet_log=logging.WARNING)
 
     s = gsub.add_parser("search", help="the shapes most similar to a mesh file or a stored id")
     q = s.add_mutually_exclusive_group(required=True)

@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(
-        level=logging.DEBUG if args.verbose else getattr(args, "log_level", logging.INFO),
+        level=logging.DEBUG if args.verbose else getattr(args, "quiet_log", logging.INFO),
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     return int(args.handler(args) or 0)

@@ -24,11 +24,12 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start(env: dict, port: int, stderr: int | None = subprocess.PIPE) -> subprocess.Popen:
-    """``subdivnet serve`` on ``port`` in its own session (process group)."""
+def start(env: dict, port: int, stderr: int | None = subprocess.PIPE,
+          extra: tuple[str, ...] = ()) -> subprocess.Popen:
+    """``subdivnet serve`` on ``port`` (and ``extra`` flags) in its own session."""
     return subprocess.Popen(
-        [sys.executable, "-m", "subdivnet.cli", "serve", "--port", str(port)], env=env, cwd=ROOT,
-        stdout=subprocess.DEVNULL, stderr=stderr, start_new_session=True,
+        [sys.executable, "-m", "subdivnet.cli", "serve", "--port", str(port), *extra], env=env,
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=stderr, start_new_session=True,
     )
 
 

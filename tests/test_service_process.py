@@ -150,12 +150,23 @@ def _left(pids: list[int], within_s: float = 15.0) -> list[int]:
     return [p for p in pids if _alive(p)]
 
 
-def _launch(models_dir, tmp_path, workers: int = 2) -> tuple[str, subprocess.Popen]:
+def _launch(models_dir, tmp_path, workers: int = 2, extra: tuple[str, ...] = ()
+            ) -> tuple[str, subprocess.Popen]:  # fmt: skip
     """``subdivnet serve`` on ``models_dir`` with a store in ``tmp_path``: ``(url, proc)``."""
     port = free_port()
     env = dict(os.environ, SUBDIVNET_MODELS_DIR=str(models_dir),
                SUBDIVNET_GALLERY_DIR=str(tmp_path / "g"), SUBDIVNET_WORKERS=str(workers))
-    return f"http://127.0.0.1:{port}", start(env, port)
+    return f"http://127.0.0.1:{port}", start(env, port, extra=extra)
+
+
+def test_serve_with_a_log_level_starts(service_models_dir, tmp_path):
+    """``serve --log-level warning`` (as benchmarks/service.py runs it) starts and answers."""
+    url, proc = _launch(service_models_dir, tmp_path, workers=1, extra=("--log-level", "warning"))
+    try:
+        wait_ready(url, proc)
+        assert httpx.get(f"{url}/readyz", timeout=10).status_code == 200
+    finally:
+        kill(proc)
 
 
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc (Linux)")
