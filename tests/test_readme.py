@@ -68,6 +68,14 @@ def test_model_figures_match_what_the_service_serves():
         assert f"({seg['votes']} votes)" in rows[name], name
         turned = json.loads((ROOT / "models" / name / "evaluation_so3.json").read_text())
         assert f"{_pct(turned['face_accuracy_voted'])} under random SO(3) turns" in rows[name]
+    loso = {tag: json.loads((ROOT / "models" / "human-seg" / "loso" / f"folds_eval{tag}.json")
+                            .read_text()) for tag in ("", "_turn-so3")}  # #31: new sources
+    figs = {t: (_pct(d["mean"]["face_accuracy_voted"]), d["worst"]["face_accuracy_voted"])
+            for t, d in loso.items()}
+    (m, w), (tm, tw) = figs[""], figs["_turn-so3"]
+    assert (f"leave-one-source-out (6-epoch folds, {loso['']['votes']} votes): mean {m}, worst "
+            f"{_pct(w['value'])} ({w['fold']}), under SO(3) turns mean {tm}, worst "
+            f"{_pct(tw['value'])};") in rows["human-seg"]
     emb = reg.entries["psb-embedder"].evaluation()
     one, two = emb["single"], emb["voted"]
     assert f"NN {one['nn']:.2f}, mAP {one['map']:.2f} with one remeshing" in rows["psb-embedder"]
