@@ -64,7 +64,8 @@ def human_seg():
 
 
 @pytest.mark.data
-@pytest.mark.parametrize("stem", sorted(STYLISED))
+@pytest.mark.parametrize("stem", [  # the ogre: 124k faces, 11 s at 4 votes: with -m slow
+    pytest.param(s, marks=pytest.mark.slow) if s == "ogre" else s for s in sorted(STYLISED)])
 def test_a_stylised_body_has_its_head_on_top_and_is_flagged(human_seg, stem) -> None:
     """Homer (a cartoon) and the ogre (a game character): their answers are flagged out of
     distribution (no body dataset has such proportions), and every check is expected to pass
