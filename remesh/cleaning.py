@@ -139,12 +139,12 @@ def edges(f: np.ndarray, n_v: int) -> Edges:
 
 
 def _split_non_manifold(
-    v: np.ndarray, f: np.ndarray, steps: list[str]
+    v: np.ndarray, f: np.ndarray, steps: list[str], e: Edges
 ) -> tuple[np.ndarray, np.ndarray, Edges | None]:
-    """Give every fan of faces around a vertex its own vertex. Faces are connected around a
-    vertex only across edges with exactly two faces, so edges with more are cut open too."""
+    """Give every fan of faces around a vertex its own vertex (``e``: the edge table of
+    ``f``). Faces are connected around a vertex only across edges with exactly two faces, so
+    edges with more are cut open too."""
     n_f, n_v = len(f), len(v)
-    e = edges(f, n_v)
     h1, h2, opposite = e.h1, e.h2, e.opposite
     # half-edge 3f+k starts at corner 3f+k and ends at corner 3f+(k+1)%3
     e1, e2 = 3 * (h1 // 3) + (h1 % 3 + 1) % 3, 3 * (h2 // 3) + (h2 % 3 + 1) % 3
@@ -222,17 +222,16 @@ def orient(v: np.ndarray, f: np.ndarray, steps: list[str], e: Edges | None) -> n
     return f
 
 
-def surface_share(v: np.ndarray, f: np.ndarray) -> float:
+def surface_share(v: np.ndarray, f: np.ndarray, e: Edges | None = None) -> float:
     """The share of the area in faces that meet other faces along at least two of their three
     edges: about 1 for any mesh (open, multi-part, non-manifold alike), about 0 for a triangle
-    soup, whose triangles share no edges (:data:`MIN_SURFACE_SHARE`)."""
+    soup, whose triangles share no edges (:data:`MIN_SURFACE_SHARE`). ``e``: the edge table of
+    ``f`` where it is at hand (:func:`edges`)."""
     if len(f) == 0:
         return 0.0
-    he = half_edges(f)
-    n_v = int(f.max()) + 1
-    key = np.minimum(he[:, 0], he[:, 1]) * n_v + np.maximum(he[:, 0], he[:, 1])
-    _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
-    shared = (counts[inv] >= 2).reshape(-1, 3).sum(axis=1)
+    e = edges(f, len(v)) if e is None else e
+    # every edge but the one-face (boundary) ones is shared: half-edge 3f+k is face f's
+    shared = 3 - np.bincount(e.boundary // 3, minlength=len(f))
     area = triangle_areas(v[f])
     total = float(area.sum())
     return float(area[shared >= 2].sum()) / total if total > 0 else 0.0
@@ -254,8 +253,9 @@ def clean(
     if len(f) == 0:
         raise EmptyMeshError("no non-degenerate faces left")
     f, rows = _drop_duplicates(f, steps)
-    share = surface_share(v, f)
-    v, f, e = _split_non_manifold(v, f, steps)
+    e = edges(f, len(v))
+    share = surface_share(v, f, e)
+    v, f, e = _split_non_manifold(v, f, steps, e)
     return v, f, origin[rows], e, share
 
 
