@@ -108,22 +108,22 @@ def route(job: Job, vertices: Any, faces: Any, timings: dict[str, float],
     for c in job.candidates:
         run = run_model_on(job, c.manifest, c.onnx_path, vertices, faces, timings, remeshed,
                            deadline)
+        if is_soup(run.summaries):  # the upload's, not a model's: no candidate is scored
+            table = [{"model": k.model, "ood_ratio": None, "in_distribution": False}
+                     for k in job.candidates]
+            raise NoPartModelError(
+                "no part model fits this upload: it is not a surface, its triangles share "
+                "(almost) no edges (a triangle soup; report: surface_share); ask for a model "
+                "with ?model= to have its parts anyway",
+                routing={"rule": ROUTING_RULE, "chosen": None, "candidates": table})
         ratio = run.ood_ratio()  # only the chosen one's answer is made
         scored.append((float("inf") if ratio is None else ratio, c.model, run))
-    if is_soup(scored[0][2].summaries):  # no part model has parts for a triangle soup
-        scored = [(float("inf"), name, run) for _, name, run in scored]
     scored.sort(key=lambda t: t[0])
     table = [{"model": name, "ood_ratio": round(r, 4) if r < float("inf") else None,
               "in_distribution": bool(r <= 1.0)} for r, name, _ in scored]
     best_ratio, best, run = scored[0]
     routing = {"rule": ROUTING_RULE, "chosen": best if best_ratio <= 1.0 else None,
                "candidates": table}
-    if best_ratio == float("inf"):
-        raise NoPartModelError(
-            "no part model fits this upload: it is not a surface, its triangles share (almost) "
-            "no edges (a triangle soup; report: surface_share); ask for a model with ?model= "
-            "to have its parts anyway",
-            routing=routing)
     if best_ratio > 1.0:
         raise NoPartModelError(
             f"no part model fits this kind of shape: the nearest is {best} (its "
