@@ -17,6 +17,8 @@ the service refuses a model whose feature version differs.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from .hierarchy import MeshHierarchy
@@ -34,6 +36,7 @@ __all__ = [
     "random_rotation",
     "FRAMES",
     "canonical_rotation",
+    "signed_principal_axes",
     "triangle_areas",
     "frame_rotation",
 ]
@@ -126,15 +129,22 @@ def canonical_rotation(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     s = d.sum(axis=1)
     m2 = (np.einsum("fkc,fkd->fcd", d, d) + np.einsum("fc,fd->fcd", s, s)) / 12.0
     cov = np.einsum("f,fcd->cd", w, m2)
-    vals, vecs = np.linalg.eigh(cov)
-    r = vecs[:, ::-1].T.copy()  # rows: axes, largest moment first
     # third moment along each axis, from a 7-point triangle rule (corners, mid-edges, centroid)
     mid = 0.5 * (d + d[:, [1, 2, 0]])
     pts = np.concatenate([d, mid, d.mean(axis=1, keepdims=True)], axis=1)  # [F, 7, 3]
     wts = np.array([3, 3, 3, 8, 8, 8, 27], dtype=np.float64) / 60.0
-    proj = pts @ r.T  # [F, 7, 3]
-    skew = np.einsum("f,k,fkc->c", w, wts, proj**3)
-    r[skew < 0] *= -1.0
+    return signed_principal_axes(cov, lambda r: np.einsum("f,k,fkc->c", w, wts, (pts @ r.T) ** 3))
+
+
+def signed_principal_axes(cov: np.ndarray, third_moment: Callable[[np.ndarray], np.ndarray]
+                          ) -> np.ndarray:  # fmt: skip
+    """``[3, 3]`` rows: the eigenvectors of the second moment ``cov``, largest first, each
+    signed so that ``third_moment(rows) [3]`` (the shape's third moment along each row) is
+    positive, the last then signed for determinant +1: the one sign rule of the pca frame of
+    a surface (:func:`canonical_rotation`) and of a point cloud (``remesh.scans``)."""
+    _, vecs = np.linalg.eigh(cov)
+    r = vecs[:, ::-1].T.copy()  # rows: axes, largest moment first
+    r[third_moment(r) < 0] *= -1.0
     if np.linalg.det(r) < 0:
         r[2] *= -1.0
     return r

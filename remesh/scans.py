@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .features import signed_principal_axes
 from .sampling import sample_surface
 
 __all__ = ["ScanConfig", "virtual_scan", "camera_frame", "cloud_frame", "scan_inputs"]
@@ -155,12 +156,7 @@ def cloud_frame(points: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
     scale = float(np.sqrt((d * d).sum(axis=1).mean()))
     if not scale > 0:
         return centre, 1.0, np.eye(3)
-    _, vecs = np.linalg.eigh(d.T @ d / len(d))
-    r = vecs[:, ::-1].T.copy()
-    third = ((d @ r.T) ** 3).mean(axis=0)
-    r[third < 0] *= -1.0
-    if np.linalg.det(r) < 0:
-        r[2] *= -1.0
+    r = signed_principal_axes(d.T @ d / len(d), lambda r: ((d @ r.T) ** 3).mean(axis=0))
     return centre, scale, r
 
 
