@@ -17,7 +17,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["STYLISED", "coarse_checks", "low_poly_person", "primitive_checks", "answer_labels"]
+from remesh.features import triangle_areas
+
+__all__ = ["STYLISED", "coarse_checks", "low_poly_person", "obj_bytes", "primitive_checks",
+           "answer_labels"]
 
 #: stylised bodies of ``../shared/data/test_meshes``: file stem -> (up axis, left-right axis)
 STYLISED = {"homer": (1, 0), "ogre": (1, 0)}
@@ -61,9 +64,13 @@ def low_poly_person() -> tuple[np.ndarray, np.ndarray, list[str]]:
     return np.concatenate(verts), np.concatenate(faces), names
 
 
-def _areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    t = vertices[faces]
-    return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+def obj_bytes(vertices: np.ndarray, faces: np.ndarray) -> bytes:
+    """The figure as an OBJ upload (trimesh's writer, faces in order)."""
+    import trimesh
+
+    buf = io.BytesIO()
+    trimesh.Trimesh(vertices, faces, process=False).export(buf, file_type="obj")
+    return buf.getvalue()
 
 
 def _share(area: np.ndarray, names: np.ndarray, where: np.ndarray, want: set[str]) -> float:
@@ -84,7 +91,7 @@ def coarse_checks(vertices: np.ndarray, faces: np.ndarray, part_names: list[str]
     h = (c[:, up] - v[:, up].min()) / max(float(np.ptp(v[:, up])), 1e-12)
     mid = 0.5 * (v[:, side].min() + v[:, side].max())
     reach = np.abs(c[:, side] - mid) / max(0.5 * float(np.ptp(v[:, side])), 1e-12)
-    names, area = np.asarray(part_names), _areas(v, faces)
+    names, area = np.asarray(part_names), triangle_areas(v[faces])
     return {
         "head": _share(area, names, h > 0.9, {"head"}),
         "feet": _share(area, names, h < 0.05, {"foot", "calf"}),
@@ -96,7 +103,7 @@ def primitive_checks(vertices: np.ndarray, faces: np.ndarray, truth: list[str],
                      part_names: list[str]) -> dict[str, float]:
     """Per part of the low-poly person: the share of that primitive's area named as it."""
     names, truth_a = np.asarray(part_names), np.asarray(truth)
-    area = _areas(np.asarray(vertices, dtype=np.float64), np.asarray(faces))
+    area = triangle_areas(np.asarray(vertices, dtype=np.float64)[np.asarray(faces)])
     return {p: _share(area, names, truth_a == p, {p}) for p in sorted(set(truth))}
 
 
@@ -111,7 +118,6 @@ def answer_labels(entry, data: bytes, file_type: str, votes: int = 1) -> tuple[l
 
 
 def _main() -> None:
-    import trimesh
 
     from remesh.io import load_path
     from service.registry import ModelRegistry
@@ -134,9 +140,7 @@ def _main() -> None:
         c = coarse_checks(v, f, names, up, side)
         print(f"| {stem} | {c['head']:.0%} | {c['feet']:.0%} | {c['hands']:.0%} | {ind} |")  # noqa: T201
     v, f, truth = low_poly_person()
-    buf = io.BytesIO()
-    trimesh.Trimesh(v, f, process=False).export(buf, file_type="obj")
-    names, ind = answer_labels(entry, buf.getvalue(), "obj", args.votes)
+    names, ind = answer_labels(entry, obj_bytes(v, f), "obj", args.votes)
     c = coarse_checks(v, f, names)
     p = primitive_checks(v, f, truth, names)
     print(f"| low-poly person | {c['head']:.0%} | {c['feet']:.0%} | {c['hands']:.0%} | {ind} |")  # noqa: T201

@@ -3,12 +3,10 @@ checked coarsely: the head at the top, the feet at the bottom, the hands at the 
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 import pytest
-import trimesh
 
 from evaluation.stylised import (
     PASS_SHARE,
@@ -16,6 +14,7 @@ from evaluation.stylised import (
     answer_labels,
     coarse_checks,
     low_poly_person,
+    obj_bytes,
     primitive_checks,
 )
 
@@ -88,9 +87,7 @@ def test_a_stylised_body_has_its_head_on_top_and_is_flagged(human_seg, stem) -> 
 @pytest.mark.data
 def test_a_low_poly_person(human_seg) -> None:
     v, f, truth = low_poly_person()
-    buf = io.BytesIO()
-    trimesh.Trimesh(v, f, process=False).export(buf, file_type="obj")
-    names, in_distribution = answer_labels(human_seg, buf.getvalue(), "obj", votes=4)
+    names, in_distribution = answer_labels(human_seg, obj_bytes(v, f), "obj", votes=4)
     assert not in_distribution
     shares = primitive_checks(v, f, truth, names)
     assert {k for k, x in shares.items() if x < PASS_SHARE} == GAPS["low-poly person"], shares
