@@ -174,7 +174,8 @@ class Manifest:
     #: out until it meets its bar says false (psb-parts) and is served by ``?model=`` only
     routed: bool = True
     #: remeshings voted over when a request does not say (``votes=``): more where voting pays
-    #: and stays fast (human-seg: 4), answered with the calibration's ``temperature_by_votes``
+    #: and stays fast (every bundled model: 1; human-seg's card measures why), answered with
+    #: the calibration's ``temperature_by_votes``
     votes: int = 1
 
     def __post_init__(self) -> None:
