@@ -32,10 +32,10 @@ __all__ = ["clean", "orient", "edges", "Edges", "fill_small_holes", "n_used", "c
            "HOLE_AREA_FRACTION", "MIN_SURFACE_SHARE", "surface_share"]
 
 #: an upload whose surface share (:func:`surface_share`) is below this is no surface but a
-#: triangle soup: every model's answer about it is out of distribution. Measured (welded as
-#: repair welds): random soups (500 triangles on 300 Gaussian points) 0.000-0.005; the lowest
-#: of 1,852 real meshes (shapedb, shapedb_extra, psb, test_meshes) 0.199, a tree whose leaves
-#: are loose quads, and 1% of shapedb under 0.59
+#: triangle soup: every model's answer about it is out of distribution. Measured as repair
+#: welds (``python -m benchmarks.surface_share``): 20 random soups (500 triangles on 300
+#: Gaussian points) 0.000-0.015; the lowest of 2,991 real meshes (every folder of the data)
+#: 0.171, a shapedb_extra building, then 0.199, a tree whose leaves are loose quads
 MIN_SURFACE_SHARE = 0.05
 
 def count_text(n: int, singular: str, plural: str | None = None) -> str:

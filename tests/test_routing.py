@@ -194,3 +194,25 @@ def test_routed_models_share_one_remeshing_and_its_features(service_models_dir, 
     alone = jobs.run_job(jobs.make_job(reg.entries["tiny_seg_torus"], "segment", data, "obj"))
     assert routed.model == "tiny_seg_torus"
     assert routed.answer.labels == alone.answer.labels
+
+
+def test_a_triangle_soup_is_no_part_model_through_http(routed):
+    """#30: random triangles that share no edges get 422 no-part-model, every candidate unscored
+    (null ratio), and a named model's answer says out of distribution with its surface share."""
+    import numpy as np
+
+    from remesh.io import export_bytes
+
+    rng = np.random.default_rng(0)
+    v, f = rng.normal(size=(300, 3)), rng.integers(0, 300, size=(500, 3))
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    soup = export_bytes(v, f, "ply")
+    r = routed.post("/v1/segment", files={"file": ("soup.ply", soup)})
+    assert r.status_code == 422 and r.headers["content-type"].startswith("application/problem+json")
+    body = r.json()
+    assert body["code"] == "no-part-model" and "triangle soup" in body["detail"]
+    assert [c["ood_ratio"] for c in body["routing"]["candidates"]] == [None, None]
+    named = routed.post("/v1/segment?model=tiny_seg_sphere", files={"file": ("soup.ply", soup)})
+    assert named.status_code == 200
+    assert named.json()["in_distribution"] is False
+    assert named.json()["report"]["surface_share"] < 0.05
